@@ -1,0 +1,43 @@
+# The two commands of the README:
+#   make demo   run the whole graph on the built-in simulator (cafeteria scene), print the chairs
+#   make test   the whole test suite, lint (ruff) and a type check of the core
+# Both create or reuse .venv from the pinned requirements; nothing is installed by hand.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.requirements-stamp
+DEMO_DURATION ?= 60
+DEMO_OUT ?= runs/demo
+
+.PHONY: venv demo test lint typecheck bench clean
+
+$(STAMP): requirements.txt requirements-dev.txt setup.py
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements-dev.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/chair-perception launch --scene cafeteria --duration $(DEMO_DURATION) \
+		--record $(DEMO_OUT)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check chair_perception test
+
+typecheck: $(STAMP)
+	$(VENV)/bin/mypy chair_perception/core
+
+test: $(STAMP)
+	$(VENV)/bin/ruff check chair_perception test
+	$(VENV)/bin/mypy chair_perception/core
+	$(PY) -m pytest -q test
+
+bench: $(STAMP)
+	$(VENV)/bin/chair-perception bench
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

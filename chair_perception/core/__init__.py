@@ -1,0 +1,1 @@
+"""The algorithm: numpy, scipy and numba only; never rclpy or ROS messages."""

@@ -1,0 +1,161 @@
+"""Rigid transforms, quaternions and the camera mount.
+
+Conventions (REP 103 / REP 105):
+
+- Quaternions are ``(x, y, z, w)``, as in ``geometry_msgs/Quaternion``.
+- ``base_link``: x forward, y left, z up, on the floor under the robot's centre.
+- Camera body frame: x forward, y left, z up. Camera optical frame: z forward, x right, y down.
+- ``T_a_b`` is a 4×4 homogeneous matrix that maps points in frame ``b`` to frame ``a``.
+- Yaw is the rotation about +z, in radians.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+#: Rotation taking optical-frame coordinates (z forward, x right, y down) to camera-body
+#: coordinates (x forward, y left, z up): x_b = z_o, y_b = -x_o, z_b = -y_o.
+R_BODY_OPTICAL: NDArray[np.float64] = np.array(
+    [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
+)
+
+_UNIT_TOLERANCE = 1e-3
+
+
+def normalize_quaternion(q: ArrayLike) -> NDArray[np.float64]:
+    """Return ``q`` (shape (4,) or (N, 4), x y z w) scaled to unit norm.
+
+    Raises ``ValueError`` for non-finite or (near) zero quaternions.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(q)) or np.any(norm < 1e-9):
+        raise ValueError(f"quaternion must be finite and non-zero, got {q.tolist()}")
+    return q / norm
+
+
+def is_unit_quaternion(q: ArrayLike, tolerance: float = _UNIT_TOLERANCE) -> bool:
+    """True when ``q`` is finite and its norm is within ``tolerance`` of one."""
+    q = np.asarray(q, dtype=np.float64)
+    return bool(np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) <= tolerance)
+
+
+def quat_to_matrix(q: ArrayLike) -> NDArray[np.float64]:
+    """Rotation matrix (3, 3) of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = normalize_quaternion(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(rotation: ArrayLike) -> NDArray[np.float64]:
+    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (3, 3)."""
+    m = np.asarray(rotation, dtype=np.float64)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0.0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
+    out = normalize_quaternion(q)
+    return out if out[3] >= 0 else -out
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
+    """Rotation (3, 3) of fixed-axis roll, pitch, yaw: ``Rz(yaw) @ Ry(pitch) @ Rx(roll)``."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def yaw_to_quat(yaw: float) -> NDArray[np.float64]:
+    """Quaternion (x, y, z, w) of a rotation by ``yaw`` radians about +z."""
+    return np.array([0.0, 0.0, np.sin(yaw / 2.0), np.cos(yaw / 2.0)])
+
+
+def quat_to_yaw(q: ArrayLike) -> float:
+    """Heading (rotation about +z, radians in (-pi, pi]) of a quaternion (x, y, z, w)."""
+    x, y, z, w = normalize_quaternion(q)
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
+    """Angles wrapped to [-pi, pi)."""
+    a = np.asarray(angle, dtype=np.float64)
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def slerp(q0: ArrayLike, q1: ArrayLike, t: float) -> NDArray[np.float64]:
+    """Spherical linear interpolation between unit quaternions, ``t`` in [0, 1]."""
+    a = normalize_quaternion(q0)
+    b = normalize_quaternion(q1)
+    dot = float(np.dot(a, b))
+    if dot < 0.0:  # the shorter arc
+        b, dot = -b, -dot
+    if dot > 0.9995:  # nearly parallel: linear interpolation is exact enough and stable
+        return normalize_quaternion(a + t * (b - a))
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    s = np.sin(theta)
+    return (np.sin((1.0 - t) * theta) * a + np.sin(t * theta) * b) / s
+
+
+def make_transform(rotation: ArrayLike, translation: ArrayLike) -> NDArray[np.float64]:
+    """4×4 homogeneous transform from a rotation (3, 3) and a translation (3,)."""
+    t = np.eye(4)
+    t[:3, :3] = np.asarray(rotation, dtype=np.float64)
+    t[:3, 3] = np.asarray(translation, dtype=np.float64)
+    return t
+
+
+def pose_to_transform(position: ArrayLike, quaternion: ArrayLike) -> NDArray[np.float64]:
+    """4×4 transform of a pose: position (3,) metres, orientation quaternion (x, y, z, w)."""
+    return make_transform(quat_to_matrix(quaternion), position)
+
+
+def invert_transform(t: ArrayLike) -> NDArray[np.float64]:
+    """Inverse of a rigid 4×4 transform."""
+    t = np.asarray(t, dtype=np.float64)
+    r = t[:3, :3]
+    return make_transform(r.T, -r.T @ t[:3, 3])
+
+
+def transform_points(t: ArrayLike, points: ArrayLike) -> NDArray[np.float64]:
+    """Apply a 4×4 transform to points (N, 3); returns float64 (N, 3)."""
+    t = np.asarray(t, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    return p @ t[:3, :3].T + t[:3, 3]
+
+
+def camera_mount_transform(xyz: ArrayLike, rpy: ArrayLike) -> NDArray[np.float64]:
+    """``T_base_optical``: the optical frame of a camera mounted at ``xyz`` (metres, base_link)
+    with its body frame (x forward) turned by ``rpy`` (radians, fixed axes) in base_link.
+
+    A positive pitch tilts the camera down: the default mount of the papers is
+    ``xyz = (0, 0, 1.1)``, ``rpy = (0, 0.2618, 0)`` (1.1 m high, 15° down).
+    """
+    roll, pitch, yaw = (float(v) for v in np.asarray(rpy, dtype=np.float64))
+    r_base_body = rpy_to_matrix(roll, pitch, yaw)
+    return make_transform(r_base_body @ R_BODY_OPTICAL, xyz)
+
+
+def yaw_rotation(yaw: ArrayLike) -> NDArray[np.float64]:
+    """Rotations about z: (..., 2, 2) of angles ``yaw`` (...,) radians."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)

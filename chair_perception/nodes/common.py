@@ -1,0 +1,343 @@
+"""Plumbing shared by every node: typed parameters, diagnostics, QoS, stamps, the entry point.
+
+Nothing here knows about chairs; it turns the core's frozen config dataclasses into declared
+ROS parameters (with descriptions and ranges), publishes ``/diagnostics`` at about 1 Hz, and
+runs a node the Jazzy way (``rclpy.init(args=args)``, spin, clean shutdown).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+from chair_perception.core.config import from_mapping, param_spec
+from chair_perception.errors import ConfigError
+
+T = TypeVar("T")
+
+#: Sensor inputs: best effort, keep last, small depth (what ``qos_profile_sensor_data`` is).
+SENSOR_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=5,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: Odometry arrives fast and small; a deeper queue keeps the interpolation buffer full.
+ODOM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=50,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: Processed outputs between our own nodes: reliable, so a slow subscriber loses nothing
+#: silently; keep last bounds the memory.
+OUTPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+def stamp_to_seconds(stamp: TimeMsg) -> float:
+    """``builtin_interfaces/Time`` as float seconds."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def seconds_to_stamp(seconds: float) -> TimeMsg:
+    """Float seconds (>= 0) as ``builtin_interfaces/Time``."""
+    ns = max(0, round(seconds * 1e9))
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+def _descriptor(name: str, field: dataclasses.Field[Any], default: Any) -> ParameterDescriptor:
+    spec = param_spec(field)
+    text = spec.description
+    allowed = spec.range_text()
+    if allowed != "any value":
+        text = f"{text} (allowed: {allowed})"
+    desc = ParameterDescriptor(name=name, description=text, read_only=spec.read_only)
+    scalar = default if not isinstance(default, tuple) else None
+    if spec.low is not None and spec.high is not None and scalar is not None:
+        if isinstance(scalar, bool):
+            pass
+        elif isinstance(scalar, int):
+            desc.integer_range = [
+                IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)
+            ]
+        elif isinstance(scalar, float):
+            desc.floating_point_range = [
+                FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)
+            ]
+    if spec.choices is not None:
+        desc.additional_constraints = "one of: " + ", ".join(spec.choices)
+    return desc
+
+
+def _ros_default(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+def _array_type(default: tuple[Any, ...]) -> Parameter.Type:
+    if default and isinstance(default[0], bool):
+        return Parameter.Type.BOOL_ARRAY
+    if default and isinstance(default[0], int):
+        return Parameter.Type.INTEGER_ARRAY
+    if default and isinstance(default[0], str):
+        return Parameter.Type.STRING_ARRAY
+    return Parameter.Type.DOUBLE_ARRAY
+
+
+def declare_config(node: Node, cls: type[T], prefix: str = "", **defaults: Any) -> T:
+    """Declare one ROS parameter a field of config dataclass ``cls``; return the config.
+
+    ``defaults`` override the dataclass defaults (before parameter files and ``-p``).
+    Raises ``ConfigError`` with the parameter's name and allowed values when a value is bad.
+    """
+    values: dict[str, Any] = {}
+    for field in dataclasses.fields(cls):  # type: ignore[arg-type]
+        default = defaults.get(field.name, field.default)
+        if default is dataclasses.MISSING:
+            raise TypeError(f"{cls.__name__}.{field.name} needs a default to be a parameter")
+        name = prefix + field.name
+        desc = _descriptor(name, field, default)
+        if isinstance(default, tuple) and len(default) == 0:
+            declared = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, desc)
+        elif isinstance(default, tuple):
+            # Declared by type so a YAML file may give integers where doubles are expected.
+            declared = node.declare_parameter(name, _ros_default(default), desc)
+        else:
+            declared = node.declare_parameter(name, _ros_default(default), desc)
+        value = declared.value
+        if value is None:
+            value = default
+        values[field.name] = list(value) if isinstance(value, tuple | list) else value
+    return from_mapping(cls, values)
+
+
+def watch_config(
+    node: Node,
+    get_config: Callable[[], T],
+    set_config: Callable[[T], None],
+    prefix: str = "",
+) -> None:
+    """Accept live parameter changes that validate; reject the rest and keep the old value."""
+
+    def on_set(params: Sequence[Parameter]) -> SetParametersResult:
+        current = get_config()
+        names = {f.name: f for f in dataclasses.fields(current)}  # type: ignore[arg-type]
+        changes: dict[str, Any] = {}
+        for p in params:
+            key = p.name[len(prefix):] if p.name.startswith(prefix) else p.name
+            if key not in names:
+                continue  # use_sim_time and friends
+            if param_spec(names[key]).read_only:
+                return SetParametersResult(
+                    successful=False, reason=f"parameter '{key}' cannot change while running"
+                )
+            value = p.value
+            changes[key] = list(value) if isinstance(value, tuple | list) else value
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            merged = {f: getattr(current, f) for f in names}
+            merged.update(changes)
+            new = from_mapping(type(current), merged)
+        except (ConfigError, TypeError, ValueError) as exc:
+            node.get_logger().warning(f"rejected parameter change: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        set_config(new)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
+# --------------------------------------------------------------------------- diagnostics
+
+
+class RateMeter:
+    """Messages a second over a sliding window of arrival times (node clock, seconds)."""
+
+    def __init__(self, window_s: float = 5.0) -> None:
+        self._window_s = window_s
+        self._times: deque[float] = deque()
+
+    def tick(self, now_s: float) -> None:
+        self._times.append(now_s)
+        self._trim(now_s)
+
+    def rate(self, now_s: float) -> float:
+        self._trim(now_s)
+        if len(self._times) < 2:
+            return 0.0
+        span = self._times[-1] - self._times[0]
+        return (len(self._times) - 1) / span if span > 0 else 0.0
+
+    def _trim(self, now_s: float) -> None:
+        while self._times and (now_s - self._times[0] > self._window_s or now_s < self._times[0]):
+            self._times.popleft()
+
+
+class Diagnostics:
+    """Counters, rates and timings of one node, published on ``/diagnostics`` at about 1 Hz.
+
+    ``count(reason)`` for drops and errors, ``tick(topic)`` for input rates,
+    ``timing(ms)`` for processing time, ``set(key, value)`` for anything else (odometry age).
+    ``warn(message)`` raises the level to WARN until the next publish; ``error`` to ERROR.
+    """
+
+    def __init__(self, node: Node, name: str | None = None, period_s: float = 1.0) -> None:
+        self._node = node
+        self._name = name or node.get_fully_qualified_name()
+        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._counts: dict[str, int] = {}
+        self._rates: dict[str, RateMeter] = {}
+        self._times_ms: deque[float] = deque(maxlen=200)
+        self._values: dict[str, str] = {}
+        self._level = DiagnosticStatus.OK
+        self._message = "ok"
+        self._last_warning: dict[str, float] = {}
+        # A wall-clock timer: diagnostics keep flowing when sim time stops (paused bag).
+        self._timer = node.create_timer(period_s, self.publish, clock=rclpy.clock.Clock())
+
+    def count(self, key: str, n: int = 1) -> None:
+        self._counts[key] = self._counts.get(key, 0) + n
+
+    def counts(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    def tick(self, topic: str) -> None:
+        self._rates.setdefault(topic, RateMeter()).tick(time.monotonic())
+
+    def timing(self, ms: float) -> None:
+        self._times_ms.append(ms)
+
+    def set(self, key: str, value: Any) -> None:
+        self._values[key] = str(value)
+
+    def warn(self, message: str, throttle_s: float = 5.0, key: str | None = None) -> None:
+        """WARN level on the next publish; the message is logged at most every ``throttle_s``."""
+        self._raise(DiagnosticStatus.WARN, message)
+        self._log(message, throttle_s, key, self._node.get_logger().warning)
+
+    def error(self, message: str, throttle_s: float = 5.0, key: str | None = None) -> None:
+        self._raise(DiagnosticStatus.ERROR, message)
+        self._log(message, throttle_s, key, self._node.get_logger().error)
+
+    def _raise(self, level: bytes, message: str) -> None:
+        if ord(level) > ord(self._level):
+            self._level, self._message = level, message
+
+    def _log(self, message: str, throttle_s: float, key: str | None, log: Any) -> None:
+        k = key or message
+        now = time.monotonic()
+        if now - self._last_warning.get(k, -1e9) >= throttle_s:
+            self._last_warning[k] = now
+            log(message)
+
+    def status(self) -> DiagnosticStatus:
+        now = time.monotonic()
+        values = [KeyValue(key=f"{k} rate_hz", value=f"{m.rate(now):.2f}")
+                  for k, m in sorted(self._rates.items())]
+        values += [KeyValue(key=k, value=str(v)) for k, v in sorted(self._counts.items())]
+        if self._times_ms:
+            arr = sorted(self._times_ms)
+            values.append(KeyValue(key="processing_ms_median", value=f"{arr[len(arr) // 2]:.2f}"))
+            p95 = arr[min(len(arr) - 1, int(0.95 * len(arr)))]
+            values.append(KeyValue(key="processing_ms_p95", value=f"{p95:.2f}"))
+        values += [KeyValue(key=k, value=v) for k, v in sorted(self._values.items())]
+        return DiagnosticStatus(
+            level=self._level,
+            name=self._name,
+            message=self._message,
+            hardware_id=self._node.get_name(),
+            values=values,
+        )
+
+    def publish(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = [self.status()]
+        self._pub.publish(msg)
+        self._level, self._message = DiagnosticStatus.OK, "ok"
+
+
+class StampGuard:
+    """Orders the stamps of one input topic.
+
+    ``check(stamp_s)`` returns ``"ok"`` for a newer stamp, ``"old"`` for one older than the
+    previous (drop it), ``"jump"`` for a jump back of more than ``jump_s`` (a looping bag or a
+    restarted simulator: the caller resets its state and takes the message).
+    """
+
+    def __init__(self, jump_s: float = 1.0) -> None:
+        self._jump_s = jump_s
+        self._last: float | None = None
+
+    def check(self, stamp_s: float) -> str:
+        last = self._last
+        if last is None or stamp_s > last:
+            self._last = stamp_s
+            return "ok"
+        if last - stamp_s > self._jump_s:
+            self._last = stamp_s
+            return "jump"
+        return "old"
+
+    def reset(self) -> None:
+        self._last = None
+
+
+# --------------------------------------------------------------------------- entry point
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Run one node the Jazzy way; returns the process exit code.
+
+    A ``ConfigError`` while the node starts (a bad parameter) is printed in one line and
+    exits 2; Ctrl-C and an external shutdown end the node cleanly with 0.
+    """
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    node: Node | None = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as exc:
+        print(f"[FATAL] {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

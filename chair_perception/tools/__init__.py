@@ -1,0 +1,1 @@
+"""The `chair-perception` command line."""
