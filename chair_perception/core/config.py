@@ -81,7 +81,7 @@ def param_spec(field: dataclasses.Field[Any]) -> ParamSpec:
     spec = field.metadata.get(_META_KEY)
     if spec is None:
         return ParamSpec(description=field.name)
-    return spec  # type: ignore[no-any-return]
+    return spec
 
 
 def _check_scalar(name: str, value: Any, spec: ParamSpec) -> None:

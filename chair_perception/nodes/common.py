@@ -23,6 +23,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -34,7 +35,7 @@ from rclpy.qos import (
 )
 
 from chair_perception.core.config import from_mapping, param_spec
-from chair_perception.errors import ConfigError
+from chair_perception.errors import ChairPerceptionError, ConfigError
 
 T = TypeVar("T")
 
@@ -322,8 +323,9 @@ class StampGuard:
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Run one node the Jazzy way; returns the process exit code.
 
-    A ``ConfigError`` while the node starts (a bad parameter) is printed in one line and
-    exits 2; Ctrl-C and an external shutdown end the node cleanly with 0.
+    A bad parameter while the node starts (our ``ConfigError``, or rclpy's own range and type
+    checks) is printed in one line and exits 2; Ctrl-C and an external shutdown end the node
+    cleanly with 0.
     """
     rclpy.init(args=list(args) if args is not None else sys.argv)
     node: Node | None = None
@@ -333,7 +335,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ConfigError as exc:
+    except (ChairPerceptionError, ParameterException) as exc:
         print(f"[FATAL] {exc}", file=sys.stderr, flush=True)
         code = 2
     finally:

@@ -1,0 +1,316 @@
+"""``bag_player``: replay a recording on its topics with ``/clock``, as ``ros2 bag play`` does.
+
+Plays a rosbag2 folder (MCAP or sqlite3 storage) or a bare ``.mcap`` file. Messages are
+published as the recorded CDR bytes (never deserialised) when their log time comes, against the
+steady wall clock scaled by ``rate`` — the player's own timing never follows ``/clock``, even
+with ``use_sim_time`` set. ``/clock`` carries the recorded time at about ``clock_rate_hz``,
+also between messages, so simulated time advances smoothly; a recorded ``/clock`` topic is not
+replayed when the player publishes its own. On ``loop`` the bag starts again and ``/clock``
+jumps back (nodes reset on that jump).
+
+QoS: the recorded offered profiles when the recording has them (reliable only when every
+recorded publisher was, transient-local likewise), else the sensor-data QoS for PointCloud2 and
+Odometry and reliable depth 10 for the rest.
+
+A bad recording stops the node with one line on stderr and exit code 1; a bad parameter with
+exit code 2. With ``exit_on_end`` the process exits 0 when the bag ends (and ``loop`` is off).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import NameValidationException, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from chair_perception.core.config import param, validate
+from chair_perception.errors import BagError, ConfigError
+from chair_perception.io.bags import BagMessage, BagReader, QosDict, message_class
+from chair_perception.nodes.common import SENSOR_QOS, Diagnostics, declare_config, watch_config
+
+NODE_NAME = "bag_player"
+
+#: Types that get the sensor-data QoS when the recording has no offered profiles.
+SENSOR_TYPES = frozenset({"sensor_msgs/msg/PointCloud2", "nav_msgs/msg/Odometry"})
+
+#: Longest a single tick may spend publishing before it lets the executor run.
+_MAX_TICK_WORK_S = 0.05
+#: Time given to reliable subscribers to receive the last messages before the process exits.
+_LINGER_S = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class BagPlayerConfig:
+    """Parameters of ``bag_player`` (one ROS parameter a field)."""
+
+    bag: str = param("", "recording to play: rosbag2 folder or .mcap file", read_only=True)
+    rate: float = param(1.0, "playback rate (2.0 = twice as fast)", low=1e-3, high=1000.0)
+    loop: bool = param(False, "start again at the end (/clock jumps back)")
+    start_offset_s: float = param(
+        0.0, "seconds into the recording to start from", low=0.0, high=1e9, read_only=True
+    )
+    topics: tuple[str, ...] = param((), "topics to play; empty = all", read_only=True)
+    remap: tuple[str, ...] = param(
+        (), "topic renames as 'from:=to' (recorded name := published name)", read_only=True
+    )
+    clock_topic: str = param("/clock", "where to publish the recorded time; empty = no clock",
+                             read_only=True)
+    clock_rate_hz: float = param(100.0, "rate of /clock messages (wall clock)", low=1.0,
+                                 high=1000.0, read_only=True)
+    wait_for_subscribers_s: float = param(
+        0.0, "wait up to this long for a subscriber on every topic before playing; 0 = no wait",
+        low=0.0, high=3600.0, read_only=True,
+    )
+    exit_on_end: bool = param(True, "exit (code 0) when the recording ends and loop is off")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if not self.bag:
+            raise ConfigError("parameter 'bag' is empty; allowed: a rosbag2 folder or .mcap")
+        for rule in self.remap:
+            src, sep, dst = rule.partition(":=")
+            if not sep or not src.strip() or not dst.strip():
+                raise ConfigError(
+                    f"parameter 'remap' has {rule!r}; allowed: entries of the form 'from:=to'"
+                )
+
+    def remap_table(self) -> dict[str, str]:
+        """Recorded topic -> published topic."""
+        out = {}
+        for rule in self.remap:
+            src, _, dst = rule.partition(":=")
+            out[src.strip()] = dst.strip()
+        return out
+
+
+def qos_for(type_name: str, offered: Sequence[QosDict]) -> QoSProfile:
+    """Publisher QoS for a recorded topic (see the module docstring)."""
+    if not offered:
+        if type_name in SENSOR_TYPES:
+            return SENSOR_QOS
+        return QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    reliable = all(q.get("reliability") == "reliable" for q in offered)
+    latched = all(q.get("durability") == "transient_local" for q in offered)
+    depth = max(int(q.get("depth", 0) or 0) for q in offered) or 10
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+class BagPlayer(Node):
+    """The player node. ``defaults`` override the parameter defaults (for the command line)."""
+
+    def __init__(self, **defaults: Any) -> None:
+        super().__init__(NODE_NAME)
+        self.config: BagPlayerConfig = declare_config(self, BagPlayerConfig, **defaults)
+        cfg = self.config
+        self.finished = False
+        self.exit_code = 0
+        self.reader = BagReader(cfg.bag, topics=list(cfg.topics) or None)
+        for problem in self.reader.problems:
+            self.get_logger().warning(problem)
+        self._problems_seen = len(self.reader.problems)
+
+        self._begin_ns = self.reader.start_ns + round(cfg.start_offset_s * 1e9)
+        if self._begin_ns > self.reader.end_ns:
+            raise BagError(
+                f"{cfg.bag}: start_offset_s {cfg.start_offset_s:g} is past the end of the "
+                f"recording ({self.reader.duration_ns * 1e-9:.3f} s long)"
+            )
+        remaps = self.config.remap_table()
+        clock_out = cfg.clock_topic.strip()
+        self._topic_pubs: dict[str, Publisher] = {}
+        skipped = []
+        for topic, type_name in sorted(self.reader.topics.items()):
+            name = remaps.get(topic, topic)
+            if clock_out and name == clock_out:
+                skipped.append(topic)  # our /clock follows the log times; don't publish twice
+                continue
+            qos = qos_for(type_name, self.reader.offered_qos(topic))
+            self._topic_pubs[topic] = self.create_publisher(message_class(type_name), name, qos)
+        if skipped:
+            self.get_logger().info(
+                f"not replaying recorded {', '.join(skipped)}: publishing {clock_out} instead"
+            )
+        if not self._topic_pubs and not clock_out:
+            raise BagError(f"{cfg.bag}: nothing to play on the selected topics")
+        self._clock_pub = (
+            self.create_publisher(
+                ClockMsg, clock_out, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+            )
+            if clock_out
+            else None
+        )
+
+        self.diagnostics = Diagnostics(self)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._iter: Iterator[BagMessage] | None = None
+        self._next: BagMessage | None = None
+        self._wall_ref = 0.0  # wall (monotonic) time at which the bag was at _bag_ref_ns
+        self._bag_ref_ns = self._begin_ns
+        self._loops = 0
+        self._published = 0
+        self._waiting_since = time.monotonic()
+        self._end_time = 0.0
+        self._state = "waiting" if cfg.wait_for_subscribers_s > 0 else "starting"
+        self._timer = self.create_timer(1.0 / cfg.clock_rate_hz, self._tick, clock=self._steady)
+        watch_config(self, lambda: self.config, self._set_config)
+        self.get_logger().info(
+            f"playing {cfg.bag}: {len(self._topic_pubs)} topics, {self.reader.message_count} "
+            f"messages, {self.reader.duration_ns * 1e-9:.2f} s at rate {cfg.rate:g}"
+            + (", looping" if cfg.loop else "")
+        )
+
+    # -- playback
+
+    def _restart(self, now: float) -> None:
+        self._iter = self.reader.messages(start_ns=self._begin_ns)
+        self._next = next(self._iter, None)
+        self._wall_ref = now
+        self._bag_ref_ns = self._begin_ns
+
+    def _bag_now_ns(self, now: float) -> int:
+        return self._bag_ref_ns + round((now - self._wall_ref) * self.config.rate * 1e9)
+
+    def _set_config(self, cfg: BagPlayerConfig) -> None:
+        # Rebase so that a new rate changes the speed from now on, not the position.
+        now = time.monotonic()
+        if self._state == "playing":
+            self._bag_ref_ns, self._wall_ref = self._bag_now_ns(now), now
+        self.config = cfg
+
+    def _publish_clock(self, stamp_ns: int) -> None:
+        if self._clock_pub is None:
+            return
+        msg = ClockMsg()
+        msg.clock.sec, msg.clock.nanosec = divmod(max(0, stamp_ns), 1_000_000_000)
+        self._clock_pub.publish(msg)
+
+    def _subscribers_ready(self) -> bool:
+        pubs = list(self._topic_pubs.values())
+        return all(p.get_subscription_count() > 0 for p in pubs)
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        if self._state == "done":
+            if now - self._end_time >= _LINGER_S:
+                self.finished = True
+            return
+        if self._state == "waiting":
+            waited = now - self._waiting_since
+            if not self._subscribers_ready() and waited < self.config.wait_for_subscribers_s:
+                return
+            self._state = "starting"
+        if self._state == "starting":
+            self._restart(now)
+            self._state = "playing"
+        self._play(now)
+
+    def _play(self, now: float) -> None:
+        bag_now = min(max(self._bag_now_ns(now), self._begin_ns), self.reader.end_ns)
+        # /clock first: a subscriber's clock is at the message's time when the message arrives.
+        self._publish_clock(bag_now)
+        deadline = now + _MAX_TICK_WORK_S
+        while self._next is not None and self._next.stamp_ns <= bag_now:
+            m = self._next
+            pub = self._topic_pubs.get(m.topic)
+            if pub is not None:
+                pub.publish(m.data)
+                self._published += 1
+                self.diagnostics.tick(m.topic)
+            self._next = next(self._iter, None) if self._iter is not None else None
+            if time.monotonic() > deadline:
+                self.diagnostics.count("late_ticks")
+                break
+        self._report_problems()
+        self.diagnostics.set("bag_time_s", f"{bag_now * 1e-9:.3f}")
+        self.diagnostics.set("published", self._published)
+        self.diagnostics.set("loops", self._loops)
+        if self._next is None:
+            self._publish_clock(self.reader.end_ns)
+            self._at_end()
+
+    def _report_problems(self) -> None:
+        problems = self.reader.problems
+        if len(problems) > self._problems_seen:
+            for p in problems[self._problems_seen:]:
+                self.diagnostics.warn(p)
+                self.diagnostics.count("bag_problems")
+            self._problems_seen = len(problems)
+
+    def _at_end(self) -> None:
+        if self.config.loop:
+            self._loops += 1
+            self.get_logger().info(f"end of recording; loop {self._loops}")
+            self._restart(time.monotonic())
+            return
+        self.get_logger().info(f"end of recording: {self._published} messages published")
+        if self.config.exit_on_end:
+            self._state = "done"
+            self._end_time = time.monotonic()
+        else:
+            self._state = "idle"
+            self._timer.cancel()
+
+
+def run_player(args: Sequence[str] | None = None, **defaults: Any) -> int:
+    """Run the player until the recording ends (``exit_on_end``), Ctrl-C or shutdown.
+
+    Returns the exit code: 0 at the end or on Ctrl-C, 1 for a bad recording, 2 for a bad
+    parameter; both errors are one line on stderr.
+    """
+    try:
+        rclpy.init(args=list(args) if args is not None else sys.argv)
+    except Exception as exc:  # rcl's own error for unparsable --ros-args
+        text = " ".join(str(exc).split())
+        print(f"[FATAL] {NODE_NAME}: bad ROS arguments: {text}", file=sys.stderr, flush=True)
+        return 2
+    node: BagPlayer | None = None
+    code = 0
+    executor = SingleThreadedExecutor()
+    try:
+        node = BagPlayer(**defaults)
+        executor.add_node(node)
+        while rclpy.ok() and not node.finished:
+            executor.spin_once(timeout_sec=0.1)
+        code = node.exit_code
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    except (ConfigError, ParameterException, NameValidationException) as exc:
+        # rclpy enforces the declared ranges itself and raises its own exceptions.
+        text = " ".join(str(exc).split())
+        print(f"[FATAL] {NODE_NAME}: {text}", file=sys.stderr, flush=True)
+        code = 2
+    except BagError as exc:
+        print(f"[FATAL] {NODE_NAME}: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        if node is not None:
+            node.reader.close()
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown(timeout_sec=0.5)
+        rclpy.try_shutdown()
+    return code
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of the ``bag_player`` executable."""
+    return run_player(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""``recorder``: write what the graph publishes to a rosbag2 folder with MCAP (Foxglove opens it).
+
+Subscribes to the listed topics as they appear (the graph is polled every ``poll_period_s``),
+each with raw (serialized) delivery and a QoS that matches its publishers, and writes the bytes
+through :class:`~chair_perception.io.bags.BagWriter` with the receive time of the node's clock
+as log time (sim time with ``use_sim_time``, as ``ros2 bag record --use-sim-time``). The
+publishers' offered QoS profiles are recorded so that ``bag_player`` can offer them again.
+
+The MCAP is finalised (summary, CRCs, ``metadata.yaml``) in the shutdown path: Ctrl-C, SIGTERM,
+an external shutdown or the end of ``duration_s`` all leave a valid recording.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import NameValidationException, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from chair_perception.core.config import param, validate
+from chair_perception.errors import BagError, ConfigError
+from chair_perception.io.bags import BagWriter, QosDict, message_class
+from chair_perception.nodes.common import Diagnostics, declare_config
+
+NODE_NAME = "recorder"
+
+#: What the graph publishes (see the topic table of the design).
+DEFAULT_TOPICS: tuple[str, ...] = (
+    "/camera/points",
+    "/odom",
+    "/clock",
+    "/voxels",
+    "/voxels/markers",
+    "/parts/leg",
+    "/parts/leg/count",
+    "/parts/leg/markers",
+    "/parts/seat",
+    "/parts/seat/count",
+    "/parts/seat/markers",
+    "/parts/back",
+    "/parts/back/count",
+    "/parts/back/markers",
+    "/chairs",
+    "/chairs/markers",
+    "/diagnostics",
+    "/ground_truth/markers",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class RecorderConfig:
+    """Parameters of ``recorder`` (one ROS parameter a field)."""
+
+    output: str = param("", "rosbag2 folder to create", read_only=True)
+    topics: tuple[str, ...] = param(
+        DEFAULT_TOPICS, "topics to record (subscribed when they appear)", read_only=True
+    )
+    all_topics: bool = param(False, "record every topic of the graph", read_only=True)
+    overwrite: bool = param(False, "replace an existing recording folder", read_only=True)
+    poll_period_s: float = param(
+        1.0, "how often to look for new topics (wall clock)", low=0.05, high=60.0,
+        read_only=True,
+    )
+    duration_s: float = param(
+        0.0, "stop after this many wall-clock seconds; 0 = until shut down", low=0.0,
+        high=1e7, read_only=True,
+    )
+    chunk_size_bytes: int = param(
+        1 << 20, "MCAP chunk size: the most a crash can lose", low=4096, high=1 << 30,
+        read_only=True,
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if not self.output:
+            raise ConfigError("parameter 'output' is empty; allowed: a folder path to create")
+        if not self.topics and not self.all_topics:
+            raise ConfigError("parameter 'topics' is empty; allowed: topic names (or all_topics)")
+
+
+def _qos_dict(profile: QoSProfile) -> QosDict:
+    return {
+        "history": "keep_all" if profile.history == HistoryPolicy.KEEP_ALL else "keep_last",
+        "depth": int(profile.depth),
+        "reliability": (
+            "best_effort" if profile.reliability == ReliabilityPolicy.BEST_EFFORT else "reliable"
+        ),
+        "durability": (
+            "transient_local"
+            if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            else "volatile"
+        ),
+    }
+
+
+def subscription_qos(offered: Sequence[QosDict]) -> QoSProfile:
+    """A subscription QoS that matches every offered profile and loses as little as it can:
+    reliable only when every publisher is, transient-local only when every publisher is."""
+    reliable = bool(offered) and all(q["reliability"] == "reliable" for q in offered)
+    latched = bool(offered) and all(q["durability"] == "transient_local" for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=100,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+class Recorder(Node):
+    """The recorder node. ``defaults`` override the parameter defaults (for the command line)."""
+
+    def __init__(self, **defaults: Any) -> None:
+        super().__init__(NODE_NAME)
+        self.config: RecorderConfig = declare_config(self, RecorderConfig, **defaults)
+        cfg = self.config
+        self.finished = False
+        self.writer = BagWriter(
+            cfg.output, overwrite=cfg.overwrite, chunk_size=cfg.chunk_size_bytes
+        )
+        self._wanted = {self.resolve_topic_name(t) for t in cfg.topics}
+        self._subscribed: dict[str, str] = {}
+        self._self_topics = {"/rosout", "/parameter_events"}
+        self.diagnostics = Diagnostics(self)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._started = time.monotonic()
+        self._poll_timer = self.create_timer(cfg.poll_period_s, self._poll, clock=self._steady)
+        self._poll()
+        what = "every topic" if cfg.all_topics else f"{len(self._wanted)} topics"
+        self.get_logger().info(f"recording {what} to {cfg.output}")
+
+    def _poll(self) -> None:
+        cfg = self.config
+        if cfg.duration_s > 0 and time.monotonic() - self._started >= cfg.duration_s:
+            self.finished = True
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subscribed or not types:
+                continue
+            if cfg.all_topics:
+                if topic in self._self_topics:
+                    continue
+            elif topic not in self._wanted:
+                continue
+            self._subscribe(topic, types)
+        self.diagnostics.set("topics", len(self._subscribed))
+        self.diagnostics.set("messages", self.writer.message_count)
+
+    def _subscribe(self, topic: str, types: Sequence[str]) -> None:
+        type_name = types[0]
+        if len(types) > 1:
+            self.diagnostics.warn(f"{topic} has several types {list(types)}; recording "
+                                  f"{type_name}")
+        try:
+            cls = message_class(type_name)
+        except BagError as exc:
+            self.diagnostics.warn(f"not recording {topic}: {exc}", key=topic)
+            return
+        infos = self.get_publishers_info_by_topic(topic)
+        offered = [_qos_dict(i.qos_profile) for i in infos if i.topic_type == type_name]
+        if not offered:
+            return  # publishers gone or not yet matched; the next poll tries again
+        self.writer.add_topic(topic, type_name, offered_qos=offered)
+
+        def on_message(data: bytes, topic: str = topic, type_name: str = type_name) -> None:
+            self._write(topic, type_name, data)
+
+        self.create_subscription(cls, topic, on_message, subscription_qos(offered), raw=True)
+        self._subscribed[topic] = type_name
+        self.get_logger().info(f"subscribed to {topic} [{type_name}]")
+
+    def _write(self, topic: str, type_name: str, data: bytes) -> None:
+        stamp_ns = max(0, self.get_clock().now().nanoseconds)
+        try:
+            self.writer.write_raw(topic, type_name, data, stamp_ns)
+        except BagError:
+            self.diagnostics.count("dropped_after_close")
+            return
+        self.diagnostics.tick(topic)
+
+    def close(self) -> None:
+        """Finalise the recording (idempotent)."""
+        self.writer.close()
+        text = (f"wrote {self.writer.message_count} messages on {len(self.writer.topics)} topics "
+                f"to {self.config.output}")
+        if self.context.ok():
+            self.get_logger().info(text)
+        else:  # after Ctrl-C the context is gone and /rosout with it
+            print(f"[INFO] [{NODE_NAME}]: {text}", file=sys.stderr, flush=True)
+
+
+def run_recorder(args: Sequence[str] | None = None, **defaults: Any) -> int:
+    """Record until Ctrl-C, shutdown or ``duration_s``; the recording is finalised in every case.
+
+    Returns 0, or 2 (one line on stderr) for a bad parameter or an output that cannot be made.
+    """
+    try:
+        rclpy.init(args=list(args) if args is not None else sys.argv)
+    except Exception as exc:  # rcl's own error for unparsable --ros-args
+        text = " ".join(str(exc).split())
+        print(f"[FATAL] {NODE_NAME}: bad ROS arguments: {text}", file=sys.stderr, flush=True)
+        return 2
+    node: Recorder | None = None
+    code = 0
+    executor = SingleThreadedExecutor()
+    try:
+        node = Recorder(**defaults)
+        executor.add_node(node)
+        while rclpy.ok() and not node.finished:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    except (ConfigError, BagError, ParameterException, NameValidationException) as exc:
+        text = " ".join(str(exc).split())
+        print(f"[FATAL] {NODE_NAME}: {text}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            node.close()
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown(timeout_sec=0.5)
+        rclpy.try_shutdown()
+    return code
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of the ``recorder`` executable."""
+    return run_recorder(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,296 @@
+"""Start the node graph described in a YAML file, each node its own process.
+
+ROS ``launch`` is not available as a wheel, so this is the package's own small launcher. A
+graph file lists the nodes; each entry names the console script (``executable``), the node
+name, parameter files (relative to the graph file) and remappings::
+
+    nodes:
+      - name: camera_sim
+        executable: camera_sim
+        params: [camera_sim.yaml]
+        source: true          # the data source; --bag replaces it by bag_player
+      - name: part_filter_leg
+        executable: part_filter
+        params: [part_leg.yaml]
+        remappings: {}        # from: to
+
+Every node is started as ``python -m chair_perception.nodes.<executable> --ros-args -r
+__node:=<name> --params-file ...`` with its output prefixed by its name. The run ends on
+Ctrl-C, at ``--duration``, when the source ends (end of the bag or of the simulated frames),
+or when a node dies; then every node gets SIGINT and a grace period. A node that dies ends the
+run with a message naming it and a non-zero exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+import yaml
+
+from chair_perception.errors import ConfigError
+
+PACKAGE_CONFIG = Path(__file__).resolve().parents[2] / "config"
+_STOP_GRACE_S = 10.0
+_DRAIN_S = 3.0
+
+
+def config_dir() -> Path:
+    """The package's ``config/`` folder: the source tree's, else the installed share one."""
+    if PACKAGE_CONFIG.is_dir():
+        return PACKAGE_CONFIG
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("chair_perception")) / "config"
+    except Exception as exc:  # any failure means "not installed"
+        raise ConfigError("cannot find the chair_perception config directory") from exc
+
+
+@dataclasses.dataclass
+class NodeSpec:
+    """One process of the graph."""
+
+    name: str
+    executable: str
+    params: list[Path]
+    remappings: dict[str, str]
+    source: bool = False
+    extra: list[str] = dataclasses.field(default_factory=list)
+
+    def command(self) -> list[str]:
+        cmd = [sys.executable, "-u", "-m", f"chair_perception.nodes.{self.executable}",
+               "--ros-args", "-r", f"__node:={self.name}"]
+        for p in self.params:
+            cmd += ["--params-file", str(p)]
+        for src, dst in self.remappings.items():
+            cmd += ["-r", f"{src}:={dst}"]
+        return cmd + self.extra
+
+
+def load_graph(path: Path) -> list[NodeSpec]:
+    """Read a graph YAML file; raises ConfigError with what is wrong."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot read graph file {path}: {exc.strerror}") from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"graph file {path} is not valid YAML: {exc}") from exc
+    if not isinstance(data, dict) or not isinstance(data.get("nodes"), list):
+        raise ConfigError(f"graph file {path} must have a 'nodes' list")
+    specs: list[NodeSpec] = []
+    names: set[str] = set()
+    for i, entry in enumerate(data["nodes"]):
+        if not isinstance(entry, dict) or "executable" not in entry:
+            raise ConfigError(f"graph file {path}: node {i} needs an 'executable'")
+        name = str(entry.get("name", entry["executable"]))
+        if name in names:
+            raise ConfigError(f"graph file {path}: node name {name!r} appears twice")
+        names.add(name)
+        params = [path.parent / str(p) for p in entry.get("params", [])]
+        for p in params:
+            if not p.is_file():
+                raise ConfigError(f"graph file {path}: parameter file {p} of {name} not found")
+        remaps = entry.get("remappings") or {}
+        if not isinstance(remaps, dict):
+            raise ConfigError(f"graph file {path}: remappings of {name} must be a mapping")
+        specs.append(
+            NodeSpec(
+                name=name,
+                executable=str(entry["executable"]),
+                params=params,
+                remappings={str(k): str(v) for k, v in remaps.items()},
+                source=bool(entry.get("source", False)),
+            )
+        )
+    if not specs:
+        raise ConfigError(f"graph file {path} lists no nodes")
+    return specs
+
+
+def plan(args: argparse.Namespace) -> list[NodeSpec]:
+    """The processes to start for these command-line arguments."""
+    graph = Path(args.graph) if args.graph else config_dir() / "graph.yaml"
+    specs = load_graph(graph)
+    sim_time = ["-p", "use_sim_time:=true"]
+    if args.bag:
+        bag = Path(args.bag)
+        if not bag.exists():
+            raise ConfigError(f"bag {bag} does not exist")
+        specs = [s for s in specs if not s.source]
+        player_params = [p for p in [graph.parent / "bag_player.yaml"] if p.is_file()]
+        extra = ["-p", f"bag:={bag.resolve()}", "-p", f"rate:={float(args.rate)}"]
+        if args.loop:
+            extra += ["-p", "loop:=true"]
+        specs.insert(0, NodeSpec("bag_player", "bag_player", player_params, {}, True, extra))
+    else:
+        for s in specs:
+            if s.source:
+                if args.scene:
+                    s.extra += ["-p", f"scene:={args.scene}"]
+                if args.seed is not None:
+                    s.extra += ["-p", f"seed:={int(args.seed)}"]
+                if args.rate != 1.0:
+                    s.extra += ["-p", f"real_time_factor:={float(args.rate)}"]
+    for s in specs:
+        if not s.source:
+            s.extra += sim_time
+    if args.record:
+        out = Path(args.record)
+        specs.append(
+            NodeSpec("recorder", "recorder", [], {}, False,
+                     ["-p", f"output:={out.resolve()}", *sim_time])
+        )
+    return specs
+
+
+class _Process:
+    def __init__(self, spec: NodeSpec, env: dict[str, str], out: TextIO) -> None:
+        self.spec = spec
+        self.proc = subprocess.Popen(
+            spec.command(),
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+            start_new_session=True,  # our Ctrl-C is forwarded by us, once, in order
+        )
+        self._thread = threading.Thread(target=self._pump, args=(out,), daemon=True)
+        self._thread.start()
+
+    def _pump(self, out: TextIO) -> None:
+        if self.proc.stdout is None:  # Popen(stdout=PIPE) always gives one
+            return
+        for line in self.proc.stdout:
+            out.write(f"[{self.spec.name}] {line}" if line.endswith("\n") else
+                      f"[{self.spec.name}] {line}\n")
+            out.flush()
+
+    def signal(self, sig: int) -> None:
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def join_output(self) -> None:
+        self._thread.join(timeout=2.0)
+
+
+def run_graph(
+    specs: list[NodeSpec],
+    *,
+    duration_s: float | None,
+    domain_id: int | None,
+    out: TextIO = sys.stdout,
+) -> int:
+    """Start every node, wait for the end of the run, stop them all; returns the exit code."""
+    env = dict(os.environ)
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    stop = threading.Event()
+    reason = {"text": ""}
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        reason["text"] = reason["text"] or f"signal {signal.Signals(signum).name}"
+        stop.set()
+
+    old_int = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    procs: list[_Process] = []
+    failed: list[str] = []
+    try:
+        for spec in specs:
+            procs.append(_Process(spec, env, out))
+        out.write(f"[launch] started {len(procs)} nodes: "
+                  f"{', '.join(p.spec.name for p in procs)}\n")
+        out.flush()
+        t_end = None if duration_s is None else time.monotonic() + duration_s
+        while not stop.is_set():
+            if t_end is not None and time.monotonic() >= t_end:
+                reason["text"] = f"time limit of {duration_s:g} s"
+                break
+            ended = [p for p in procs if p.proc.poll() is not None]
+            done = False
+            for p in ended:
+                code = p.proc.returncode
+                if p.spec.source and code == 0:
+                    reason["text"] = f"{p.spec.name} finished"
+                    time.sleep(_DRAIN_S)  # let the last frames through the pipeline
+                    done = True
+                else:
+                    failed.append(f"{p.spec.name} exited with code {code}")
+                    reason["text"] = failed[-1]
+                    done = True
+            if done:
+                break
+            stop.wait(0.2)
+    finally:
+        out.write(f"[launch] stopping ({reason['text'] or 'done'})\n")
+        out.flush()
+        for p in procs:
+            p.signal(signal.SIGINT)
+        deadline = time.monotonic() + _STOP_GRACE_S
+        for p in procs:
+            try:
+                p.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.signal(signal.SIGTERM)
+                try:
+                    p.proc.wait(timeout=3.0)
+                except subprocess.TimeoutExpired:
+                    p.signal(signal.SIGKILL)
+                    p.proc.wait()
+                failed.append(f"{p.spec.name} did not stop on SIGINT")
+        for p in procs:
+            p.join_output()
+            code = p.proc.returncode
+            if code not in (0, -signal.SIGINT) and not any(
+                f.startswith(p.spec.name + " ") for f in failed
+            ):
+                failed.append(f"{p.spec.name} exited with code {code} while stopping")
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+    if failed:
+        for f in failed:
+            out.write(f"[launch] error: {f}\n")
+        out.flush()
+        return 1
+    return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("graph", nargs="?", help="graph YAML (default: config/graph.yaml)")
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--bag", help="replay this recording instead of running the simulator")
+    src.add_argument("--scene", help="simulator scene (single_chair, cafeteria, ...)")
+    parser.add_argument("--seed", type=int, help="simulator seed")
+    parser.add_argument("--rate", type=float, default=1.0,
+                        help="playback rate of the bag, or real-time factor of the simulator")
+    parser.add_argument("--loop", action="store_true", help="loop the bag")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for every node (0-232)")
+    parser.add_argument("--record", metavar="OUT", help="record what the graph publishes to MCAP")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise ConfigError(f"--domain-id is {args.domain_id}; allowed: 0 to 232")
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError(f"--duration is {args.duration}; allowed: > 0")
+    if args.rate <= 0:
+        raise ConfigError(f"--rate is {args.rate}; allowed: > 0")
+    specs = plan(args)
+    return run_graph(specs, duration_s=args.duration, domain_id=args.domain_id)

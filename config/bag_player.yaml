@@ -1,0 +1,13 @@
+# bag_player: replays a recording on its topics with /clock (like `ros2 bag play`).
+# `bag` is given on the command line (`-p bag:=PATH`, or `chair-perception play BAG`).
+# `topics` (default: all) and `remap` ("from:=to" entries, default: none) are string arrays;
+# they are left out here because a ROS parameter file cannot hold an empty array.
+/**:
+  ros__parameters:
+    rate: 1.0                    # playback rate, > 0 (2.0 = twice as fast)
+    loop: false                  # start again at the end; /clock jumps back and nodes reset
+    start_offset_s: 0.0          # seconds into the recording to start from
+    clock_topic: /clock          # publish the recorded time here; "" = no clock
+    clock_rate_hz: 100.0         # /clock messages a second (wall clock)
+    wait_for_subscribers_s: 0.0  # wait up to this long for subscribers before playing
+    exit_on_end: true            # exit with code 0 when the recording ends (loop off)

@@ -1,0 +1,180 @@
+"""Graph tests: bag_player (and recorder) as real processes on a private ROS domain."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from builtin_interfaces.msg import Time
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import PointCloud2
+
+from chair_perception.io.bags import BagReader, BagWriter
+from chair_perception.io.messages import pose_to_odometry
+from chair_perception.io.pointcloud import make_cloud
+
+pytestmark = pytest.mark.graph
+
+S = 1_000_000_000
+START_NS = 100 * S
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def sample_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """2 s: /odom at 20 Hz, /camera/points at 5 Hz, a recorded /clock (not to be replayed)."""
+    path = tmp_path_factory.mktemp("bags") / "sample"
+    with BagWriter(path) as w:
+        for i in range(41):
+            ns = START_NS + i * S // 20
+            w.write("/odom", pose_to_odometry(ns / S, [0.05 * i, 0, 0], [0, 0, 0, 1]), ns)
+            w.write("/clock", Clock(clock=Time(sec=1, nanosec=0)), ns)  # bogus on purpose
+            if i % 4 == 0:
+                cloud = make_cloud({"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)})
+                cloud.header.stamp = Time(sec=ns // S, nanosec=ns % S)
+                w.write("/camera/points", cloud, ns)
+    return path
+
+
+class Listener:
+    """Subscriptions in the test process, on their own context."""
+
+    def __init__(self, domain: int) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = Node("listener", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.clock: list[int] = []
+        self.odom: list[int] = []
+        self.clouds: list[int] = []
+        self.node.create_subscription(Clock, "/clock", self._on_clock, 100)
+        self.node.create_subscription(Odometry, "/odom", self._on_odom, qos_profile_sensor_data)
+        self.node.create_subscription(
+            PointCloud2, "/camera/points", self._on_cloud, qos_profile_sensor_data
+        )
+
+    def _on_clock(self, m: Clock) -> None:
+        self.clock.append(m.clock.sec * S + m.clock.nanosec)
+
+    def _on_odom(self, m: Odometry) -> None:
+        self.odom.append(m.header.stamp.sec * S + m.header.stamp.nanosec)
+
+    def _on_cloud(self, m: PointCloud2) -> None:
+        self.clouds.append(m.header.stamp.sec * S + m.header.stamp.nanosec)
+
+    def spin_while(self, proc: subprocess.Popen[str], timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while proc.poll() is None and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+        for _ in range(20):  # what is still in flight
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def spin_until(self, condition: object, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if callable(condition) and condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return False
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def listener(ros_domain: int) -> Iterator[Listener]:
+    lst = Listener(ros_domain)
+    yield lst
+    lst.close()
+
+
+def start(module: str, *params: str) -> subprocess.Popen[str]:
+    cmd = [sys.executable, "-m", f"chair_perception.nodes.{module}", "--ros-args"]
+    for p in params:
+        cmd += ["-p", p]
+    return subprocess.Popen(
+        cmd, cwd=REPO, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def stop(proc: subprocess.Popen[str], timeout_s: float = 15.0) -> tuple[int, str]:
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+        pytest.fail(f"process did not exit:\n{err}")
+    return proc.returncode, err
+
+
+def test_plays_recorded_stamps_in_order_with_clock(sample_bag: Path, listener: Listener) -> None:
+    proc = start("bag_player", f"bag:={sample_bag}", "rate:=2.0", "wait_for_subscribers_s:=15.0")
+    listener.spin_while(proc, 30.0)
+    code, err = stop(proc)
+    assert code == 0, err
+    expected = [START_NS + i * S // 20 for i in range(41)]
+    assert listener.odom == sorted(listener.odom)
+    assert set(listener.odom) <= set(expected) and len(listener.odom) >= 35
+    assert set(listener.clouds) <= set(expected[::4]) and len(listener.clouds) >= 8
+    clock = np.array(listener.clock)
+    assert len(clock) > 10 and np.all(np.diff(clock) >= 0)
+    assert clock.min() >= START_NS and clock.max() == expected[-1]  # the recorded one is not
+    # At rate 2 and ~100 /clock messages a wall second, sim time moves ~20 ms a message.
+    step_ms = np.median(np.diff(clock)) / 1e6
+    assert 10.0 < step_ms < 40.0, step_ms
+
+
+def test_sigint_while_looping_exits_cleanly_and_recorder_finalises(
+    sample_bag: Path, listener: Listener, tmp_path: Path
+) -> None:
+    out = tmp_path / "recorded"
+    recorder = start("recorder", f"output:={out}", "poll_period_s:=0.2",
+                     "topics:=[/odom, /clock]")
+    player = start("bag_player", f"bag:={sample_bag}", "rate:=4.0", "loop:=true",
+                   "wait_for_subscribers_s:=15.0", "topics:=[/odom]")
+    jumped = listener.spin_until(
+        lambda: any(b < a for a, b in zip(listener.clock, listener.clock[1:], strict=False)),
+        40.0,
+    )
+    assert jumped, "looping: /clock should jump back to the start"
+    listener.spin_until(lambda: False, 1.0)
+    player.send_signal(signal.SIGINT)
+    code, err = stop(player)
+    assert code == 0, err
+    assert "Traceback" not in err
+    recorder.send_signal(signal.SIGINT)
+    code, err = stop(recorder)
+    assert code == 0, err
+    r = BagReader(out)  # a valid MCAP with a summary after Ctrl-C
+    assert r.problems == []
+    assert set(r.topics) == {"/odom", "/clock"} and r.message_count > 20
+
+
+def test_bad_bag_is_one_line_and_nonzero(tmp_path: Path, ros_domain: int) -> None:
+    garbage = tmp_path / "bad.mcap"
+    garbage.write_bytes(b"not a recording at all" * 10)
+    proc = start("bag_player", f"bag:={garbage}")
+    code, err = stop(proc)
+    assert code == 1
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "not an MCAP file" in lines[0], err
+    proc = start("bag_player", f"bag:={garbage}", "rate:=0.0")
+    code, err = stop(proc)
+    assert code == 2 and "Traceback" not in err and "rate" in err

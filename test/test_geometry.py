@@ -1,0 +1,66 @@
+"""core.geometry against scipy's Rotation and analytic cases."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from chair_perception.core import geometry as g
+
+
+def test_quaternion_matrix_round_trip(rng):
+    q = Rotation.random(50, random_state=1).as_quat()  # x y z w
+    for qi in q:
+        m = g.quat_to_matrix(qi)
+        np.testing.assert_allclose(m, Rotation.from_quat(qi).as_matrix(), atol=1e-12)
+        back = g.matrix_to_quat(m)
+        assert abs(abs(np.dot(back, qi)) - 1.0) < 1e-9
+
+
+def test_rpy_matches_scipy():
+    r = g.rpy_to_matrix(0.1, -0.4, 2.0)
+    ref = Rotation.from_euler("xyz", [0.1, -0.4, 2.0]).as_matrix()  # extrinsic x, y, z
+    np.testing.assert_allclose(r, ref, atol=1e-12)
+
+
+def test_yaw_round_trip():
+    for yaw in np.linspace(-3.1, 3.1, 13):
+        assert g.quat_to_yaw(g.yaw_to_quat(yaw)) == pytest.approx(yaw)
+
+
+def test_slerp_halfway_and_ends():
+    q0 = g.yaw_to_quat(0.0)
+    q1 = g.yaw_to_quat(1.0)
+    assert g.quat_to_yaw(g.slerp(q0, q1, 0.5)) == pytest.approx(0.5)
+    np.testing.assert_allclose(g.slerp(q0, q1, 0.0), q0, atol=1e-12)
+    np.testing.assert_allclose(g.slerp(q0, -q1, 1.0), q1, atol=1e-12)  # shorter arc
+
+
+def test_bad_quaternion_raises():
+    with pytest.raises(ValueError):
+        g.normalize_quaternion([0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError):
+        g.normalize_quaternion([np.nan, 0.0, 0.0, 1.0])
+
+
+def test_camera_mount_points_forward_and_down():
+    t = g.camera_mount_transform([0.0, 0.0, 1.1], [0.0, np.deg2rad(15.0), 0.0])
+    # The optical axis (z of the optical frame) points forward and 15 degrees down.
+    axis = t[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(axis, [np.cos(np.deg2rad(15)), 0.0, -np.sin(np.deg2rad(15))],
+                               atol=1e-12)
+    # Image x (right) is -y of base_link, image y (down) is mostly -z.
+    np.testing.assert_allclose(t[:3, :3] @ [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], atol=1e-12)
+    assert (t[:3, :3] @ [0.0, 1.0, 0.0])[2] < -0.9
+    np.testing.assert_allclose(t[:3, 3], [0.0, 0.0, 1.1])
+
+
+def test_transform_inverse(rng):
+    r = Rotation.random(random_state=3).as_matrix()
+    t = g.make_transform(r, [1.0, -2.0, 0.5])
+    p = rng.normal(size=(20, 3))
+    back = g.transform_points(g.invert_transform(t), g.transform_points(t, p))
+    np.testing.assert_allclose(back, p, atol=1e-12)
+
+
+def test_wrap_angle():
+    np.testing.assert_allclose(g.wrap_angle([np.pi * 3, -np.pi * 3 + 0.1]), [-np.pi, -np.pi + 0.1])

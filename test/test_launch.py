@@ -1,0 +1,113 @@
+"""The launcher: graph files, the plan for --bag / --scene, and how a run ends."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import sys
+from pathlib import Path
+
+import pytest
+
+from chair_perception.errors import ConfigError
+from chair_perception.tools import cli, launch
+
+
+def _args(**kw) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    launch.add_arguments(parser)
+    ns = parser.parse_args([])
+    for k, v in kw.items():
+        setattr(ns, k, v)
+    return ns
+
+
+def test_default_graph_has_the_five_kinds_of_node():
+    specs = launch.load_graph(launch.config_dir() / "graph.yaml")
+    kinds = {s.executable for s in specs}
+    assert {"camera_sim", "voxel_preprocessor", "part_filter", "structure_verifier"} <= kinds
+    assert sum(s.executable == "part_filter" for s in specs) == 3
+    assert [s.name for s in specs if s.source] == ["camera_sim"]
+
+
+def test_bag_replaces_the_simulator_and_turns_on_sim_time(tmp_path):
+    bag = tmp_path / "rec"
+    bag.mkdir()
+    specs = launch.plan(_args(bag=str(bag), rate=2.0))
+    assert specs[0].executable == "bag_player"
+    assert "camera_sim" not in {s.executable for s in specs}
+    assert f"bag:={bag.resolve()}" in specs[0].command()
+    for s in specs[1:]:
+        assert "use_sim_time:=true" in s.command()
+
+
+def test_scene_and_record(tmp_path):
+    specs = launch.plan(_args(scene="cafeteria", record=str(tmp_path / "out")))
+    sim = next(s for s in specs if s.source)
+    assert "scene:=cafeteria" in sim.command()
+    assert specs[-1].executable == "recorder"
+
+
+def test_every_node_gets_its_parameter_file_and_name():
+    for s in launch.plan(_args()):
+        cmd = s.command()
+        assert f"__node:={s.name}" in cmd
+        assert all(str(p) in cmd for p in s.params)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("nodes: 3", "'nodes' list"),
+        ("nodes: []", "no nodes"),
+        ("nodes:\n  - name: a\n", "executable"),
+        ("nodes:\n  - {executable: x, params: [missing.yaml]}\n", "not found"),
+        ("nodes:\n  - {executable: x}\n  - {executable: x}\n", "twice"),
+        ("nodes: [", "not valid YAML"),
+    ],
+)
+def test_bad_graph_files(tmp_path, text, match):
+    path = tmp_path / "graph.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        launch.load_graph(path)
+
+
+_SLEEPER = "import time\ntry:\n    time.sleep(60)\nexcept KeyboardInterrupt:\n    print('stopped')"
+
+
+def _fake(name: str, code: str, source: bool = False) -> launch.NodeSpec:
+    spec = launch.NodeSpec(name, "unused", [], {}, source)
+    spec.command = lambda: [sys.executable, "-u", "-c", code]  # type: ignore[method-assign]
+    return spec
+
+
+def test_a_dying_node_ends_the_run_and_is_named():
+    out = io.StringIO()
+    specs = [
+        _fake("sleeper", _SLEEPER),
+        _fake("crasher", "import sys; print('bye'); sys.exit(3)"),
+    ]
+    code = launch.run_graph(specs, duration_s=30.0, domain_id=None, out=out)
+    text = out.getvalue()
+    assert code == 1
+    assert "crasher exited with code 3" in text
+    assert "[crasher] bye" in text
+
+
+def test_time_limit_stops_every_node_cleanly():
+    out = io.StringIO()
+    code = launch.run_graph([_fake("a", _SLEEPER), _fake("b", _SLEEPER)], duration_s=1.0,
+                            domain_id=None, out=out)
+    assert code == 0, out.getvalue()
+    assert out.getvalue().count("stopped") == 2
+    assert "time limit" in out.getvalue()
+
+
+def test_cli_lists_verbs_and_rejects_bad_launch_arguments(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    assert "launch" in capsys.readouterr().out
+    assert cli.main(["launch", "--domain-id", "999"]) == 2
+    assert "domain-id" in capsys.readouterr().err
+    assert cli.main(["launch", "--bag", str(Path("/nonexistent/bag"))]) == 2
