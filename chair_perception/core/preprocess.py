@@ -1,0 +1,243 @@
+"""Registration, accumulation, quantisation and shape factors of one camera's clouds.
+
+DESIGN 2.1–2.3 and the first paper's sections III and IV-A: each cloud (camera optical frame)
+is filtered (finite, range), transformed through the camera mount and the robot pose at its
+stamp into ``odom``, cropped in height, and its voxel counts are kept for the last K clouds;
+the merged voxels with at least n points get shape factors. :class:`Preprocessor` is the
+stateful form (one call a cloud), :func:`preprocess_clouds` the pure one (the last K clouds
+at once); they give the same frame.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from chair_perception.core import shape_factors as _sf
+from chair_perception.core.config import param, validate
+from chair_perception.core.geometry import camera_mount_transform
+from chair_perception.core.voxels import VoxelAccumulator, VoxelFrame, voxelize
+from chair_perception.errors import CloudFormatError, ConfigError
+
+
+@dataclass(frozen=True)
+class PreprocessorConfig:
+    """Parameters of the voxel preprocessor (node ``voxel_preprocessor``)."""
+
+    accumulate_clouds: int = param(
+        5, "registered clouds accumulated into one voxel set (K)", low=1, high=100
+    )
+    voxel_size_m: tuple[float, ...] = param(
+        (0.015, 0.015, 0.07), "voxel edge lengths along x, y, z of odom, metres",
+        low=0.001, high=1.0, length=3,
+    )
+    min_points_per_voxel: int = param(
+        3, "voxels with fewer points over the K clouds are dropped (n)", low=1, high=100000
+    )
+    window_voxels: tuple[int, ...] = param(
+        (21, 21, 15), "shape-factor window along x, y, z, in voxels (odd)",
+        low=1, high=201, length=3, odd=True,
+    )
+    normalization: str = param(
+        "sum", "shape-factor normalisation: sum (eq. 2), max (eq. 1), volume (eq. 3)",
+        choices=_sf.NORMALIZATIONS,
+    )
+    camera_mount_xyz: tuple[float, ...] = param(
+        (0.0, 0.0, 1.1), "camera position in base_link, metres", low=-10.0, high=10.0, length=3
+    )
+    camera_mount_rpy: tuple[float, ...] = param(
+        (0.0, 0.2618, 0.0),
+        "roll, pitch, yaw of the camera body frame (x forward) in base_link, radians "
+        "(pitch > 0 looks down)",
+        low=-3.2, high=3.2, length=3,
+    )
+    max_range_m: float = param(7.5, "points further from the camera are dropped, metres",
+                               low=0.01, high=100.0)
+    min_range_m: float = param(0.1, "points nearer to the camera are dropped, metres",
+                               low=0.0, high=100.0)
+    z_min_m: float = param(-0.5, "registered points below this height in odom are dropped, m",
+                           low=-100.0, high=100.0)
+    z_max_m: float = param(2.0, "registered points above this height in odom are dropped, m",
+                           low=-100.0, high=100.0)
+    floor_crop_m: float = param(
+        0.0,
+        "points with |z| below this in odom (the floor band) are dropped, metres; 0 keeps the "
+        "floor, as the papers do",
+        low=0.0, high=1.0,
+    )
+    odom_timeout_s: float = param(
+        0.5, "how long a cloud waits for odometry covering its stamp, seconds", low=0.0, high=10.0
+    )
+    odom_buffer_s: float = param(2.0, "odometry kept for interpolation, seconds",
+                                 low=0.1, high=60.0)
+    max_interpolation_gap_s: float = param(
+        0.2, "odometry samples further apart than this do not cover the stamps between, s",
+        low=0.001, high=10.0,
+    )
+    max_extrapolation_s: float = param(
+        0.02, "a stamp at most this much after the newest odometry is still covered, s",
+        low=0.0, high=0.2,
+    )
+    max_pending_clouds: int = param(
+        3, "clouds waiting for odometry; more drop the oldest (overrun)", low=1, high=50
+    )
+    shape_factor_threads: int = param(
+        1, "numba threads for the shape-factor sweep (1 = serial)", low=1, high=64
+    )
+    publish_markers: bool = param(
+        True, "publish /voxels/markers (only while someone subscribes)"
+    )
+    odom_frame: str = param("odom", "fixed frame of the output and of /odom")
+    base_frame: str = param("base_link", "robot frame, child frame of /odom")
+    camera_frame: str = param("camera_optical_frame", "frame of /camera/points")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.min_range_m >= self.max_range_m:
+            raise ConfigError(
+                f"parameter 'min_range_m' ({self.min_range_m}) must be below 'max_range_m' "
+                f"({self.max_range_m})"
+            )
+        if self.z_min_m >= self.z_max_m:
+            raise ConfigError(
+                f"parameter 'z_min_m' ({self.z_min_m}) must be below 'z_max_m' ({self.z_max_m})"
+            )
+
+    @property
+    def T_base_optical(self) -> NDArray[np.float64]:
+        """4×4 transform of the optical frame into base_link (the mount)."""
+        return camera_mount_transform(self.camera_mount_xyz, self.camera_mount_rpy)
+
+
+def _check_pose(T_odom_base: ArrayLike) -> NDArray[np.float64]:
+    t = np.asarray(T_odom_base, dtype=np.float64)
+    if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+        raise ValueError("T_odom_base must be a finite 4×4 transform")
+    return t
+
+
+def register_points(
+    points_optical: ArrayLike,
+    T_odom_base: ArrayLike,
+    config: PreprocessorConfig,
+) -> NDArray[np.float32]:
+    """Registered points of one cloud (DESIGN 2.1).
+
+    Args:
+        points_optical: (H, W, 3) organised or (P, 3) points in the camera optical frame,
+            metres; NaN/Inf rows are invalid and dropped.
+        T_odom_base: (4, 4) robot pose at the cloud's stamp.
+        config: mount, range and height crops.
+
+    Returns:
+        (Q, 3) float32 points in odom, metres: finite, min_range_m ≤ range ≤ max_range_m
+        from the camera, z_min_m ≤ z ≤ z_max_m and |z| ≥ floor_crop_m.
+
+    Raises ``CloudFormatError`` when the array is not (..., 3) numeric.
+    """
+    pts = np.asarray(points_optical)
+    if pts.ndim not in (2, 3) or pts.shape[-1] != 3 or not np.issubdtype(pts.dtype, np.number):
+        raise CloudFormatError(f"cloud must be (H, W, 3) or (P, 3) numbers, got {pts.shape}")
+    p = pts.reshape(-1, 3).astype(np.float32, copy=False)
+    t = _check_pose(T_odom_base) @ config.T_base_optical
+    with np.errstate(invalid="ignore"):
+        r2 = np.einsum("ij,ij->i", p, p)  # NaN/Inf rows fail both comparisons below
+        keep = (r2 >= np.float32(config.min_range_m) ** 2) & (
+            r2 <= np.float32(config.max_range_m) ** 2
+        )
+    p = p[keep]
+    out = p @ t[:3, :3].T.astype(np.float32) + t[:3, 3].astype(np.float32)
+    z = out[:, 2]
+    keep = (z >= config.z_min_m) & (z <= config.z_max_m)
+    if config.floor_crop_m > 0.0:
+        keep &= np.abs(z) >= config.floor_crop_m
+    return np.ascontiguousarray(out[keep])
+
+
+class Preprocessor:
+    """Registered clouds in, one :class:`VoxelFrame` a cloud out (the last K accumulated).
+
+    ``last_timings_ms`` holds the time of each stage of the last :meth:`process` call:
+    ``registration``, ``voxels`` (quantisation + accumulation), ``shape_factors``, ``total``.
+    """
+
+    def __init__(self, config: PreprocessorConfig | None = None) -> None:
+        self.config = config if config is not None else PreprocessorConfig()
+        self._accumulator = VoxelAccumulator(
+            self.config.accumulate_clouds, self.config.voxel_size_m
+        )
+        self.last_timings_ms: dict[str, float] = {}
+
+    def reset(self) -> None:
+        """Forget the accumulated clouds."""
+        self._accumulator.clear()
+
+    @property
+    def clouds_held(self) -> int:
+        return len(self._accumulator)
+
+    def process(
+        self,
+        points_optical: ArrayLike,
+        T_odom_base: ArrayLike,
+        stamp_s: float,
+    ) -> VoxelFrame:
+        """Register one cloud, add it to the last K, return the voxel set with shape factors.
+
+        Args:
+            points_optical: (H, W, 3) or (P, 3) float points, optical frame, metres, NaN invalid.
+            T_odom_base: (4, 4) robot pose at ``stamp_s`` (interpolated odometry).
+            stamp_s: the cloud's stamp, seconds; the frame's stamp.
+
+        Raises ``CloudFormatError``/``ValueError`` for a bad cloud or pose; the accumulated
+        state is unchanged then.
+        """
+        cfg = self.config
+        t0 = time.perf_counter()
+        pts = register_points(points_optical, T_odom_base, cfg)
+        t1 = time.perf_counter()
+        self._accumulator.add_points(pts)
+        ijk, counts = self._accumulator.voxels(cfg.min_points_per_voxel)
+        t2 = time.perf_counter()
+        factors = _sf.shape_factors(
+            ijk, cfg.voxel_size_m, cfg.window_voxels, cfg.normalization,
+            threads=cfg.shape_factor_threads,
+        )
+        t3 = time.perf_counter()
+        self.last_timings_ms = {
+            "registration": 1e3 * (t1 - t0),
+            "voxels": 1e3 * (t2 - t1),
+            "shape_factors": 1e3 * (t3 - t2),
+            "total": 1e3 * (t3 - t0),
+        }
+        return VoxelFrame(stamp_s, np.asarray(cfg.voxel_size_m), ijk, counts, factors)
+
+
+def preprocess_clouds(
+    clouds: Sequence[tuple[ArrayLike, ArrayLike, float]],
+    config: PreprocessorConfig | None = None,
+) -> VoxelFrame:
+    """Pure form of :class:`Preprocessor`: the frame of the last K of ``clouds``.
+
+    ``clouds`` is a sequence of ``(points_optical, T_odom_base, stamp_s)``, oldest first;
+    only the last ``accumulate_clouds`` count. The frame's stamp is the last cloud's.
+    """
+    cfg = config if config is not None else PreprocessorConfig()
+    if not clouds:
+        raise ValueError("preprocess_clouds needs at least one cloud")
+    recent = list(clouds)[-cfg.accumulate_clouds:]
+    pts = np.concatenate([register_points(p, t, cfg) for p, t, _ in recent])
+    ijk, counts = voxelize(pts, cfg.voxel_size_m)
+    keep = counts >= cfg.min_points_per_voxel
+    ijk, counts = ijk[keep], counts[keep]
+    factors = _sf.shape_factors(ijk, cfg.voxel_size_m, cfg.window_voxels, cfg.normalization)
+    return VoxelFrame(recent[-1][2], np.asarray(cfg.voxel_size_m), ijk, counts, factors)
+
+
+def warmup(threads: int = 1) -> None:
+    """Compile/load the numba kernels used by :class:`Preprocessor` (call at node start)."""
+    _sf.warmup(threads)

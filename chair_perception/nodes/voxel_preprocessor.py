@@ -1,0 +1,259 @@
+"""Node ``voxel_preprocessor``: /camera/points + /odom in, /voxels and /voxels/markers out.
+
+Registration, accumulation, quantisation and shape factors (DESIGN 2.1–2.3) are
+:class:`chair_perception.core.preprocess.Preprocessor`; this file is plumbing. A cloud waits at
+most ``odom_timeout_s`` (node clock) for odometry covering its stamp in a small bounded queue;
+when several clouds are ready at once the newest is processed and the older ones are dropped
+(``overrun``). Drops are counted by reason in ``/diagnostics``: ``no_odometry``, ``stale``,
+``bad_cloud``, ``bad_odometry``, ``overrun``, ``old_stamp``. A backward time jump on either
+input (a looping bag) clears the odometry, the pending clouds and the accumulated voxels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from nav_msgs.msg import Odometry
+from numpy.typing import NDArray
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from chair_perception.core.odometry import OdometryBuffer
+from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig, warmup
+from chair_perception.core.voxels import VoxelFrame
+from chair_perception.errors import CloudFormatError, OdometryError
+from chair_perception.io.messages import (
+    cube_list_marker,
+    make_header,
+    marker_array,
+    odometry_to_pose,
+)
+from chair_perception.io.pointcloud import make_cloud, read_xyz
+from chair_perception.nodes.common import (
+    ODOM_QOS,
+    OUTPUT_QOS,
+    SENSOR_QOS,
+    Diagnostics,
+    StampGuard,
+    declare_config,
+    run_node,
+    stamp_to_seconds,
+    watch_config,
+)
+
+_ODOM_FIELDS = ("odom_buffer_s", "max_interpolation_gap_s", "max_extrapolation_s")
+
+
+@dataclass
+class _Pending:
+    stamp_s: float
+    stamp: TimeMsg
+    points: NDArray[np.float32]
+    arrival_s: float
+
+
+class VoxelPreprocessorNode(Node):
+    """Thin wrapper around :class:`Preprocessor` (see the module docstring)."""
+
+    def __init__(self, node_name: str = "voxel_preprocessor") -> None:
+        super().__init__(node_name)
+        self._config = declare_config(self, PreprocessorConfig)
+        self._pre = Preprocessor(self._config)
+        self._odom = self._make_odometry_buffer(self._config)
+        self._pending: list[_Pending] = []
+        self._cloud_guard = StampGuard()
+        self._odom_guard = StampGuard()
+        self._diag = Diagnostics(self)
+        warmup(self._config.shape_factor_threads)
+        self._voxel_pub = self.create_publisher(PointCloud2, "voxels", OUTPUT_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, "voxels/markers", OUTPUT_QOS)
+        self.create_subscription(PointCloud2, "camera/points", self._on_cloud, SENSOR_QOS)
+        self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self.create_timer(0.05, self._expire)
+        watch_config(self, lambda: self._config, self._set_config)
+        self.get_logger().info(
+            f"voxel_preprocessor ready: K={self._config.accumulate_clouds}, voxel "
+            f"{self._config.voxel_size_m} m, window {self._config.window_voxels}, "
+            f"{self._config.normalization} normalisation"
+        )
+
+    # ------------------------------------------------------------------ configuration
+
+    @staticmethod
+    def _make_odometry_buffer(cfg: PreprocessorConfig) -> OdometryBuffer:
+        return OdometryBuffer(
+            cfg.odom_buffer_s, cfg.max_interpolation_gap_s, cfg.max_extrapolation_s
+        )
+
+    def _set_config(self, cfg: PreprocessorConfig) -> None:
+        old = self._config
+        self._config = cfg
+        self._pre = Preprocessor(cfg)
+        if any(getattr(old, f) != getattr(cfg, f) for f in _ODOM_FIELDS):
+            self._odom = self._make_odometry_buffer(cfg)
+        changed = [f.name for f in dataclasses.fields(cfg) if getattr(old, f.name) !=
+                   getattr(cfg, f.name)]
+        self.get_logger().info(f"parameters changed ({', '.join(changed)}); voxels reset")
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _reset(self, why: str) -> None:
+        self._odom.clear()
+        self._pre.reset()
+        self._pending.clear()
+        self._diag.count("resets")
+        self._diag.warn(f"{why}: odometry and accumulated voxels cleared", key="reset")
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self._diag.tick("odom")
+        try:
+            stamp_s, position, quat = odometry_to_pose(msg)
+        except OdometryError as exc:
+            self._diag.count("bad_odometry")
+            self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
+            return
+        check = self._odom_guard.check(stamp_s)
+        if check == "old":
+            self._diag.count("old_stamp")
+            return
+        if check == "jump":
+            self._cloud_guard.reset()
+            self._reset("odometry time jumped back")
+        try:
+            self._odom.add(stamp_s, position, quat)
+        except OdometryError as exc:
+            self._diag.count("bad_odometry")
+            self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
+            return
+        self._drain()
+
+    def _on_cloud(self, msg: PointCloud2) -> None:
+        self._diag.tick("camera/points")
+        try:
+            points = read_xyz(msg)
+        except CloudFormatError as exc:
+            self._diag.count("bad_cloud")
+            self._diag.warn(f"malformed cloud dropped: {exc}", key="bad_cloud")
+            return
+        cfg = self._config
+        if msg.header.frame_id and msg.header.frame_id != cfg.camera_frame:
+            self._diag.warn(
+                f"cloud in frame '{msg.header.frame_id}', expected '{cfg.camera_frame}'; "
+                "using the configured camera mount", key="frame",
+            )
+        stamp_s = stamp_to_seconds(msg.header.stamp)
+        check = self._cloud_guard.check(stamp_s)
+        if check == "old":
+            self._diag.count("old_stamp")
+            return
+        if check == "jump":
+            self._odom_guard.reset()
+            self._reset("cloud time jumped back")
+        self._pending.append(_Pending(stamp_s, msg.header.stamp, points, self._now_s()))
+        while len(self._pending) > cfg.max_pending_clouds:
+            self._pending.pop(0)
+            self._diag.count("overrun")
+        self._drain()
+
+    def _expire(self) -> None:
+        """Drop clouds that waited longer than ``odom_timeout_s`` for odometry."""
+        now = self._now_s()
+        keep = []
+        for p in self._pending:
+            if now - p.arrival_s > self._config.odom_timeout_s or now < p.arrival_s:
+                self._diag.count("no_odometry")
+                self._diag.warn(
+                    f"no odometry covering cloud stamp {p.stamp_s:.3f} s within "
+                    f"{self._config.odom_timeout_s} s; cloud dropped", key="no_odometry",
+                )
+            else:
+                keep.append(p)
+        self._pending = keep
+        age = self._odom.age_s(now)
+        self._diag.set("odometry_age_s", "none" if age is None else f"{age:.3f}")
+        self._diag.set("pending_clouds", len(self._pending))
+
+    def _drain(self) -> None:
+        """Process the newest cloud whose stamp odometry covers; drop the older ones."""
+        ready: _Pending | None = None
+        waiting = []
+        for p in self._pending:
+            status = self._odom.status(p.stamp_s)
+            if status == "stale":
+                self._diag.count("stale")
+                self._diag.warn(
+                    f"odometry does not cover cloud stamp {p.stamp_s:.3f} s (gap or too old)",
+                    key="stale",
+                )
+            elif status == "ok":
+                if ready is not None:
+                    self._diag.count("overrun")
+                ready = p
+            else:
+                waiting.append(p)
+        if ready is not None:
+            # Older waiting clouds can no longer be accumulated in order.
+            older = [p for p in waiting if p.stamp_s < ready.stamp_s]
+            if older:
+                self._diag.count("overrun", len(older))
+            waiting = [p for p in waiting if p.stamp_s > ready.stamp_s]
+        self._pending = waiting
+        if ready is not None:
+            self._process(ready)
+
+    # ------------------------------------------------------------------ processing
+
+    def _process(self, item: _Pending) -> None:
+        pose = self._odom.pose_at(item.stamp_s)
+        if pose is None:  # not reachable after status() == "ok"; never a made-up pose
+            self._diag.count("no_odometry")
+            return
+        t0 = time.perf_counter()
+        try:
+            frame = self._pre.process(item.points, pose, item.stamp_s)
+        except (CloudFormatError, ValueError) as exc:
+            self._diag.count("bad_cloud")
+            self._diag.warn(f"cloud could not be processed: {exc}", key="bad_cloud")
+            return
+        self._publish(frame, item.stamp)
+        self._diag.timing(1e3 * (time.perf_counter() - t0))
+        for stage, ms in self._pre.last_timings_ms.items():
+            self._diag.set(f"{stage}_ms", f"{ms:.2f}")
+        self._diag.set("voxels", len(frame))
+        self._diag.count("processed")
+
+    def _publish(self, frame: VoxelFrame, stamp: TimeMsg) -> None:
+        cfg = self._config
+        header = make_header(cfg.odom_frame, stamp)
+        centres = frame.centers_m
+        sf = frame.shape_factors
+        self._voxel_pub.publish(make_cloud({
+            "x": centres[:, 0], "y": centres[:, 1], "z": centres[:, 2],
+            "count": frame.counts,
+            "linear": sf[:, 0], "planar": sf[:, 1], "spherical": sf[:, 2],
+        }, header))
+        if cfg.publish_markers and self._marker_pub.get_subscription_count() > 0:
+            colours = np.concatenate([sf, np.ones((len(sf), 1), np.float32)], axis=1)
+            marker = cube_list_marker(
+                "voxels", 0, centres, frame.voxel_size_m, colours, cfg.odom_frame, stamp
+            )
+            self._marker_pub.publish(marker_array([marker], delete_all=True))
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``voxel_preprocessor``; returns the exit code."""
+    return run_node(VoxelPreprocessorNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

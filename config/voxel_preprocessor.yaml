@@ -1,0 +1,26 @@
+# voxel_preprocessor: registration, accumulation, voxels and shape factors
+# (first paper, sections III and IV-A; DESIGN 2.1-2.3). Values are the papers' defaults.
+/**:
+  ros__parameters:
+    accumulate_clouds: 5                  # K registered clouds per voxel set
+    voxel_size_m: [0.015, 0.015, 0.07]    # elongated along z
+    min_points_per_voxel: 3               # n
+    window_voxels: [21, 21, 15]           # shape-factor window (odd); figure 3 uses [11, 11, 3]
+    normalization: sum                    # sum (eq. 2) | max (eq. 1) | volume (eq. 3)
+    camera_mount_xyz: [0.0, 0.0, 1.1]     # metres in base_link
+    camera_mount_rpy: [0.0, 0.2618, 0.0]  # camera body frame in base_link; pitch > 0 looks down
+    max_range_m: 7.5
+    min_range_m: 0.1
+    z_min_m: -0.5
+    z_max_m: 2.0
+    floor_crop_m: 0.0                     # e.g. 0.02 drops the floor band |z| < 2 cm
+    odom_timeout_s: 0.5
+    odom_buffer_s: 2.0
+    max_interpolation_gap_s: 0.2
+    max_extrapolation_s: 0.02
+    max_pending_clouds: 3
+    shape_factor_threads: 1
+    publish_markers: true
+    odom_frame: odom
+    base_frame: base_link
+    camera_frame: camera_optical_frame

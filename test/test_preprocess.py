@@ -1,0 +1,167 @@
+"""Registration through a known mount and pose; class and pure function agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from chair_perception.core.config import from_mapping
+from chair_perception.core.geometry import (
+    camera_mount_transform,
+    invert_transform,
+    pose_to_transform,
+    transform_points,
+    yaw_to_quat,
+)
+from chair_perception.core.preprocess import (
+    Preprocessor,
+    PreprocessorConfig,
+    preprocess_clouds,
+    register_points,
+)
+from chair_perception.core.shape_factors import shape_factors
+from chair_perception.errors import CloudFormatError, ConfigError
+
+SIZE = (0.015, 0.015, 0.07)
+
+
+def robot_pose(x=0.5, y=0.2, yaw=0.3):
+    return pose_to_transform([x, y, 0.0], yaw_to_quat(yaw))
+
+
+def post_points(rng, centre_xy=(2.0 + 0.0075, 1.0 + 0.0075), n=400):
+    """A thin vertical post (1 mm jitter) from z = 0.05 to 0.95 m in odom."""
+    z = rng.uniform(0.05, 0.95, n)
+    xy = np.asarray(centre_xy) + rng.uniform(-0.001, 0.001, (n, 2))
+    return np.column_stack([xy, z])
+
+
+def to_optical(points_odom, t_odom_base, cfg):
+    t_odom_optical = t_odom_base @ cfg.T_base_optical
+    return transform_points(invert_transform(t_odom_optical), points_odom).astype(np.float32)
+
+
+def test_optical_axis_lands_where_the_mount_says():
+    """Analytic: a point d ahead on the optical axis, camera 1.1 m high tilted 15° down."""
+    cfg = PreprocessorConfig(z_min_m=-5.0)
+    d = 3.0
+    pts = np.array([[0.0, 0.0, d], [1.0, 0.0, d], [0.0, 1.0, d]], np.float32)
+    out = register_points(pts, np.eye(4), cfg)
+    pitch = 0.2618
+    np.testing.assert_allclose(out[0], [d * np.cos(pitch), 0.0, 1.1 - d * np.sin(pitch)],
+                               atol=1e-5)
+    np.testing.assert_allclose(out[1] - out[0], [0.0, -1.0, 0.0], atol=1e-5)  # x right
+    np.testing.assert_allclose(out[2] - out[0], [-np.sin(pitch), 0.0, -np.cos(pitch)],
+                               atol=1e-5)  # y down
+
+
+def test_post_registered_at_its_odom_coordinates():
+    rng = np.random.default_rng(0)
+    cfg = PreprocessorConfig()
+    pose = robot_pose()
+    post = post_points(rng)
+    optical = to_optical(post, pose, cfg)
+    # organised cloud with NaN and Inf holes
+    cloud = np.full((10, 50, 3), np.nan, np.float32)
+    cloud.reshape(-1, 3)[: len(optical)] = optical
+    cloud[9, 49] = [np.inf, 0.0, 1.0]
+    out = register_points(cloud, pose, cfg)
+    np.testing.assert_allclose(out, post, atol=1e-5)
+
+
+def test_post_voxels_and_shape_factors():
+    rng = np.random.default_rng(1)
+    cfg = PreprocessorConfig(min_points_per_voxel=2)
+    pose = robot_pose()
+    pre = Preprocessor(cfg)
+    post = post_points(rng, n=600)
+    frame = pre.process(to_optical(post, pose, cfg), pose, 4.0)
+    assert frame.stamp_s == 4.0
+    np.testing.assert_array_equal(np.unique(frame.ijk[:, :2], axis=0), [[133, 67]])
+    assert frame.ijk[:, 2].min() == 0 and frame.ijk[:, 2].max() == 13
+    assert np.all(frame.shape_factors[:, 0] > 0.999)  # a post is a line
+    assert set(pre.last_timings_ms) == {"registration", "voxels", "shape_factors", "total"}
+
+
+def test_range_height_and_floor_crops():
+    cfg = PreprocessorConfig(min_range_m=0.5, max_range_m=4.0, floor_crop_m=0.02)
+    pose = np.eye(4)
+    odom = np.array([
+        [2.0, 0.0, 0.5],     # kept
+        [2.0, 0.0, 0.01],    # floor band: dropped
+        [2.0, 0.0, -0.01],   # floor band: dropped
+        [2.0, 0.0, 2.5],     # above z_max: dropped
+        [6.0, 0.0, 0.5],     # beyond max range: dropped
+        [0.2, 0.0, 1.05],    # nearer than min range: dropped
+    ])
+    out = register_points(to_optical(odom, pose, cfg), pose, cfg)
+    np.testing.assert_allclose(out, odom[:1], atol=1e-5)
+    keep_floor = PreprocessorConfig(min_range_m=0.5, max_range_m=4.0)
+    assert len(register_points(to_optical(odom, pose, keep_floor), pose, keep_floor)) == 3
+
+
+def test_class_and_function_agree():
+    rng = np.random.default_rng(2)
+    cfg = PreprocessorConfig(accumulate_clouds=3, window_voxels=(11, 11, 3))
+    pre = Preprocessor(cfg)
+    history = []
+    for n in range(6):
+        pose = robot_pose(0.1 * n, 0.02 * n, 0.05 * n)
+        scene = np.concatenate([
+            post_points(rng, n=300),
+            np.column_stack([rng.uniform(1.5, 3.0, (800, 2)), np.zeros(800)]),  # floor
+            np.column_stack([np.full(500, 3.2), rng.uniform(0.0, 2.0, 500),
+                             rng.uniform(0.0, 1.8, 500)]),  # wall
+        ])
+        cloud = to_optical(scene, pose, cfg)
+        frame = pre.process(cloud, pose, float(n))
+        history.append((cloud, pose, float(n)))
+        pure = preprocess_clouds(history, cfg)
+        np.testing.assert_array_equal(frame.ijk, pure.ijk)
+        np.testing.assert_array_equal(frame.counts, pure.counts)
+        np.testing.assert_array_equal(frame.shape_factors, pure.shape_factors)
+        assert pre.clouds_held == min(n + 1, 3)
+        assert np.all(frame.counts >= cfg.min_points_per_voxel)
+    np.testing.assert_array_equal(
+        frame.shape_factors, shape_factors(frame.ijk, SIZE, (11, 11, 3), "sum")
+    )
+    pre.reset()
+    assert pre.clouds_held == 0
+
+
+def test_bad_cloud_leaves_state_untouched():
+    rng = np.random.default_rng(3)
+    cfg = PreprocessorConfig()
+    pre = Preprocessor(cfg)
+    pose = robot_pose()
+    cloud = to_optical(post_points(rng), pose, cfg)
+    first = pre.process(cloud, pose, 1.0)
+    for bad, pose_bad in (
+        (np.zeros((5, 4), np.float32), pose),
+        (np.array(["a", "b", "c"]).reshape(1, 3), pose),
+        (cloud, np.full((4, 4), np.nan)),
+        (cloud, np.eye(3)),
+    ):
+        with pytest.raises((CloudFormatError, ValueError)):
+            pre.process(bad, pose_bad, 2.0)
+    assert pre.clouds_held == 1
+    again = Preprocessor(cfg)
+    again.process(cloud, pose, 1.0)
+    np.testing.assert_array_equal(first.ijk, pre.process(np.zeros((0, 3)), pose, 3.0).ijk)
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError, match="window_voxels"):
+        PreprocessorConfig(window_voxels=(20, 21, 15))
+    with pytest.raises(ConfigError, match="normalization"):
+        PreprocessorConfig(normalization="mean")
+    with pytest.raises(ConfigError, match="min_range_m"):
+        PreprocessorConfig(min_range_m=8.0)
+    with pytest.raises(ConfigError, match="z_min_m"):
+        PreprocessorConfig(z_min_m=3.0)
+    cfg = from_mapping(PreprocessorConfig, {"voxel_size_m": [0.02, 0.02, 0.05],
+                                            "window_voxels": [11, 11, 3]})
+    assert cfg.voxel_size_m == (0.02, 0.02, 0.05) and cfg.window_voxels == (11, 11, 3)
+    np.testing.assert_allclose(
+        cfg.T_base_optical, camera_mount_transform((0.0, 0.0, 1.1), (0.0, 0.2618, 0.0))
+    )

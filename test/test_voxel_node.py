@@ -1,0 +1,146 @@
+"""Graph test: the voxel_preprocessor node as a real process on its own ROS domain."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from sensor_msgs.msg import PointCloud2, PointField  # noqa: E402
+
+from chair_perception.io.messages import make_header, pose_to_odometry  # noqa: E402
+from chair_perception.io.pointcloud import make_cloud, read_table  # noqa: E402
+from chair_perception.nodes.common import ODOM_QOS, OUTPUT_QOS, SENSOR_QOS  # noqa: E402
+
+pytestmark = pytest.mark.graph
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELDS = ("x", "y", "z", "count", "linear", "planar", "spherical")
+
+
+def synthetic_cloud(height=36, width=44):
+    """Organised optical-frame cloud: a wall 3 m ahead and a post, NaN holes."""
+    u, v = np.meshgrid(np.linspace(-0.4, 0.4, width), np.linspace(-0.3, 0.3, height))
+    z = np.full_like(u, 3.0)
+    post = np.abs(u) < 0.03
+    z[post] = 2.0
+    pts = np.stack([u * z, v * z, z], axis=-1).astype(np.float32)
+    pts[::7, ::5] = np.nan
+    return pts
+
+
+def wait_for(executor, cond, timeout_s):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+        if cond():
+            return True
+    return False
+
+
+def test_node_publishes_voxels_survives_bad_cloud_and_exits_cleanly(ros_domain):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "chair_perception.nodes.voxel_preprocessor", "--ros-args",
+         "--params-file", str(ROOT / "config" / "voxel_preprocessor.yaml"),
+         "-p", "accumulate_clouds:=1", "-p", "min_points_per_voxel:=1",
+         "-p", "window_voxels:=[11, 11, 3]"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    try:
+        node = rclpy.create_node("voxel_node_test", context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        odom_pub = node.create_publisher(Odometry, "odom", ODOM_QOS)
+        cloud_pub = node.create_publisher(PointCloud2, "camera/points", SENSOR_QOS)
+        received: list[PointCloud2] = []
+        node.create_subscription(PointCloud2, "voxels", received.append, OUTPUT_QOS)
+        assert wait_for(
+            executor,
+            lambda: cloud_pub.get_subscription_count() > 0
+            and odom_pub.get_subscription_count() > 0
+            and node.count_publishers("voxels") > 0,
+            30.0,
+        ), "node did not come up"
+        time.sleep(0.5)
+        cloud = synthetic_cloud()
+
+        def send(stamp_s, msg=None):
+            """Odometry around the stamp, then the cloud; the first /voxels with it."""
+            for attempt in range(20):
+                for dt in (-0.1, -0.05, 0.0, 0.05):
+                    odom_pub.publish(pose_to_odometry(
+                        stamp_s + dt + attempt * 1e-4, [1.0, 2.0, 0.0], [0.0, 0.0, 0.0, 1.0],
+                        frame_id="odom", child_frame_id="base_link"))
+                wait_for(executor, lambda: False, 0.02)
+                header = make_header("camera_optical_frame", stamp_s)
+                if msg is None:
+                    out = make_cloud({"x": cloud[..., 0], "y": cloud[..., 1],
+                                      "z": cloud[..., 2]}, header,
+                                     organised_shape=cloud.shape[:2])
+                else:
+                    out = msg
+                    out.header = header
+                cloud_pub.publish(out)
+                if msg is not None:
+                    return None
+                def match(t=stamp_s):
+                    return [r for r in received if abs(
+                        r.header.stamp.sec + 1e-9 * r.header.stamp.nanosec - t) < 1e-6]
+
+                if wait_for(executor, lambda: bool(match()), 1.5):
+                    return match()[0]
+                stamp_s += 0.2
+            raise AssertionError("no /voxels for the cloud")
+
+        first = send(100.0)
+        assert first.header.frame_id == "odom"
+        assert first.height == 1 and first.width > 100
+        assert [f.name for f in first.fields] == list(FIELDS)
+        table = read_table(first, FIELDS)
+        sf = np.stack([table["linear"], table["planar"], table["spherical"]], axis=1)
+        np.testing.assert_allclose(sf.sum(axis=1), 1.0, atol=1e-4)
+        assert np.all(table["count"] >= 1)
+        # the wall 3 m ahead of a robot at (1, 2): voxels ~ 3.9 m forward, camera 1.1 m high
+        assert 3.5 < np.median(table["x"]) < 4.2 and 1.0 < np.median(table["y"]) < 3.0
+
+        bad = PointCloud2()
+        bad.height, bad.width = 2, 10
+        bad.fields = [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+                      for i, n in enumerate("xyz")]
+        bad.point_step, bad.row_step = 12, 120
+        bad.data = bytes(17)  # far shorter than 2 rows of 120 bytes
+        send(101.0, bad)
+        wait_for(executor, lambda: False, 0.3)
+        second = send(102.0)
+        after = read_table(second, FIELDS)
+        for name in FIELDS:
+            np.testing.assert_array_equal(after[name], table[name])
+        # time jumps back (a looping bag): state cleared, processing goes on
+        third = send(50.0)
+        np.testing.assert_array_equal(read_table(third, FIELDS)["x"], table["x"])
+    finally:
+        rclpy.try_shutdown(context=context)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+    assert proc.returncode == 0, out
+    assert "malformed cloud" in out
+    assert "jumped back" in out
