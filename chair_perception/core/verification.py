@@ -1,0 +1,661 @@
+"""Structure verification: from estimated parts to chairs (second paper, section II.B).
+
+Every estimated part (a box from one of the part filters) casts its votes for the seat centre
+into a 3D voting grid, following the implicit shape model (:mod:`.shape_model`): a ring of
+radius ``radial_mean_m`` around the part, ``dz_mean_m`` below it, Gaussian across, the model's
+spread inflated by the part's position std. Each vote peaks at the part type's weight (1 by
+default, the paper's equal weights), so the value of the voting space counts agreeing parts and
+the paper's threshold of 2.9 means "about three parts agree".
+
+Local maxima of the voting space (non-maximum suppression with
+``scipy.ndimage.maximum_filter``) above the threshold are chair hypotheses. At each hypothesis,
+strongest first, the model's parts are projected back and compared with the estimated parts
+(the box check: position within the model's spread and extents within a factor of the model's);
+the parts that pass belong to that hypothesis and to no other. The hypothesis becomes a chair
+when the votes of its own parts still reach the threshold and every required part type (the
+back, by default) is among them.
+
+Why a table or a stool is no chair: both have legs and a plate. The shape model's Gaussians
+already keep most of their votes apart (a table's plate is about 0.72 m high, not 0.45 m; its
+legs stand on a wider ring), but a stool has the legs and seat of a chair. What no stool or table
+has is a back at the right place above and beside the seat, so the back is a required part type.
+The chair's pose: the seat centre, refined by a weighted least-squares fit of the model to its
+matched parts; the heading from the back (the sitter faces away from it) or, without a back,
+from the layout of the legs (then ambiguous by a quarter turn).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage, optimize
+
+from chair_perception.core.config import param, validate
+from chair_perception.core.shape_model import PartModel, ShapeModel
+from chair_perception.errors import ConfigError, ModelError
+
+#: File name of the shape model in the package's ``config/models``.
+SHAPE_MODEL_FILE = "shape_model.json"
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class ChairPart:
+    """A part that belongs to a verified chair (odom frame).
+
+    ``center_m`` (3,) box centre, ``size_m`` (3,) full extents along the box's own x, y, z
+    (metres), ``yaw_rad`` rotation of the box about z, ``probability`` its existence
+    probability from the part filter.
+    """
+
+    part_type: str
+    center_m: NDArray[np.float64]
+    size_m: NDArray[np.float64]
+    yaw_rad: float
+    probability: float
+
+
+@dataclass(frozen=True)
+class Chair:
+    """A verified chair (odom frame).
+
+    ``position_m`` (3,) seat centre; ``yaw_rad`` the direction the sitter faces (from the seat
+    centre towards its front edge); ``score`` the vote strength (from the verifier: the votes
+    of its own parts at its position; from the chair map: the track's evidence); ``parts`` its
+    matched parts; ``track_id`` and ``in_view`` are set by the chair map.
+    """
+
+    position_m: NDArray[np.float64]
+    yaw_rad: float
+    score: float
+    parts: tuple[ChairPart, ...]
+    track_id: int = -1
+    in_view: bool = True
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class VerifierConfig:
+    """Parameters of the structure verifier (node ``structure_verifier``)."""
+
+    part_types: tuple[str, ...] = param(
+        ("leg", "seat", "back"), "part types that vote (one /parts/<type> topic each)",
+        read_only=True,
+    )
+    shape_model_path: str = param(
+        "", "implicit shape model JSON; empty: the package's config/models/shape_model.json",
+        read_only=True,
+    )
+    vote_grid_resolution_m: float = param(
+        0.04, "cell size of the 3D voting grid (m)", low=0.005, high=0.25
+    )
+    vote_threshold: float = param(
+        2.9, "minimum vote strength of a chair (about the number of agreeing parts)",
+        low=0.0, high=100.0,
+    )
+    nms_radius_m: float = param(
+        0.3, "radius of the non-maximum suppression in the voting space (m)", low=0.0, high=2.0
+    )
+    candidate_fraction: float = param(
+        0.7, "a maximum of the (discretised) voting grid is examined when it reaches this "
+        "fraction of vote_threshold; the chair's score is then computed exactly",
+        low=0.1, high=1.0,
+    )
+    vote_cutoff_sigma: float = param(
+        3.0, "a vote is cast up to this many standard deviations from its ring", low=1.0,
+        high=10.0,
+    )
+    min_vote_std_m: float = param(
+        0.05, "floor of the model's radial and vertical spread when voting (m); keeps chair "
+        "designs unlike the training ones within reach", low=0.0, high=0.5,
+    )
+    required_part_types: tuple[str, ...] = param(
+        ("back",), "part types a chair must have among its matched parts (tables and stools "
+        "have legs and a plate, not a back)",
+    )
+    min_matched_types: int = param(
+        2, "minimum number of distinct part types among a chair's parts", low=1, high=16
+    )
+    min_part_probability: float = param(
+        0.5, "parts with a lower existence probability do not vote", low=0.0, high=1.0
+    )
+    weight_by_probability: bool = param(
+        False, "scale each part's vote by its existence probability (the paper: equal weights)"
+    )
+    match_sigma: float = param(
+        2.5, "box check: a part matches the projected model part within this many (inflated) "
+        "standard deviations, radially and vertically", low=0.1, high=10.0,
+    )
+    match_margin_m: float = param(
+        0.04, "box check: extra position tolerance (m)", low=0.0, high=1.0
+    )
+    match_size_ratio: float = param(
+        3.0, "box check: the largest horizontal and the vertical extent must be within this "
+        "factor of the model's; 0 disables the size check", low=0.0, high=100.0,
+    )
+    limit_part_counts: bool = param(
+        True, "a chair takes at most as many parts of a type as the most of any training chair"
+    )
+    refine_position: bool = param(
+        True, "refine the seat centre by a least-squares fit of the model to the matched parts"
+    )
+
+    def __post_init__(self) -> None:
+        # A ROS parameter file cannot hold an empty array: [""] stands for "none".
+        object.__setattr__(
+            self, "required_part_types", tuple(t for t in self.required_part_types if t)
+        )
+        validate(self)
+        if not self.part_types:
+            raise ConfigError("parameter 'part_types' must name at least one part type")
+        if len(set(self.part_types)) != len(self.part_types):
+            raise ConfigError("parameter 'part_types' lists a part type twice")
+        if any(not t for t in self.part_types):
+            raise ConfigError("parameter 'part_types' has an empty name")
+        missing = [t for t in self.required_part_types if t not in self.part_types]
+        if missing:
+            raise ConfigError(
+                f"parameter 'required_part_types' has {', '.join(missing)}; allowed: "
+                f"a subset of part_types ({', '.join(self.part_types)})"
+            )
+
+
+def resolve_shape_model_path(path: str) -> Path:
+    """Where the shape model file is: ``path`` as given (absolute, or relative to the working
+    directory, then to the package root), or, when empty, the package's
+    ``config/models/shape_model.json`` (source tree or installed share directory).
+    Raises ``ModelError`` when it is not found."""
+    package_root = Path(__file__).resolve().parents[2]
+    share = Path(sys.prefix) / "share" / "chair_perception"
+    if path:
+        p = Path(path).expanduser()
+        candidates = [p] if p.is_absolute() else [p, package_root / p, share / p]
+    else:
+        candidates = [
+            package_root / "config" / "models" / SHAPE_MODEL_FILE,
+            share / "config" / "models" / SHAPE_MODEL_FILE,
+        ]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise ModelError(
+        f"shape model not found (looked at {', '.join(str(c) for c in candidates)}); "
+        "run `chair-perception learn-shape`"
+    )
+
+
+def load_shape_model(config: VerifierConfig) -> ShapeModel:
+    """The shape model named by ``config.shape_model_path``, checked against ``part_types``."""
+    model = ShapeModel.load(resolve_shape_model_path(config.shape_model_path))
+    check_model(config, model)
+    return model
+
+
+def check_model(config: VerifierConfig, model: ShapeModel) -> None:
+    """``ModelError`` when the model lacks a configured part type."""
+    missing = [t for t in config.part_types if t not in model.parts]
+    if missing:
+        raise ModelError(
+            f"shape model has no part type {', '.join(missing)} "
+            f"(it has {', '.join(model.part_types)})"
+        )
+
+
+# --------------------------------------------------------------------------- internals
+
+
+@dataclass(frozen=True)
+class _Votes:
+    """The voting parts (P, flattened over part types) and their rings (J rows: one a part
+    and ring of its type's model; a part's vote is the largest of its rows')."""
+
+    types: tuple[str, ...]           # (P,) part type of each part
+    index: NDArray[np.int64]         # (P,) row in its PartEstimates
+    centers: NDArray[np.float64]     # (P, 3)
+    sizes: NDArray[np.float64]       # (P, 3)
+    yaws: NDArray[np.float64]        # (P,)
+    probs: NDArray[np.float64]       # (P,)
+    weight: NDArray[np.float64]      # (P,) peak of the vote
+    size_ok: NDArray[np.bool_]       # (P,) box check on the extents
+    owner: NDArray[np.int64]         # (J,) part of each ring row
+    mu_r: NDArray[np.float64]        # (J,) ring radius
+    mu_z: NDArray[np.float64]        # (J,) height of the part above the seat centre
+    s_r: NDArray[np.float64]         # (J,) inflated radial std
+    s_z: NDArray[np.float64]         # (J,) inflated vertical std
+
+    def __len__(self) -> int:
+        return len(self.types)
+
+
+def _find(parent: list[int], i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+class StructureVerifier:
+    """Votes, finds maxima, checks the structure: ``verify(parts) -> list[Chair]``.
+
+    Stateless between calls (the chair map keeps the memory); the configuration may be
+    replaced between calls with :meth:`set_config`.
+    """
+
+    def __init__(self, config: VerifierConfig, model: ShapeModel) -> None:
+        check_model(config, model)
+        self._config = config
+        self._model = model
+
+    @property
+    def config(self) -> VerifierConfig:
+        return self._config
+
+    @property
+    def model(self) -> ShapeModel:
+        return self._model
+
+    def set_config(self, config: VerifierConfig) -> None:
+        check_model(config, self._model)
+        self._config = config
+
+    # ------------------------------------------------------------------ public
+
+    def verify(self, parts: Mapping[str, Any]) -> list[Chair]:
+        """Chairs among the estimated parts.
+
+        ``parts`` maps a part type to its ``PartEstimates`` (odom frame; any object with
+        ``centers_m`` (K, 3), ``sizes_m`` (K, 3), ``yaws_rad`` (K,), ``probabilities`` (K,),
+        ``position_std_m`` (K, 3)). Types not configured are ignored; configured types that
+        are missing simply cast no votes. Returns chairs sorted by score, strongest first.
+        """
+        votes = self._collect(parts)
+        if len(votes) == 0:
+            return []
+        taken = np.zeros(len(votes), dtype=bool)
+        chairs: list[Chair] = []
+        for _, centre in self._hypotheses(votes):
+            chair, members = self._verify_hypothesis(votes, centre, taken)
+            if chair is not None:
+                taken[members] = True
+                chairs.append(chair)
+        chairs.sort(key=lambda c: -c.score)
+        return chairs
+
+    def vote_grid(
+        self, parts: Mapping[str, Any]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """The whole voting space, for pictures and tests: (grid (X, Y, Z) float64,
+        origin (3,) = centre of cell (0, 0, 0) in odom (m), resolution (m))."""
+        votes = self._collect(parts)
+        res = self._config.vote_grid_resolution_m
+        if len(votes) == 0:
+            return np.zeros((0, 0, 0)), np.zeros(3), res
+        lo, hi = self._vote_boxes(votes)
+        glo, ghi = lo.min(axis=0), hi.max(axis=0)
+        grid = np.zeros(tuple(int(v) for v in ghi - glo), dtype=np.float64)
+        for i in range(len(votes)):
+            self._add_part_vote(grid, glo, votes, i, lo, hi)
+        return grid, (glo + 0.5) * res, res
+
+    def votes_at(self, parts: Mapping[str, Any], centers_m: NDArray[np.float64]) -> NDArray[
+        np.float64
+    ]:
+        """Summed votes of all voting parts at seat centres ``centers_m`` (N, 3) -> (N,)."""
+        votes = self._collect(parts)
+        c = np.asarray(centers_m, dtype=np.float64).reshape(-1, 3)
+        if len(votes) == 0:
+            return np.zeros(len(c))
+        return self._part_values(votes, c).sum(axis=1)
+
+    # ------------------------------------------------------------------ steps
+
+    def _part_model(self, part_type: str) -> PartModel:
+        return self._model[part_type]
+
+    def _collect(self, parts: Mapping[str, Any]) -> _Votes:
+        cfg = self._config
+        floor2 = cfg.min_vote_std_m**2
+        cols: dict[str, list[Any]] = {k: [] for k in (
+            "index", "centers", "sizes", "yaws", "probs", "weight", "size_ok",
+            "owner", "mu_r", "mu_z", "s_r", "s_z")}
+        types: list[str] = []
+        for t in cfg.part_types:
+            est = parts.get(t)
+            if est is None:
+                continue
+            centers = np.asarray(est.centers_m, dtype=np.float64).reshape(-1, 3)
+            k = len(centers)
+            if k == 0:
+                continue
+            sizes = np.asarray(est.sizes_m, dtype=np.float64).reshape(k, 3)
+            yaws = np.asarray(est.yaws_rad, dtype=np.float64).reshape(k)
+            probs = np.asarray(est.probabilities, dtype=np.float64).reshape(k)
+            std = np.asarray(est.position_std_m, dtype=np.float64).reshape(k, 3)
+            std = np.where(np.isfinite(std), std, 0.0)
+            ok = (
+                np.isfinite(centers).all(axis=1)
+                & np.isfinite(sizes).all(axis=1)
+                & np.isfinite(probs)
+                & (probs >= cfg.min_part_probability)
+            )
+            idx = np.flatnonzero(ok)
+            if idx.size == 0:
+                continue
+            m = self._part_model(t)
+            first = len(types)
+            types.extend([t] * len(idx))
+            w = np.full(len(idx), m.weight)
+            if cfg.weight_by_probability:
+                w = w * np.clip(probs[idx], 0.0, 1.0)
+            cols["index"].append(idx)
+            cols["centers"].append(centers[idx])
+            cols["sizes"].append(sizes[idx])
+            cols["yaws"].append(np.where(np.isfinite(yaws[idx]), yaws[idx], 0.0))
+            cols["probs"].append(probs[idx])
+            cols["weight"].append(w)
+            cols["size_ok"].append(self._size_check(m, sizes[idx]))
+            sxy2 = 0.5 * (std[idx, 0] ** 2 + std[idx, 1] ** 2)
+            sz2 = std[idx, 2] ** 2
+            for ring in m.rings:
+                cols["owner"].append(first + np.arange(len(idx)))
+                cols["mu_r"].append(np.full(len(idx), ring.radial_mean_m))
+                cols["mu_z"].append(np.full(len(idx), ring.dz_mean_m))
+                cols["s_r"].append(np.sqrt(max(ring.radial_std_m**2, floor2) + sxy2))
+                cols["s_z"].append(np.sqrt(max(ring.dz_std_m**2, floor2) + sz2))
+        if not types:
+            e3 = np.zeros((0, 3))
+            e = np.zeros(0)
+            return _Votes((), np.zeros(0, np.int64), e3, e3, e, e, e, np.zeros(0, bool),
+                          np.zeros(0, np.int64), e, e, e, e)
+        cat = {k: np.concatenate(v) for k, v in cols.items()}
+        return _Votes(
+            types=tuple(types),
+            index=cat["index"].astype(np.int64),
+            centers=cat["centers"],
+            sizes=cat["sizes"],
+            yaws=cat["yaws"],
+            probs=cat["probs"],
+            weight=cat["weight"],
+            size_ok=cat["size_ok"].astype(bool),
+            owner=cat["owner"].astype(np.int64),
+            mu_r=cat["mu_r"],
+            mu_z=cat["mu_z"],
+            s_r=cat["s_r"],
+            s_z=cat["s_z"],
+        )
+
+    def _size_check(self, m: PartModel, sizes: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Extents of the estimated boxes (K, 3) against the model's: largest horizontal and
+        vertical extent within a factor ``match_size_ratio``."""
+        ratio = self._config.match_size_ratio
+        if ratio <= 0.0:
+            return np.ones(len(sizes), dtype=bool)
+        s = np.abs(sizes)
+        horiz = np.maximum(s[:, 0], s[:, 1])
+        vert = s[:, 2]
+        mh = max(m.size_m[0], m.size_m[1])
+        mv = m.size_m[2]
+        ok_h = (horiz <= mh * ratio) & (horiz >= mh / ratio)
+        ok_v = (vert <= mv * ratio) & (vert >= mv / ratio)
+        return np.asarray(ok_h & ok_v)
+
+    def _row_values(self, votes: _Votes, c: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Vote of every ring row (J) at every centre c (N, 3) -> (N, J)."""
+        d = votes.centers[votes.owner][None, :, :] - c[:, None, :]
+        rho = np.hypot(d[..., 0], d[..., 1])
+        e = ((rho - votes.mu_r) / votes.s_r) ** 2 + ((d[..., 2] - votes.mu_z) / votes.s_z) ** 2
+        return np.asarray(votes.weight[votes.owner] * np.exp(-0.5 * e))
+
+    def _part_values(self, votes: _Votes, c: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Vote of every part (P, the largest of its rings) at centres c (N, 3) -> (N, P)."""
+        rows = self._row_values(votes, c)
+        out = np.zeros((len(votes), rows.shape[0]))
+        np.maximum.at(out, votes.owner, rows.T)
+        return out.T
+
+    def _vote_boxes(
+        self, votes: _Votes
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Cell index ranges [lo, hi) (P, 3) on the global lattice that each part's votes
+        touch (the union over its rings)."""
+        res = self._config.vote_grid_resolution_m
+        k = self._config.vote_cutoff_sigma
+        p = votes.centers[votes.owner]
+        reach_xy = votes.mu_r + k * votes.s_r
+        zc = p[:, 2] - votes.mu_z
+        reach_z = k * votes.s_z
+        lo_m = np.stack([p[:, 0] - reach_xy, p[:, 1] - reach_xy, zc - reach_z], axis=1)
+        hi_m = np.stack([p[:, 0] + reach_xy, p[:, 1] + reach_xy, zc + reach_z], axis=1)
+        lo_r = np.floor(lo_m / res).astype(np.int64)
+        hi_r = np.floor(hi_m / res).astype(np.int64) + 1
+        n = len(votes)
+        lo = np.full((n, 3), np.iinfo(np.int64).max, dtype=np.int64)
+        hi = np.full((n, 3), np.iinfo(np.int64).min, dtype=np.int64)
+        np.minimum.at(lo, votes.owner, lo_r)
+        np.maximum.at(hi, votes.owner, hi_r)
+        return lo, hi
+
+    def _add_part_vote(
+        self,
+        grid: NDArray[np.float64],
+        origin: NDArray[np.int64],
+        votes: _Votes,
+        i: int,
+        lo: NDArray[np.int64],
+        hi: NDArray[np.int64],
+    ) -> None:
+        """Add part i's vote (largest over its rings) to ``grid``, whose cell (0, 0, 0) is
+        lattice cell ``origin``; ``lo``/``hi`` (P, 3) from :meth:`_vote_boxes`."""
+        res = self._config.vote_grid_resolution_m
+        axes = [(np.arange(lo[i, a], hi[i, a]) + 0.5) * res for a in range(3)]
+        p = votes.centers[i]
+        dx = (p[0] - axes[0])[:, None]
+        dy = (p[1] - axes[1])[None, :]
+        rho = np.sqrt(dx * dx + dy * dy)
+        # A cell stands for every centre inside it: widen the votes by half a cell so that a
+        # cell's value is close to the best value within it, not the value at its centre.
+        q2 = (0.5 * res) ** 2
+        best = np.zeros((len(axes[0]), len(axes[1]), len(axes[2])))
+        for j in np.flatnonzero(votes.owner == i):
+            s_r = math.sqrt(votes.s_r[j] ** 2 + q2)
+            s_z = math.sqrt(votes.s_z[j] ** 2 + q2)
+            er = ((rho - votes.mu_r[j]) / s_r) ** 2                          # (X, Y)
+            ez = ((p[2] - axes[2] - votes.mu_z[j]) / s_z) ** 2               # (Z,)
+            np.maximum(best, np.exp(-0.5 * (er[:, :, None] + ez[None, None, :])), out=best)
+        sl = tuple(slice(int(lo[i, a] - origin[a]), int(hi[i, a] - origin[a])) for a in range(3))
+        grid[sl] += votes.weight[i] * best
+
+    def _hypotheses(self, votes: _Votes) -> list[tuple[float, NDArray[np.float64]]]:
+        """Local maxima of the voting space above ``candidate_fraction * vote_threshold``:
+        (value, centre (3,)) sorted by value, strongest first; maxima closer than
+        ``nms_radius_m`` to a stronger one dropped.
+
+        Parts are grouped by overlapping vote boxes, and each group gets its own grid, so the
+        memory follows the parts, not the extent of the scene."""
+        cfg = self._config
+        res = cfg.vote_grid_resolution_m
+        lo, hi = self._vote_boxes(votes)
+        n = len(votes)
+        parent = list(range(n))
+        overlap = np.all((lo[:, None, :] < hi[None, :, :]) & (lo[None, :, :] < hi[:, None, :]),
+                         axis=2)
+        for a, b in zip(*np.nonzero(np.triu(overlap, 1)), strict=True):
+            ra, rb = _find(parent, int(a)), _find(parent, int(b))
+            if ra != rb:
+                parent[rb] = ra
+        groups: dict[int, list[int]] = {}
+        for i in range(n):
+            groups.setdefault(_find(parent, i), []).append(i)
+        size = 2 * round(cfg.nms_radius_m / res) + 1
+        floor = cfg.candidate_fraction * cfg.vote_threshold
+        found: list[tuple[float, NDArray[np.float64]]] = []
+        for members in groups.values():
+            # A group can only reach the threshold if its parts' peaks sum to it.
+            if votes.weight[members].sum() < floor:
+                continue
+            glo = lo[members].min(axis=0)
+            ghi = hi[members].max(axis=0)
+            grid = np.zeros(tuple(int(v) for v in ghi - glo), dtype=np.float64)
+            for i in members:
+                self._add_part_vote(grid, glo, votes, i, lo, hi)
+            if size > 1:
+                maxf = ndimage.maximum_filter(grid, size=size, mode="constant", cval=0.0)
+            else:
+                maxf = grid
+            peaks = np.argwhere((grid >= maxf) & (grid >= floor) & (grid > 0.0))
+            for cell in peaks:
+                found.append((float(grid[tuple(cell)]), (glo + cell + 0.5) * res))
+        found.sort(key=lambda h: -h[0])
+        kept: list[tuple[float, NDArray[np.float64]]] = []
+        for value, centre in found:
+            if all(np.linalg.norm(centre - c) > cfg.nms_radius_m for _, c in kept):
+                kept.append((value, centre))
+        return kept
+
+    def _match(
+        self, votes: _Votes, centre: NDArray[np.float64], free: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Box check at a hypothesis: the free parts that match one of the model's parts
+        projected back at ``centre`` (3,) (at most ``count_max`` a type, strongest votes
+        first), and for each the ring row it matches best. Returns (parts, rows)."""
+        cfg = self._config
+        d = votes.centers[votes.owner] - centre
+        rho = np.hypot(d[:, 0], d[:, 1])
+        ok = (
+            (np.abs(rho - votes.mu_r) <= cfg.match_sigma * votes.s_r + cfg.match_margin_m)
+            & (np.abs(d[:, 2] - votes.mu_z) <= cfg.match_sigma * votes.s_z + cfg.match_margin_m)
+            & free[votes.owner]
+            & votes.size_ok[votes.owner]
+        )
+        v = self._row_values(votes, centre[None, :])[0]
+        best_row: dict[int, int] = {}
+        for j in np.flatnonzero(ok):
+            i = int(votes.owner[j])
+            if i not in best_row or v[j] > v[best_row[i]]:
+                best_row[i] = int(j)
+        if cfg.limit_part_counts:
+            keep: list[int] = []
+            for t in dict.fromkeys(votes.types[i] for i in best_row):
+                idx = sorted((i for i in best_row if votes.types[i] == t),
+                             key=lambda i: -v[best_row[i]])
+                keep.extend(idx[: self._part_model(t).count_max])
+        else:
+            keep = list(best_row)
+        keep.sort()
+        return (np.asarray(keep, dtype=np.int64),
+                np.asarray([best_row[i] for i in keep], dtype=np.int64))
+
+    def _refine(
+        self, votes: _Votes, rows: NDArray[np.int64], centre: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Seat centre that best explains the matched parts: robust weighted least squares of
+        the ring residuals ``(rho_j - mu_r)/s_r`` and ``(dz_j - mu_z)/s_z`` from ``centre``."""
+        p = votes.centers[votes.owner[rows]]
+        mu_r, mu_z = votes.mu_r[rows], votes.mu_z[rows]
+        s_r, s_z = votes.s_r[rows], votes.s_z[rows]
+
+        def residuals(c: NDArray[np.float64]) -> NDArray[np.float64]:
+            d = p - c
+            rho = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + 1e-8)
+            return np.concatenate([(rho - mu_r) / s_r, (d[:, 2] - mu_z) / s_z])
+
+        step = self._config.vote_grid_resolution_m
+        try:
+            sol = optimize.least_squares(
+                residuals, centre, loss="soft_l1", f_scale=1.0, x_scale=step, max_nfev=50
+            )
+        except (ValueError, np.linalg.LinAlgError):
+            return centre
+        x = np.asarray(sol.x, dtype=np.float64)
+        # The fit refines within the hypothesis' neighbourhood; it may not wander off.
+        if not np.all(np.isfinite(x)) or np.linalg.norm(x - centre) > self._config.nms_radius_m:
+            return centre
+        return x
+
+    def _yaw(self, votes: _Votes, members: NDArray[np.int64], centre: NDArray[np.float64],
+             v: NDArray[np.float64]) -> float:
+        """Heading from the matched parts' directions about the seat centre.
+
+        Each part type's learned layout ``n * phi ~ direction_mean`` gives ``yaw = (n * phi_j
+        - direction_mean) / n`` modulo 2 pi / n; the part type with the lowest harmonic (the
+        back: n = 1) and a clear layout decides, its parts weighted by their votes. Parts
+        near the centre (a central post, the seat) have no direction."""
+        best: tuple[int, float] | None = None
+        per_type: dict[str, list[int]] = {}
+        for i in members:
+            d = votes.centers[int(i)] - centre
+            if math.hypot(float(d[0]), float(d[1])) >= 0.05:
+                per_type.setdefault(votes.types[int(i)], []).append(int(i))
+        for t, idx in per_type.items():
+            m = self._part_model(t)
+            if m.direction_resultant < 0.5:
+                continue
+            d = votes.centers[idx] - centre
+            phi = np.arctan2(d[:, 1], d[:, 0])
+            z = np.sum(v[idx] * np.exp(1j * (m.direction_harmonic * phi - m.direction_mean_rad)))
+            if abs(z) < 1e-12:
+                continue
+            yaw = float(np.angle(z)) / m.direction_harmonic
+            if best is None or m.direction_harmonic < best[0]:
+                best = (m.direction_harmonic, yaw)
+        if best is None:
+            # No part type with a layout: the box yaw of the most central part (the seat),
+            # good up to half a turn.
+            central = min((int(i) for i in members),
+                          key=lambda i: self._part_model(votes.types[i]).radial_mean_m)
+            return float(votes.yaws[central])
+        return float(math.remainder(best[1], 2.0 * math.pi))
+
+    def _verify_hypothesis(
+        self, votes: _Votes, centre: NDArray[np.float64], taken: NDArray[np.bool_]
+    ) -> tuple[Chair | None, NDArray[np.int64]]:
+        cfg = self._config
+        free = ~taken
+        members, rows = self._match(votes, centre, free)
+        if members.size == 0:
+            return None, members
+        if cfg.refine_position:
+            refined = self._refine(votes, rows, centre)
+            again, rows2 = self._match(votes, refined, free)
+            if again.size >= members.size:
+                centre, members, rows = refined, again, rows2
+        v = self._part_values(votes, centre[None, :])[0]
+        score = float(v[members].sum())
+        types = {votes.types[int(i)] for i in members}
+        if score < cfg.vote_threshold:
+            return None, members
+        if any(t not in types for t in cfg.required_part_types):
+            return None, members
+        if len(types) < cfg.min_matched_types:
+            return None, members
+        yaw = self._yaw(votes, members, centre, v)
+        parts = tuple(
+            ChairPart(
+                part_type=votes.types[int(i)],
+                center_m=votes.centers[int(i)].copy(),
+                size_m=votes.sizes[int(i)].copy(),
+                yaw_rad=float(votes.yaws[int(i)]),
+                probability=float(votes.probs[int(i)]),
+            )
+            for i in members
+        )
+        return Chair(position_m=centre.copy(), yaw_rad=yaw, score=score, parts=parts), members
+
+
+def chair_parts_by_type(chair: Chair) -> dict[str, list[ChairPart]]:
+    """The parts of a chair grouped by part type."""
+    out: dict[str, list[ChairPart]] = {}
+    for p in chair.parts:
+        out.setdefault(p.part_type, []).append(p)
+    return out

@@ -1,0 +1,347 @@
+"""Node ``structure_verifier``: /parts/<type> (+ /odom) in, /chairs and /chairs/markers out.
+
+Structure verification (second paper, DESIGN 2.7) is
+:class:`chair_perception.core.verification.StructureVerifier`, the memory of chairs
+:class:`chair_perception.core.chair_map.ChairMap`; this file is plumbing.
+
+Synchronisation: the part filters publish the same stamp for the same voxel frame. Part tables
+are collected per stamp; a stamp is processed as soon as every configured part type has arrived,
+or, when some type is missing, once a newer stamp has been seen and ``sync_timeout_s`` has
+passed since the stamp's first table (then with the types that came; counted as
+``incomplete``). Stamps are processed in order; an incomplete stamp overtaken by a complete newer
+one is dropped (``superseded``).
+
+Outputs, with the input stamp, in ``frame_id`` (odom):
+
+- ``/chairs`` (PoseArray): one pose a chair (seat centre, heading as a yaw quaternion). With
+  ``publish_map`` (the default) these are all chairs the chair map knows (also those out of
+  view); without it only the chairs verified at this stamp.
+- ``/chairs/markers`` (MarkerArray): DELETEALL, then per map chair (namespace
+  ``chair_<id>``): legs red, seat green, back blue boxes, other parts grey, and a text with
+  the id and the score (faded when the chair is out of view).
+
+Each chair is printed when the map first reports it. ``/odom`` gives the camera pose for the
+map's in-view test (mount and field of view are parameters). A backward time jump (a looping
+bag) clears the map, the pending tables and the odometry.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from chair_perception.core.chair_map import ChairMap, ChairMapConfig
+from chair_perception.core.config import param, validate
+from chair_perception.core.odometry import OdometryBuffer
+from chair_perception.core.parts import PartEstimates
+from chair_perception.core.verification import (
+    Chair,
+    StructureVerifier,
+    VerifierConfig,
+    load_shape_model,
+)
+from chair_perception.errors import CloudFormatError, ConfigError, ModelError, OdometryError
+from chair_perception.io.messages import (
+    box_marker,
+    marker_array,
+    odometry_to_pose,
+    pose_array,
+    text_marker,
+)
+from chair_perception.io.pointcloud import read_table
+from chair_perception.nodes.common import (
+    ODOM_QOS,
+    OUTPUT_QOS,
+    Diagnostics,
+    StampGuard,
+    declare_config,
+    run_node,
+    stamp_to_seconds,
+    watch_config,
+)
+
+#: Columns of a /parts/<type> table.
+PART_FIELDS = ("x", "y", "z", "size_x", "size_y", "size_z", "yaw", "probability",
+               "std_x", "std_y", "std_z")
+#: Marker colours (r, g, b) by part type.
+PART_COLOURS = {"leg": (1.0, 0.1, 0.1), "seat": (0.1, 0.9, 0.1), "back": (0.2, 0.3, 1.0)}
+_OTHER_COLOUR = (0.7, 0.7, 0.7)
+
+
+@dataclass(frozen=True)
+class VerifierNodeConfig:
+    """Plumbing parameters of the node (the algorithm's are VerifierConfig, ChairMapConfig)."""
+
+    sync_timeout_s: float = param(
+        0.5, "a stamp missing a part type is processed without it this long after its first "
+        "table, once a newer stamp arrived (s)", low=0.0, high=10.0,
+    )
+    publish_map: bool = param(
+        True, "/chairs carries every chair of the map (true) or only the chairs verified at "
+        "this stamp (false)"
+    )
+    odom_buffer_s: float = param(5.0, "odometry kept for the in-view test (s)", low=0.1,
+                                 high=60.0)
+    max_interpolation_gap_s: float = param(
+        0.2, "odometry samples further apart do not cover the stamps between (s)",
+        low=0.001, high=10.0,
+    )
+    max_extrapolation_s: float = param(
+        0.02, "a stamp this much after the newest odometry is still covered (s)",
+        low=0.0, high=0.2,
+    )
+    frame_id: str = param("odom", "frame of the parts and of the outputs")
+    max_pending_stamps: int = param(
+        20, "stamps waiting for their part tables; more drop the oldest", low=1, high=1000
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def parts_from_table(part_type: str, stamp_s: float, columns: dict[str, Any]) -> PartEstimates:
+    """A /parts/<type> table (columns of :data:`PART_FIELDS`, float64 (K,)) as estimates."""
+    def col(*names: str) -> np.ndarray:
+        return np.stack([np.asarray(columns[n], dtype=np.float64) for n in names], axis=1)
+
+    return PartEstimates(
+        part_type=part_type,
+        stamp_s=stamp_s,
+        centers_m=col("x", "y", "z"),
+        sizes_m=col("size_x", "size_y", "size_z"),
+        yaws_rad=np.asarray(columns["yaw"], dtype=np.float64),
+        probabilities=np.asarray(columns["probability"], dtype=np.float64),
+        position_std_m=col("std_x", "std_y", "std_z"),
+        count_probabilities=np.zeros(0),
+    )
+
+
+@dataclass
+class _Stamp:
+    stamp: TimeMsg
+    stamp_s: float
+    first_seen_s: float
+    parts: dict[str, PartEstimates]
+
+
+class StructureVerifierNode(Node):
+    """Thin wrapper around :class:`StructureVerifier` + :class:`ChairMap` (module docstring)."""
+
+    def __init__(self, node_name: str = "structure_verifier") -> None:
+        super().__init__(node_name)
+        self._vcfg = declare_config(self, VerifierConfig)
+        self._mcfg = declare_config(self, ChairMapConfig)
+        self._ncfg = declare_config(self, VerifierNodeConfig)
+        try:
+            model = load_shape_model(self._vcfg)
+        except ModelError as exc:
+            raise ConfigError(f"parameter 'shape_model_path': {exc}") from exc
+        self._verifier = StructureVerifier(self._vcfg, model)
+        self._map = ChairMap(self._mcfg)
+        self._odom = self._make_odometry()
+        self._diag = Diagnostics(self)
+        self._pending: dict[int, _Stamp] = {}
+        self._last_done_ns: int | None = None
+        self._part_guards = {t: StampGuard() for t in self._vcfg.part_types}
+        self._odom_guard = StampGuard()
+        self._reported: set[int] = set()
+        self._chairs_pub = self.create_publisher(PoseArray, "chairs", OUTPUT_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, "chairs/markers", OUTPUT_QOS)
+        for t in self._vcfg.part_types:
+            self.create_subscription(
+                PointCloud2, f"parts/{t}", lambda msg, t=t: self._on_parts(t, msg), OUTPUT_QOS
+            )
+        self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self.create_timer(0.05, self._flush)
+        watch_config(self, lambda: self._vcfg, self._set_verifier_config)
+        watch_config(self, lambda: self._mcfg, self._set_map_config)
+        self.get_logger().info(
+            f"structure_verifier ready: parts {', '.join(self._vcfg.part_types)}, threshold "
+            f"{self._vcfg.vote_threshold}, required {', '.join(self._vcfg.required_part_types)}"
+        )
+
+    # ------------------------------------------------------------------ configuration
+
+    def _make_odometry(self) -> OdometryBuffer:
+        c = self._ncfg
+        return OdometryBuffer(c.odom_buffer_s, c.max_interpolation_gap_s, c.max_extrapolation_s)
+
+    def _set_verifier_config(self, cfg: VerifierConfig) -> None:
+        self._verifier.set_config(cfg)
+        self._vcfg = cfg
+
+    def _set_map_config(self, cfg: ChairMapConfig) -> None:
+        self._map.set_config(cfg)
+        self._mcfg = cfg
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _reset(self, why: str) -> None:
+        self._map.reset()
+        self._pending.clear()
+        self._odom.clear()
+        self._last_done_ns = None
+        self._reported.clear()
+        for g in self._part_guards.values():
+            g.reset()
+        self._odom_guard.reset()
+        self._diag.count("resets")
+        self._diag.warn(f"{why}: chair map cleared", key="reset")
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self._diag.tick("odom")
+        try:
+            stamp_s, position, quat = odometry_to_pose(msg)
+        except OdometryError as exc:
+            self._diag.count("bad_odometry")
+            self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
+            return
+        check = self._odom_guard.check(stamp_s)
+        if check == "old":
+            self._diag.count("old_odometry")
+            return
+        if check == "jump":
+            self._odom.clear()
+        try:
+            self._odom.add(stamp_s, position, quat)
+        except OdometryError as exc:
+            self._diag.count("bad_odometry")
+            self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
+
+    def _on_parts(self, part_type: str, msg: PointCloud2) -> None:
+        self._diag.tick(f"parts/{part_type}")
+        stamp_s = stamp_to_seconds(msg.header.stamp)
+        check = self._part_guards[part_type].check(stamp_s)
+        if check == "old":
+            self._diag.count("old_stamp")
+            return
+        if check == "jump":
+            self._reset(f"parts/{part_type} time jumped back")
+            self._part_guards[part_type].check(stamp_s)
+        try:
+            est = parts_from_table(part_type, stamp_s, read_table(msg, PART_FIELDS))
+        except (CloudFormatError, ValueError) as exc:
+            self._diag.count("bad_parts")
+            self._diag.warn(f"malformed parts/{part_type} dropped: {exc}", key="bad_parts")
+            return
+        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if self._last_done_ns is not None and key <= self._last_done_ns:
+            self._diag.count("late_parts")
+            return
+        entry = self._pending.get(key)
+        if entry is None:
+            entry = _Stamp(msg.header.stamp, stamp_s, self._now_s(), {})
+            self._pending[key] = entry
+            while len(self._pending) > self._ncfg.max_pending_stamps:
+                del self._pending[min(self._pending)]
+                self._diag.count("overrun")
+        entry.parts[part_type] = est
+        self._flush()
+
+    def _flush(self) -> None:
+        """Process waiting stamps in order: complete ones, and incomplete ones whose time is up
+        once a newer stamp exists."""
+        now = self._now_s()
+        wanted = set(self._vcfg.part_types)
+        while self._pending:
+            keys = sorted(self._pending)
+            complete = [k for k in keys if wanted <= set(self._pending[k].parts)]
+            oldest = keys[0]
+            entry = self._pending[oldest]
+            if complete and complete[0] != oldest:
+                # A newer stamp is complete: older incomplete ones can only be dropped now.
+                for k in keys:
+                    if k >= complete[0]:
+                        break
+                    del self._pending[k]
+                    self._diag.count("superseded")
+                continue
+            if oldest in complete:
+                self._process(oldest, self._pending.pop(oldest))
+                continue
+            timed_out = now - entry.first_seen_s > self._ncfg.sync_timeout_s or \
+                now < entry.first_seen_s
+            if len(keys) > 1 and timed_out:
+                self._diag.count("incomplete")
+                missing = sorted(wanted - set(entry.parts))
+                self._diag.warn(f"no {', '.join(missing)} parts at {entry.stamp_s:.3f} s; "
+                                "verified without them", key="incomplete")
+                self._process(oldest, self._pending.pop(oldest))
+                continue
+            break
+
+    # ------------------------------------------------------------------ processing
+
+    def _process(self, key: int, entry: _Stamp) -> None:
+        t0 = time.perf_counter()
+        self._last_done_ns = key
+        verified = self._verifier.verify(entry.parts)
+        pose = self._odom.pose_at(entry.stamp_s)
+        if pose is None:
+            self._diag.warn("no odometry at the parts' stamp; in-view test skipped",
+                            key="no_odometry")
+            self._diag.count("no_odometry")
+        chairs = self._map.update_from_base(verified, entry.stamp_s, pose)
+        self._publish(verified, chairs, entry.stamp)
+        self._diag.timing(1e3 * (time.perf_counter() - t0))
+        self._diag.count("processed")
+        self._diag.set("chairs_known", len(chairs))
+        self._diag.set("chairs_in_view", sum(1 for c in chairs if c.in_view))
+        self._diag.set("chairs_verified", len(verified))
+        self._diag.set("max_vote", f"{max((c.score for c in verified), default=0.0):.2f}")
+        for c in chairs:
+            if c.track_id not in self._reported:
+                self._reported.add(c.track_id)
+                x, y, z = (float(v) for v in c.position_m)
+                print(f"chair {c.track_id} verified at ({x:.2f}, {y:.2f}, {z:.2f}) "
+                      f"yaw={math.degrees(c.yaw_rad):.0f}deg score={c.score:.2f} "
+                      f"parts={len(c.parts)}", flush=True)
+        self._reported &= {c.track_id for c in chairs}
+
+    def _publish(self, verified: list[Chair], chairs: list[Chair], stamp: TimeMsg) -> None:
+        frame = self._ncfg.frame_id
+        shown = chairs if self._ncfg.publish_map else verified
+        pos = np.array([c.position_m for c in shown]).reshape(-1, 3)
+        yaws = np.array([c.yaw_rad for c in shown], dtype=np.float64)
+        self._chairs_pub.publish(pose_array(pos, yaws, frame, stamp))
+        markers = []
+        for c in chairs:
+            ns = f"chair_{c.track_id}"
+            alpha = 0.8 if c.in_view else 0.35
+            for i, p in enumerate(c.parts):
+                rgb = PART_COLOURS.get(p.part_type, _OTHER_COLOUR)
+                markers.append(box_marker(ns, i, p.center_m, p.size_m, p.yaw_rad,
+                                          (*rgb, alpha), frame, stamp))
+            top = np.asarray(c.position_m, dtype=np.float64) + np.array([0.0, 0.0, 0.6])
+            markers.append(text_marker(ns, 1000, top, f"chair {c.track_id}: {c.score:.1f}",
+                                       0.12, (1.0, 1.0, 1.0, 0.9 if c.in_view else 0.5),
+                                       frame, stamp))
+        array = marker_array(markers, delete_all=True)
+        # The DELETEALL leads, in the output frame and stamp (also when no chair is known).
+        array.markers[0].header.frame_id = frame
+        array.markers[0].header.stamp = stamp
+        self._marker_pub.publish(array)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``structure_verifier``; returns the exit code."""
+    return run_node(StructureVerifierNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,266 @@
+"""Run the detector over a recording without a ROS graph; one JSON line a processed cloud.
+
+``chair-perception detect BAG --output FILE.jsonl [--params FILE] [--max-frames N]`` reads
+``/camera/points`` and ``/odom`` of a rosbag2 recording (folder or bare ``.mcap``), applies the
+voxel preprocessor's odometry rules (a cloud waits for odometry covering its stamp), runs
+:class:`chair_perception.core.pipeline.Pipeline` on every registered cloud with the nodes'
+parameter files (``config/*.yaml``, then every ``--params`` file on top), and writes::
+
+    {"stamp": s, "chairs": [{"id": n, "position": [x, y, z], "yaw": rad, "score": s,
+      "in_view": bool, "parts": [{"type": "leg", "center": [..], "size": [..], "yaw": rad,
+      "probability": p}]}]}
+
+per processed cloud, in the ``odom`` frame: the chair map after that cloud (what ``/chairs``
+carries). A recording that cannot be read gives one line on stderr and exit code 2; one that
+was damaged but partly read gives what could be read and exit code 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from chair_perception.core.config import from_mapping
+from chair_perception.core.pipeline import (
+    PREPROCESSOR_FILE,
+    PREPROCESSOR_NODE,
+    VERIFIER_FILE,
+    VERIFIER_NODE,
+    FrameResult,
+    PipelineConfig,
+    node_parameters,
+    part_filter_file,
+    part_filter_node,
+)
+from chair_perception.core.verification import Chair, VerifierConfig
+from chair_perception.errors import (
+    BagError,
+    ChairPerceptionError,
+    CloudFormatError,
+    ConfigError,
+    OdometryError,
+)
+
+CLOUD_TOPIC = "/camera/points"
+ODOM_TOPIC = "/odom"
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+def package_config_dir() -> Path:
+    """The package's ``config/`` (source tree, else the installed share directory)."""
+    from chair_perception.tools.launch import config_dir
+
+    return config_dir()
+
+
+def _read_yaml(path: Path) -> Any:
+    import yaml
+
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"cannot read parameter file {path}: {exc.strerror or exc}") from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"parameter file {path} is not valid YAML: {exc}") from exc
+
+
+def load_pipeline_config(
+    params_files: Sequence[str | Path] = (), config_dir: str | Path | None = None
+) -> PipelineConfig:
+    """The graph's configuration: the nodes' parameter files in ``config_dir`` (default the
+    package's ``config/``; a missing file means defaults), each overridden by the blocks for
+    that node in ``params_files`` (``<node>: {ros__parameters: ...}`` or ``/**``), in order.
+    Raises ``ConfigError`` for unreadable files and bad values."""
+    cdir = Path(config_dir) if config_dir is not None else package_config_dir()
+    overrides = [_read_yaml(Path(p)) for p in params_files]
+
+    def block(node: str, file_name: str) -> dict[str, Any]:
+        path = cdir / file_name
+        values = node_parameters(_read_yaml(path), node) if path.is_file() else {}
+        for doc in overrides:
+            values.update(node_parameters(doc, node))
+        return values
+
+    blocks: dict[str, dict[str, Any]] = {
+        PREPROCESSOR_NODE: block(PREPROCESSOR_NODE, PREPROCESSOR_FILE),
+        VERIFIER_NODE: block(VERIFIER_NODE, VERIFIER_FILE),
+    }
+    part_types = from_mapping(VerifierConfig, blocks[VERIFIER_NODE], strict=False).part_types
+    for t in part_types:
+        blocks[part_filter_node(t)] = block(part_filter_node(t), part_filter_file(t))
+    return PipelineConfig.from_node_parameters(blocks, cdir)
+
+
+# --------------------------------------------------------------------------- output
+
+
+def _floats(values: Any) -> list[float]:
+    return [round(float(v), 6) for v in values]
+
+
+def chair_to_json(chair: Chair) -> dict[str, Any]:
+    """One chair in the DESIGN.md section 3 form (+ ``id``, ``in_view``)."""
+    return {
+        "id": int(chair.track_id),
+        "position": _floats(chair.position_m),
+        "yaw": round(float(chair.yaw_rad), 6),
+        "score": round(float(chair.score), 6),
+        "in_view": bool(chair.in_view),
+        "parts": [
+            {
+                "type": p.part_type,
+                "center": _floats(p.center_m),
+                "size": _floats(p.size_m),
+                "yaw": round(float(p.yaw_rad), 6),
+                "probability": round(float(p.probability), 6),
+            }
+            for p in chair.parts
+        ],
+    }
+
+
+def frame_to_json(result: FrameResult) -> dict[str, Any]:
+    """One output line: the cloud's stamp and the chair map after it."""
+    return {"stamp": float(result.stamp_s), "chairs": [chair_to_json(c) for c in result.chairs]}
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", type=Path, help="recording: rosbag2 folder or .mcap file")
+    parser.add_argument("--output", "-o", type=Path, required=True,
+                        help="JSON lines file to write (one line a processed cloud)")
+    parser.add_argument("--params", action="append", default=[], metavar="FILE",
+                        help="parameter YAML overriding the nodes' files (repeatable)")
+    parser.add_argument("--max-frames", type=int, default=0, metavar="N",
+                        help="stop after N processed clouds (0 = all)")
+    parser.add_argument("--config-dir", type=Path, default=None,
+                        help="folder of the nodes' parameter files (default: the package's)")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def detect(
+    bag: Path,
+    out: TextIO,
+    config: PipelineConfig,
+    *,
+    max_frames: int = 0,
+    progress: TextIO | None = None,
+) -> tuple[int, list[str], dict[str, int]]:
+    """Run the pipeline over ``bag``, writing JSON lines to ``out``.
+
+    Returns (clouds processed, problems reading the bag, drops by reason). Raises
+    ``BagError`` when the recording cannot be opened or lacks the needed topics.
+    """
+    from chair_perception.core.pipeline import CloudRegistrar, Pipeline
+    from chair_perception.io.bags import BagReader
+    from chair_perception.io.messages import odometry_to_pose
+    from chair_perception.io.pointcloud import read_xyz
+
+    pipeline = Pipeline(config)
+    registrar = CloudRegistrar(config.preprocessor)
+    processed = 0
+    drops: dict[str, int] = {}
+    t_start = time.perf_counter()
+    with BagReader(bag, topics=[CLOUD_TOPIC, ODOM_TOPIC]) as reader:
+        topics = reader.topics
+        for needed in (CLOUD_TOPIC, ODOM_TOPIC):
+            if needed not in topics:
+                raise BagError(f"{bag}: no {needed} topic (has {', '.join(sorted(topics))})")
+        last_cloud_s: float | None = None
+        for m in reader.messages():
+            receive_s = m.stamp_ns * 1e-9
+            try:
+                msg: Any = reader.deserialize(m)
+            except BagError:
+                drops["undecodable"] = drops.get("undecodable", 0) + 1
+                continue
+            if m.topic == ODOM_TOPIC:
+                try:
+                    stamp_s, position, quat = odometry_to_pose(msg)
+                    ready = registrar.add_odometry(stamp_s, position, quat, receive_s)
+                except OdometryError:
+                    drops["bad_odometry"] = drops.get("bad_odometry", 0) + 1
+                    continue
+            else:
+                stamp = msg.header.stamp
+                stamp_s = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+                if last_cloud_s is not None and last_cloud_s - stamp_s > 1.0:
+                    # Time jumped back (a looped recording): start again, as the nodes do.
+                    pipeline.reset()
+                    registrar = CloudRegistrar(config.preprocessor)
+                last_cloud_s = stamp_s
+                try:
+                    points = read_xyz(msg)
+                except CloudFormatError:
+                    drops["bad_cloud"] = drops.get("bad_cloud", 0) + 1
+                    continue
+                ready = registrar.add_cloud(stamp_s, points, receive_s)
+            for cloud in ready:
+                try:
+                    result = pipeline.process(cloud.points_optical, cloud.T_odom_base,
+                                              cloud.stamp_s)
+                except (CloudFormatError, ValueError):
+                    drops["bad_cloud"] = drops.get("bad_cloud", 0) + 1
+                    continue
+                out.write(json.dumps(frame_to_json(result)) + "\n")
+                processed += 1
+                if progress is not None and processed % 50 == 0:
+                    rate = processed / max(1e-9, time.perf_counter() - t_start)
+                    progress.write(f"detect: {processed} clouds, {len(result.chairs)} chairs "
+                                   f"known ({rate:.1f} clouds/s)\n")
+                    progress.flush()
+            if max_frames and processed >= max_frames:
+                break
+        registrar.finish()
+        problems = list(reader.problems)
+    for k, v in registrar.dropped.items():
+        drops[k] = drops.get(k, 0) + v
+    return processed, problems, drops
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.max_frames < 0:
+        print("detect: --max-frames must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        config = load_pipeline_config(args.params, args.config_dir)
+    except ChairPerceptionError as exc:
+        print(f"detect: {exc}", file=sys.stderr)
+        return 2
+    progress = None if args.quiet else sys.stderr
+    t0 = time.perf_counter()
+    try:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        with args.output.open("w", encoding="utf-8") as out:
+            processed, problems, drops = detect(
+                args.bag, out, config, max_frames=args.max_frames, progress=progress
+            )
+    except BagError as exc:
+        print(f"detect: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except ChairPerceptionError as exc:  # a model file, a parameter
+        print(f"detect: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"detect: cannot write {args.output}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    elapsed = time.perf_counter() - t0
+    dropped = ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) or "none"
+    if not args.quiet:
+        print(f"detect: {processed} clouds in {elapsed:.1f} s "
+              f"({processed / max(elapsed, 1e-9):.1f} clouds/s); dropped: {dropped}; "
+              f"-> {args.output}", file=sys.stderr)
+    if problems:
+        print(f"detect: {args.bag} is damaged: {'; '.join(problems)}; "
+              f"{processed} clouds could be read", file=sys.stderr)
+        return 1
+    return 0

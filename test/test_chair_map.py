@@ -1,0 +1,101 @@
+"""Chair map: persistence out of view, decay in view, forgetting, association."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from chair_perception.core.chair_map import ChairMap, ChairMapConfig, in_field_of_view
+from chair_perception.core.geometry import camera_mount_transform, make_transform, rpy_to_matrix
+from chair_perception.core.verification import Chair
+from chair_perception.errors import ConfigError
+
+FOV = (math.radians(47.0), math.radians(40.0), 7.5)
+
+
+def camera_at(x: float, y: float, yaw: float) -> np.ndarray:
+    """Optical-frame pose in odom of the papers' mount on a robot at (x, y, yaw)."""
+    t_odom_base = make_transform(rpy_to_matrix(0.0, 0.0, yaw), [x, y, 0.0])
+    return t_odom_base @ camera_mount_transform((0.0, 0.0, 1.1), (0.0, 0.2618, 0.0))
+
+
+def chair(x: float, y: float, yaw: float = 0.0, score: float = 4.0) -> Chair:
+    return Chair(np.array([x, y, 0.45]), yaw, score, ())
+
+
+LOOK = camera_at(0.0, 0.0, 0.0)        # looks along +x: (3, 0) is in view
+AWAY = camera_at(0.0, 0.0, math.pi)    # looks along -x: (3, 0) is behind
+
+
+def test_in_field_of_view_oracle() -> None:
+    pts = np.array([[3.0, 0.0, 0.45], [-3.0, 0.0, 0.45], [3.0, 2.5, 0.45], [9.0, 0.0, 0.45],
+                    [0.2, 0.0, 0.45]])
+    got = in_field_of_view(pts, LOOK, FOV)
+    assert got.tolist() == [True, False, False, False, False]
+
+
+def test_persists_out_of_view_and_reports_after_min_hits() -> None:
+    m = ChairMap(ChairMapConfig(min_hits=2))
+    assert m.update([chair(3.0, 0.0)], 0.0, LOOK, FOV) == []  # one hit: not reported yet
+    out = m.update([chair(3.02, 0.01)], 0.1, LOOK, FOV)
+    assert len(out) == 1 and out[0].in_view and out[0].track_id == 1
+    for k in range(100):  # the robot turned away: no evidence against the chair
+        out = m.update([], 0.2 + 0.1 * k, AWAY, FOV)
+    assert len(out) == 1 and not out[0].in_view
+    np.testing.assert_allclose(out[0].position_m, [3.006, 0.003, 0.45], atol=1e-9)
+
+
+def test_decays_in_view_and_is_forgotten() -> None:
+    cfg = ChairMapConfig(min_hits=1, hit_gain=1.0, initial_score=1.0, miss_rate_per_s=1.0)
+    m = ChairMap(cfg)
+    for k in range(4):
+        m.update([chair(3.0, 0.0)], 0.1 * k, LOOK, FOV)
+    s0 = m.chairs()[0].score
+    assert s0 == pytest.approx(4.0)
+    m.update([], 0.4, LOOK, FOV)
+    s1 = m.chairs()[0].score
+    assert s1 == pytest.approx(s0 - 0.1)  # in view, not verified: loses 1/s × 0.1 s
+    t = 0.4
+    while m.chairs():
+        t += 0.1
+        m.update([], t, LOOK, FOV)
+        assert t < 10
+    assert t == pytest.approx(0.4 + 4.0 - 0.1 + 0.1, abs=0.11)  # forgotten near score 0
+    # Without a camera pose nothing is in view, nothing decays.
+    m2 = ChairMap(cfg)
+    m2.update([chair(3.0, 0.0)], 0.0)
+    for k in range(50):
+        m2.update([], 0.1 * (k + 1))
+    assert len(m2.chairs()) == 1 and not m2.chairs()[0].in_view
+
+
+def test_association_and_yaw_smoothing() -> None:
+    m = ChairMap(ChairMapConfig(min_hits=1, yaw_smoothing=0.5))
+    m.update([chair(3.0, 0.0, yaw=math.pi - 0.1), chair(3.0, 1.0)], 0.0, LOOK, FOV)
+    out = m.update([chair(3.1, 1.05), chair(2.9, -0.05, yaw=-math.pi + 0.1)], 0.1, LOOK, FOV)
+    assert [c.track_id for c in out] == [1, 2]
+    # Circular mean across ±pi: stays at pi, not 0.
+    assert abs(math.remainder(out[0].yaw_rad - math.pi, 2 * math.pi)) < 1e-6
+    # A chair far from every track starts a new one.
+    out = m.update([chair(5.0, -1.0)], 0.2, LOOK, FOV)
+    assert sorted(c.track_id for c in out) == [1, 2, 3]
+    m.reset()
+    assert m.chairs() == []
+    out = m.update([chair(1.0, 1.0)], 0.0)
+    assert out[0].track_id == 1
+
+
+def test_close_tracks_merge() -> None:
+    m = ChairMap(ChairMapConfig(min_hits=1, association_distance_m=0.1, merge_distance_m=0.25))
+    m.update([chair(3.0, 0.0)], 0.0)
+    m.update([chair(3.15, 0.0)], 0.1)  # outside the gate, but the same chair
+    assert len(m.chairs()) == 1
+
+
+def test_config_checks() -> None:
+    with pytest.raises(ConfigError):
+        ChairMapConfig(forget_below=2.0, initial_score=1.0)
+    with pytest.raises(ConfigError):
+        ChairMapConfig(association_distance_m=-1.0)

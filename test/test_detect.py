@@ -1,0 +1,110 @@
+"""`chair-perception detect` on a tiny recording: output format, errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chair_perception.core.classifier import PartClassifier
+from chair_perception.core.features import FeatureSpec, feature_names
+from chair_perception.core.verification import Chair, ChairPart
+from chair_perception.tools.detect import chair_to_json
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def fake_models(tmp: Path) -> Path:
+    """Classifier models that find nothing (p = 0.2 everywhere) and a params file using them."""
+    spec = FeatureSpec()
+    names = feature_names(spec)
+    lines = []
+    for t in ("leg", "seat", "back"):
+        n = len(names)
+        clf = PartClassifier(t, tuple(names), spec, np.zeros(n), np.ones(n), np.zeros(n), 0.0,
+                             1.0, math.log(0.25))
+        path = tmp / f"{t}.json"
+        path.write_text(json.dumps(clf.to_mapping()))
+        lines.append(f"part_filter_{t}:\n  ros__parameters:\n    model_path: {path}\n"
+                     "    num_particles: 64\n")
+    lines.append("voxel_preprocessor:\n  ros__parameters:\n    window_voxels: [5, 5, 3]\n")
+    params = tmp / "params.yaml"
+    params.write_text("".join(lines))
+    return params
+
+
+def tiny_recording(path: Path, frames: int = 6) -> None:
+    """A robot creeping towards a wall: organised clouds at 10 Hz, odometry at 20 Hz."""
+    from chair_perception.io.bags import BagWriter
+    from chair_perception.io.messages import make_header, pose_to_odometry
+    from chair_perception.io.pointcloud import make_cloud
+
+    h, w = 12, 16
+    u, v = np.meshgrid(np.linspace(-0.4, 0.4, w), np.linspace(-0.3, 0.3, h))
+    with BagWriter(path) as bag:
+        for j in range(2 * frames + 4):
+            t = 1.0 + 0.05 * j
+            ns = round(t * 1e9)
+            odom = pose_to_odometry(t, [0.1 * t, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+            bag.write("/odom", odom, ns)
+            if j % 2 == 1 and j // 2 < frames:
+                ts = t - 0.05
+                z = np.full((h, w), 3.0 - 0.1 * ts, dtype=np.float32)
+                z[0, 0] = np.nan
+                cloud = make_cloud({"x": u * z, "y": v * z, "z": z,
+                                    "intensity": np.ones((h, w))},
+                                   make_header("camera_optical_frame", ts),
+                                   organised_shape=(h, w))
+                bag.write("/camera/points", cloud, ns)
+
+
+def run_detect(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "chair_perception.tools.cli", "detect", *args],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+
+
+def test_detect_writes_one_line_a_cloud(tmp_path: Path) -> None:
+    bag = tmp_path / "rec"
+    tiny_recording(bag)
+    out = tmp_path / "det.jsonl"
+    res = run_detect(str(bag), "--output", str(out), "--params", str(fake_models(tmp_path)))
+    assert res.returncode == 0, res.stderr
+    lines = out.read_text().splitlines()
+    assert len(lines) == 6
+    stamps = [json.loads(x)["stamp"] for x in lines]
+    np.testing.assert_allclose(stamps, 1.0 + 0.1 * np.arange(6), atol=1e-9)
+    assert all(json.loads(x)["chairs"] == [] for x in lines)
+    assert "6 clouds" in res.stderr
+    # --max-frames stops early.
+    res = run_detect(str(bag), "-o", str(out), "--params", str(fake_models(tmp_path)),
+                     "--max-frames", "2", "--quiet")
+    assert res.returncode == 0 and len(out.read_text().splitlines()) == 2
+
+
+@pytest.mark.parametrize("kind", ["missing", "garbage"])
+def test_bad_recording_one_line_nonzero(tmp_path: Path, kind: str) -> None:
+    bag = tmp_path / "bad"
+    if kind == "garbage":
+        bag.mkdir()
+        (bag / "bad_0.mcap").write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 50)
+    res = run_detect(str(bag), "--output", str(tmp_path / "o.jsonl"),
+                     "--params", str(fake_models(tmp_path)))
+    assert res.returncode != 0
+    assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_chair_json_format() -> None:
+    part = ChairPart("leg", np.array([1.0, 2.0, 0.2]), np.array([0.03, 0.03, 0.4]), 0.0, 0.9)
+    ch = Chair(np.array([1.2, 2.1, 0.45]), 0.5, 3.7, (part,), track_id=4, in_view=False)
+    d = chair_to_json(ch)
+    assert d == {"id": 4, "position": [1.2, 2.1, 0.45], "yaw": 0.5, "score": 3.7,
+                 "in_view": False, "parts": [{"type": "leg", "center": [1.0, 2.0, 0.2],
+                                              "size": [0.03, 0.03, 0.4], "yaw": 0.0,
+                                              "probability": 0.9}]}
+    json.dumps(d)

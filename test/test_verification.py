@@ -1,0 +1,206 @@
+"""Structure verification on synthetic part estimates: chairs found, tables and stools not."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from chair_perception.core.parts import PartEstimates
+from chair_perception.core.shape_model import PartModel, ShapeModel
+from chair_perception.core.verification import (
+    Chair,
+    StructureVerifier,
+    VerifierConfig,
+)
+from chair_perception.errors import ConfigError, ModelError
+
+SEAT_H = 0.45
+
+
+def model() -> ShapeModel:
+    """A shape model like the one learned from four-legged chairs with a back."""
+    return ShapeModel(parts={
+        "leg": PartModel("leg", 0.27, 0.03, -0.23, 0.03, (0.03, 0.03, 0.44),
+                         count_max=4, direction_harmonic=4, direction_mean_rad=math.pi,
+                         direction_resultant=0.95),
+        "seat": PartModel("seat", 0.0, 0.01, 0.0, 0.01, (0.44, 0.42, 0.04)),
+        "back": PartModel("back", 0.21, 0.03, 0.33, 0.04, (0.40, 0.03, 0.40),
+                          direction_harmonic=1, direction_mean_rad=math.pi,
+                          direction_resultant=0.99),
+    })
+
+
+def estimates(part_type: str, centers, sizes, yaws=None, std=0.02, prob=0.9) -> PartEstimates:
+    c = np.asarray(centers, dtype=float).reshape(-1, 3)
+    k = len(c)
+    return PartEstimates(
+        part_type=part_type,
+        stamp_s=1.0,
+        centers_m=c,
+        sizes_m=np.broadcast_to(np.asarray(sizes, float), (k, 3)).copy(),
+        yaws_rad=np.zeros(k) if yaws is None else np.asarray(yaws, float).reshape(k),
+        probabilities=np.full(k, prob),
+        position_std_m=np.full((k, 3), std),
+        count_probabilities=np.eye(6)[min(k, 5)],
+    )
+
+
+def chair_parts(x: float, y: float, yaw: float, *, back: bool = True, half: float = 0.19,
+                seat_h: float = SEAT_H, rng: np.random.Generator | None = None,
+                noise: float = 0.0) -> dict[str, list[np.ndarray]]:
+    """Centres of a chair's parts in odom (sitter faces ``yaw``)."""
+    r = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    c = np.array([x, y])
+
+    def at(lx: float, ly: float, z: float) -> np.ndarray:
+        p = np.array([*(c + r @ np.array([lx, ly])), z])
+        if rng is not None:
+            p = p + rng.normal(0.0, noise, 3)
+        return p
+
+    out = {
+        "leg": [at(sx * half, sy * half, seat_h / 2) for sx in (-1, 1) for sy in (-1, 1)],
+        "seat": [at(0, 0, seat_h)],
+        "back": [at(-0.21, 0, seat_h + 0.33)] if back else [],
+    }
+    return out
+
+
+def as_estimates(groups: list[dict[str, list[np.ndarray]]], yaw: float = 0.0):
+    merged: dict[str, list[np.ndarray]] = {"leg": [], "seat": [], "back": []}
+    for g in groups:
+        for k, v in g.items():
+            merged[k].extend(v)
+    sizes = {"leg": (0.03, 0.03, 0.42), "seat": (0.42, 0.42, 0.04), "back": (0.40, 0.03, 0.40)}
+    return {
+        t: estimates(t, np.array(v).reshape(-1, 3), sizes[t], np.full(len(v), yaw))
+        for t, v in merged.items()
+    }
+
+
+def verifier(**kw) -> StructureVerifier:
+    return StructureVerifier(VerifierConfig(**kw), model())
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, 2.0, -2.6, math.pi])
+def test_one_chair_at_any_yaw(yaw: float) -> None:
+    rng = np.random.default_rng(int(yaw * 100) % 7)
+    parts = as_estimates([chair_parts(1.3, -0.7, yaw, rng=rng, noise=0.01)], yaw)
+    chairs = verifier().verify(parts)
+    assert len(chairs) == 1
+    ch = chairs[0]
+    np.testing.assert_allclose(ch.position_m, [1.3, -0.7, SEAT_H], atol=0.03)
+    assert abs(math.remainder(ch.yaw_rad - yaw, 2 * math.pi)) < math.radians(8)
+    assert ch.score >= 2.9
+    assert sorted(p.part_type for p in ch.parts) == ["back", "leg", "leg", "leg", "leg", "seat"]
+
+
+def test_table_and_stool_are_no_chairs() -> None:
+    # Table: four legs at a wide ring, a plate 0.74 m high (seen as a seat-like part).
+    table = {
+        "leg": [np.array([sx * 0.55, sy * 0.35, 0.36]) for sx in (-1, 1) for sy in (-1, 1)],
+        "seat": [np.array([0.0, 0.0, 0.74])],
+        "back": [],
+    }
+    stool = chair_parts(3.0, 1.0, 0.4, back=False, half=0.16, seat_h=0.6)
+    low_table = {"leg": [np.array([5 + sx * 0.2, sy * 0.2, 0.2]) for sx in (-1, 1)
+                         for sy in (-1, 1)], "seat": [np.array([5.0, 0.0, 0.42])], "back": []}
+    parts = as_estimates([table, stool, low_table])
+    assert verifier().verify(parts) == []
+
+
+def test_stool_next_to_shelf_post_too_high_is_no_chair() -> None:
+    stool = chair_parts(0.0, 0.0, 0.0, back=False)
+    stool["back"] = [np.array([0.0, 0.22, 1.4])]  # a back-like stick, far too high
+    assert verifier().verify(as_estimates([stool])) == []
+
+
+def test_without_required_back_a_stool_would_pass() -> None:
+    """The back requirement, not the threshold, is what rejects a stool."""
+    stool = chair_parts(0.0, 0.0, 0.0, back=False)
+    chairs = verifier(required_part_types=()).verify(as_estimates([stool]))
+    assert len(chairs) == 1
+
+
+def test_two_chairs_and_part_assignment() -> None:
+    a = chair_parts(0.0, 0.0, 0.3)
+    b = chair_parts(1.2, 0.4, -1.9)
+    table = {"leg": [np.array([0.6 + sx * 0.45, 1.5 + sy * 0.45, 0.36]) for sx in (-1, 1)
+                     for sy in (-1, 1)], "seat": [np.array([0.6, 1.5, 0.74])], "back": []}
+    chairs = verifier().verify(as_estimates([a, b, table]))
+    assert len(chairs) == 2
+    assert chairs[0].score >= chairs[1].score
+    for truth in (a, b):
+        ch = min(chairs, key=lambda c: np.linalg.norm(c.position_m - truth["seat"][0]))
+        assert np.linalg.norm(ch.position_m - truth["seat"][0]) < 0.03
+        got = sorted(tuple(np.round(p.center_m, 6)) for p in ch.parts)
+        want = sorted(tuple(np.round(p, 6)) for v in truth.values() for p in v)
+        assert got == want
+    # No part belongs to two chairs.
+    ids = [id(p) for c in chairs for p in c.parts]
+    centres = [tuple(p.center_m) for c in chairs for p in c.parts]
+    assert len(set(centres)) == len(ids)
+
+
+def test_close_chairs_share_no_parts() -> None:
+    a = chair_parts(0.0, 0.0, 0.0)
+    b = chair_parts(0.0, 0.55, 0.0)  # side by side, 55 cm apart
+    chairs = verifier().verify(as_estimates([a, b]))
+    assert len(chairs) == 2
+    assert all(len(c.parts) == 6 for c in chairs)
+
+
+def test_missing_parts_and_low_probability() -> None:
+    full = chair_parts(0.0, 0.0, 1.0)
+    full["leg"] = full["leg"][:1]  # one leg + seat + back = 3 parts
+    assert len(verifier().verify(as_estimates([full]))) == 1
+    full["leg"] = []  # seat + back only: 2 < 2.9
+    assert verifier().verify(as_estimates([full])) == []
+    parts = as_estimates([chair_parts(0.0, 0.0, 1.0)])
+    weak = {t: estimates(t, e.centers_m, e.sizes_m[0], prob=0.3) for t, e in parts.items()}
+    assert verifier().verify(weak) == []
+    assert verifier().verify({}) == []
+
+
+def test_yaw_from_legs_without_back_type() -> None:
+    """With only legs and seat configured, yaw comes from the leg layout (mod a quarter)."""
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.3)])
+    cfg = VerifierConfig(part_types=("leg", "seat"), required_part_types=())
+    chairs = StructureVerifier(cfg, model()).verify(parts)
+    assert len(chairs) == 1
+    err = math.remainder(chairs[0].yaw_rad - 0.3, math.pi / 2)
+    assert abs(err) < math.radians(5)
+
+
+def test_vote_grid_peak_counts_parts() -> None:
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    v = verifier()
+    peak = v.votes_at(parts, np.array([[0.0, 0.0, SEAT_H]]))[0]
+    # Six parts, each slightly off its ring (legs at 0.269 vs 0.27): close to 6.
+    assert 5.5 < peak <= 6.0
+    grid, origin, res = v.vote_grid(parts)
+    # The grid samples cell centres (here up to half a cell off the chair's centre).
+    assert 0.7 * peak <= grid.max() <= peak + 1e-9
+    idx = np.unravel_index(np.argmax(grid), grid.shape)
+    np.testing.assert_allclose(origin + np.array(idx) * res, [0, 0, SEAT_H], atol=res)
+
+
+def test_config_and_model_checks() -> None:
+    with pytest.raises(ConfigError):
+        VerifierConfig(required_part_types=("arm",))
+    with pytest.raises(ConfigError):
+        VerifierConfig(vote_threshold=-1.0)
+    with pytest.raises(ModelError):
+        StructureVerifier(VerifierConfig(part_types=("leg", "arm"), required_part_types=()),
+                          model())
+
+
+def test_float32_round_trip_gives_the_same_chair() -> None:
+    parts = as_estimates([chair_parts(12.3, -7.7, 0.9)])
+    a = verifier().verify(parts)
+    b = verifier().verify({k: v.to_float32_roundtrip() for k, v in parts.items()})
+    assert len(a) == len(b) == 1
+    assert isinstance(a[0], Chair)
+    np.testing.assert_allclose(a[0].position_m, b[0].position_m, atol=1e-4)

@@ -1,0 +1,123 @@
+"""Graph test: the structure_verifier node as a real process on its own ROS domain."""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from geometry_msgs.msg import PoseArray  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import PointCloud2  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+from chair_perception.core.shape_model import ShapeModel  # noqa: E402
+from chair_perception.io.messages import make_header  # noqa: E402
+from chair_perception.io.pointcloud import make_cloud  # noqa: E402
+from chair_perception.nodes.structure_verifier import PART_FIELDS  # noqa: E402
+
+pytestmark = pytest.mark.graph
+REPO = Path(__file__).resolve().parents[1]
+SEAT = np.array([2.0, -1.0, 0.45])
+YAW = 0.6
+
+
+def chair_tables() -> dict[str, dict[str, np.ndarray]]:
+    """Part tables of a chair at SEAT facing YAW, at the shape model's mean offsets."""
+    model = ShapeModel.load(REPO / "config" / "models" / "shape_model.json")
+    leg, back = model["leg"], model["back"]
+    tables: dict[str, dict[str, np.ndarray]] = {}
+
+    def table(centres: np.ndarray, size: tuple[float, float, float]) -> dict[str, np.ndarray]:
+        k = len(centres)
+        cols = {"x": centres[:, 0], "y": centres[:, 1], "z": centres[:, 2]}
+        cols |= {"size_x": np.full(k, size[0]), "size_y": np.full(k, size[1]),
+                 "size_z": np.full(k, size[2]), "yaw": np.full(k, YAW),
+                 "probability": np.full(k, 0.9)}
+        cols |= {f"std_{a}": np.full(k, 0.02) for a in "xyz"}
+        return {n: cols[n] for n in PART_FIELDS}
+
+    angles = YAW + np.array([1, 3, 5, 7]) * math.pi / 4
+    legs = np.stack([SEAT[0] + leg.radial_mean_m * np.cos(angles),
+                     SEAT[1] + leg.radial_mean_m * np.sin(angles),
+                     np.full(4, SEAT[2] + leg.dz_mean_m)], 1)
+    b = SEAT + np.array([back.radial_mean_m * math.cos(YAW + math.pi),
+                         back.radial_mean_m * math.sin(YAW + math.pi), back.dz_mean_m])
+    tables["leg"] = table(legs, leg.size_m)
+    tables["seat"] = table(SEAT[None, :], model["seat"].size_m)
+    tables["back"] = table(b[None, :], back.size_m)
+    return tables
+
+
+def test_verifier_node_publishes_chairs_with_input_stamp() -> None:
+    domain = random.Random().randint(100, 230)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "chair_perception.nodes.structure_verifier", "--ros-args",
+         "--params-file", str(REPO / "config" / "structure_verifier.yaml")],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("verifier_test", context=ctx)
+    try:
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        pubs = {t: node.create_publisher(PointCloud2, f"parts/{t}", qos)
+                for t in ("leg", "seat", "back")}
+        got: list[PoseArray] = []
+        markers: list[MarkerArray] = []
+        node.create_subscription(PoseArray, "chairs", got.append, qos)
+        node.create_subscription(MarkerArray, "chairs/markers", markers.append, qos)
+        executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        tables = chair_tables()
+        sent: list[float] = []
+        deadline = time.monotonic() + 40.0
+        k = 0
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                break
+            stamp = 100.0 + 0.1 * k
+            k += 1
+            sent.append(stamp)
+            for t, pub in pubs.items():
+                pub.publish(make_cloud(tables[t], make_header("odom", stamp)))
+            end = time.monotonic() + 0.2
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+            if any(len(m.poses) for m in got) and markers:
+                break
+        with_chairs = [m for m in got if m.poses]
+        assert with_chairs, "no chair received on /chairs"
+        msg = with_chairs[0]
+        stamp_s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        assert min(abs(stamp_s - s) for s in sent) < 1e-6
+        assert msg.header.frame_id == "odom"
+        p = msg.poses[0]
+        np.testing.assert_allclose([p.position.x, p.position.y, p.position.z], SEAT, atol=0.03)
+        yaw = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
+        assert abs(math.remainder(yaw - YAW, 2 * math.pi)) < math.radians(10)
+        assert markers[-1].markers[0].action == 3  # DELETEALL first
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+    assert proc.returncode == 0, out
+    assert "chair 1 verified at" in out
