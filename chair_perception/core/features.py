@@ -1,0 +1,395 @@
+"""Features of a box on a voxel frame: shape-factor histogram plus geometric features.
+
+For a box (centre, extents, yaw about z; see :mod:`chair_perception.core.boxes`) on a
+:class:`~chair_perception.core.voxels.VoxelFrame`, the *cells* of the box are the voxel cells
+whose centres lie inside it, occupied or not (a box thinner than a voxel layer that holds
+no cell centre along z takes the layer of its own centre, so thin plates are never empty).
+The feature vector (layout fixed by :func:`feature_names`) is
+
+- ``hist_<factor>_<b>`` (3·N_b values): the histogram of the shape factors (linear, planar,
+  spherical; first paper eq. 2 and 4) of the occupied cells in the box, N_b equal bins on
+  [0, 1] per factor, divided by the number of CELLS in the box. Empty cells count in the
+  normalisation, so each factor's bins sum to the occupancy: the histogram carries occupancy
+  (first paper, section IV-B). This differs from eq. 4's K only by the constant factor 3.
+- the second paper's geometric features: ``occupancy`` (occupied cells / cells),
+  ``column_occupancy`` (footprint columns with an occupied cell / footprint columns),
+  eccentricity of the occupied-voxel distribution in the box: ``centroid_major_abs``,
+  ``centroid_minor_abs``, ``centroid_z`` (centroid offset in units of the half extent, along the
+  box's longer and shorter horizontal axes, unsigned because a box is symmetric; z signed),
+  ``spread_major``, ``spread_minor``, ``spread_z`` (standard deviation in units of the half
+  extent; a uniformly filled box gives 1/√3), ``eccentricity_xy`` (1 − λ_min/λ_max of the
+  horizontal covariance in metres);
+- box geometry that generalises across designs: ``size_major_m``, ``size_minor_m``,
+  ``size_z_m`` (extents), ``center_height_m`` (centre z above the floor, z = 0 in odom);
+- context: ``shell_side_occupancy`` (occupancy of a ring of width ``shell_margin_m`` around the
+  footprint, same z range: a leg is isolated, a wall or a plate is not),
+  ``shell_above_occupancy`` / ``shell_below_occupancy`` (the footprint's cells within
+  ``shell_height_m`` above the top / below the bottom face).
+
+The histogram is not PCA-compressed (the second paper's compression is not used: with
+N_b = 5 the linear SVM copes with 15 bins and the layout stays readable).
+
+Speed: :class:`VoxelIndex` sorts the voxels once per frame into a dense (i, j) column table
+(int32 start offsets over the occupied bounding box, a counting sort), and a numba kernel visits,
+for each box, the columns of the axis-aligned cover of its footprint (plus the shell), tests
+each column centre against the oriented footprint, and walks the few voxels of that column.
+Empty cells are counted analytically (columns inside × cells per column), so the cost of a box
+grows with its footprint columns and the voxels it holds, not with its empty volume. The same
+kernel serves axis-aligned boxes (legs) and boxes turned about z (seats, backs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from chair_perception.core.boxes import as_boxes
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from chair_perception.core.voxels import VoxelFrame
+
+SHAPE_FACTOR_NAMES: tuple[str, ...] = ("linear", "planar", "spherical")
+
+_GEOMETRIC_NAMES: tuple[str, ...] = (
+    "occupancy",
+    "column_occupancy",
+    "centroid_major_abs",
+    "centroid_minor_abs",
+    "centroid_z",
+    "spread_major",
+    "spread_minor",
+    "spread_z",
+    "eccentricity_xy",
+    "size_major_m",
+    "size_minor_m",
+    "size_z_m",
+    "center_height_m",
+    "shell_side_occupancy",
+    "shell_above_occupancy",
+    "shell_below_occupancy",
+)
+_N_GEOMETRIC = len(_GEOMETRIC_NAMES)
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """What defines the feature layout; stored in each model file and checked on load.
+
+    ``n_bins``: histogram bins per shape factor (N_b; 3·N_b bins in all).
+    ``shell_margin_m``: width of the horizontal ring around the footprint (metres).
+    ``shell_height_m``: height of the slabs above and below the box (metres).
+    """
+
+    n_bins: int = 5
+    shell_margin_m: float = 0.045
+    shell_height_m: float = 0.07
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_bins, bool) or not isinstance(self.n_bins, int) or not (
+            1 <= self.n_bins <= 64
+        ):
+            raise ValueError(
+                f"FeatureSpec.n_bins must be an integer in [1, 64], got {self.n_bins}"
+            )
+        for name in ("shell_margin_m", "shell_height_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"FeatureSpec.{name} must be in [0, 1] m, got {v}")
+
+    def to_mapping(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_mapping(values: dict[str, Any]) -> FeatureSpec:
+        known = {f.name for f in dataclasses.fields(FeatureSpec)}
+        unknown = set(values) - known
+        if unknown:
+            raise ValueError(f"unknown FeatureSpec field(s): {sorted(unknown)}")
+        kwargs: dict[str, Any] = dict(values)
+        if "n_bins" in kwargs:
+            kwargs["n_bins"] = int(kwargs["n_bins"])
+        for name in ("shell_margin_m", "shell_height_m"):
+            if name in kwargs:
+                kwargs[name] = float(kwargs[name])
+        return FeatureSpec(**kwargs)
+
+
+def feature_names(spec: FeatureSpec | None = None) -> tuple[str, ...]:
+    """The fixed, ordered names of the feature vector for ``spec``."""
+    spec = spec or FeatureSpec()
+    hist = tuple(f"hist_{f}_{b}" for f in SHAPE_FACTOR_NAMES for b in range(spec.n_bins))
+    return hist + _GEOMETRIC_NAMES
+
+
+def n_features(spec: FeatureSpec | None = None) -> int:
+    spec = spec or FeatureSpec()
+    return 3 * spec.n_bins + _N_GEOMETRIC
+
+
+# --------------------------------------------------------------------------- frame index
+
+
+@numba.njit(cache=True)
+def _build_columns(ijk: NDArray[np.int32], bins_in: NDArray[np.int32], imin: int, jmin: int,
+                   ni: int, nj: int) -> tuple[NDArray[np.int32], NDArray[np.int32],
+                                              NDArray[np.int32]]:
+    v = ijk.shape[0]
+    start = np.zeros(ni * nj + 1, dtype=np.int32)
+    for n in range(v):
+        col = (ijk[n, 0] - imin) * nj + (ijk[n, 1] - jmin)
+        start[col + 1] += 1
+    for c in range(ni * nj):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    k_sorted = np.empty(v, dtype=np.int32)
+    bins = np.empty((v, 3), dtype=np.int32)
+    for n in range(v):
+        col = (ijk[n, 0] - imin) * nj + (ijk[n, 1] - jmin)
+        dst = fill[col]
+        fill[col] += 1
+        k_sorted[dst] = ijk[n, 2]
+        bins[dst, 0] = bins_in[n, 0]
+        bins[dst, 1] = bins_in[n, 1]
+        bins[dst, 2] = bins_in[n, 2]
+    return start, k_sorted, bins
+
+
+@dataclass(frozen=True)
+class VoxelIndex:
+    """Per-frame lookup of a voxel set by (i, j) column, built once and shared by all boxes.
+
+    ``col_start`` (ni·nj + 1,) int32: voxels of column (i, j) are ``[col_start[c],
+    col_start[c+1])`` of ``k_sorted``/``bins`` with ``c = (i − i0)·nj + (j − j0)``.
+    ``bins`` (V, 3) int32: histogram bin of each shape factor.
+    """
+
+    voxel_size_m: NDArray[np.float64]
+    i0: int
+    j0: int
+    ni: int
+    nj: int
+    col_start: NDArray[np.int32]
+    k_sorted: NDArray[np.int32]
+    bins: NDArray[np.int32]
+    n_bins: int
+
+    @staticmethod
+    def build(ijk: ArrayLike, shape_factors: ArrayLike, voxel_size_m: ArrayLike,
+              n_bins: int) -> VoxelIndex:
+        """Index voxels ``ijk`` (V, 3) int with ``shape_factors`` (V, 3) in [0, 1]."""
+        ijk_a = np.ascontiguousarray(np.asarray(ijk), dtype=np.int32).reshape(-1, 3)
+        sf = np.asarray(shape_factors, dtype=np.float64).reshape(-1, 3)
+        if sf.shape[0] != ijk_a.shape[0]:
+            raise ValueError(
+                f"ijk has {ijk_a.shape[0]} rows but shape_factors has {sf.shape[0]}"
+            )
+        size = np.asarray(voxel_size_m, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(size) & (size > 0)):
+            raise ValueError(f"voxel_size_m must be positive, got {size}")
+        sf = np.nan_to_num(sf, nan=0.0)
+        bins_in = np.clip((sf * n_bins).astype(np.int64), 0, n_bins - 1).astype(np.int32)
+        if ijk_a.shape[0] == 0:
+            i0 = j0 = 0
+            ni = nj = 1
+        else:
+            i0, j0 = int(ijk_a[:, 0].min()), int(ijk_a[:, 1].min())
+            ni = int(ijk_a[:, 0].max()) - i0 + 1
+            nj = int(ijk_a[:, 1].max()) - j0 + 1
+        if ni * nj > 50_000_000:
+            raise ValueError(
+                f"voxel set spans {ni}×{nj} columns; too large to index (outliers?)"
+            )
+        start, k_sorted, bins = _build_columns(ijk_a, np.ascontiguousarray(bins_in), i0, j0,
+                                               ni, nj)
+        return VoxelIndex(size, i0, j0, ni, nj, start, k_sorted, bins, n_bins)
+
+    @staticmethod
+    def from_frame(frame: VoxelFrame, spec: FeatureSpec | None = None) -> VoxelIndex:
+        spec = spec or FeatureSpec()
+        return VoxelIndex.build(frame.ijk, frame.shape_factors, frame.voxel_size_m, spec.n_bins)
+
+
+# --------------------------------------------------------------------------- kernel
+
+
+@numba.njit(cache=True, inline="always")
+def _krange(lo: float, hi: float, dz: float) -> tuple[int, int]:
+    """Cells k whose centre (k + 0.5)·dz lies in [lo, hi): k0..k1 inclusive."""
+    k0 = int(math.ceil(lo / dz - 0.5))  # noqa: RUF046 (numba: keep the int explicit)
+    k1 = int(math.ceil(hi / dz - 0.5)) - 1  # noqa: RUF046
+    return k0, k1
+
+
+@numba.njit(cache=True)
+def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.float64], i0: int,
+                         j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
+                         k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int,
+                         margin: float, shell_h: float) -> NDArray[np.float64]:
+    nb = boxes.shape[0]
+    nh = 3 * n_bins
+    out = np.zeros((nb, nh + 16))
+    dx, dy, dz = voxel_size[0], voxel_size[1], voxel_size[2]
+    for b in range(nb):
+        cx, cy, cz = boxes[b, 0], boxes[b, 1], boxes[b, 2]
+        hx, hy, hz = 0.5 * boxes[b, 3], 0.5 * boxes[b, 4], 0.5 * boxes[b, 5]
+        c, s = math.cos(boxes[b, 6]), math.sin(boxes[b, 6])
+        ex, ey = hx + margin, hy + margin
+        rx = abs(c) * ex + abs(s) * ey
+        ry = abs(s) * ex + abs(c) * ey
+        ia = int(math.ceil((cx - rx) / dx - 0.5))  # noqa: RUF046
+        ib = int(math.floor((cx + rx) / dx - 0.5))  # noqa: RUF046
+        ja = int(math.ceil((cy - ry) / dy - 0.5))  # noqa: RUF046
+        jb = int(math.floor((cy + ry) / dy - 0.5))  # noqa: RUF046
+        k0, k1 = _krange(cz - hz, cz + hz, dz)
+        if k1 < k0:
+            # A box thinner than a voxel layer (a seat plate) holds the layer of its centre.
+            k0 = int(math.floor(cz / dz))  # noqa: RUF046
+            k1 = k0
+        ka0, ka1 = _krange(cz + hz, cz + hz + shell_h, dz)
+        kb0, kb1 = _krange(cz - hz - shell_h, cz - hz, dz)
+        ka0 = max(ka0, k1 + 1)
+        kb1 = min(kb1, k0 - 1)
+        nk = max(0, k1 - k0 + 1)
+        nka = max(0, ka1 - ka0 + 1)
+        nkb = max(0, kb1 - kb0 + 1)
+        ncol_in = 0
+        ncol_shell = 0
+        ncol_hit = 0
+        occ = 0
+        side = 0
+        above = 0
+        below = 0
+        su = 0.0
+        sv = 0.0
+        sw = 0.0
+        suu = 0.0
+        svv = 0.0
+        sww = 0.0
+        suv = 0.0
+        for i in range(ia, ib + 1):
+            x = (i + 0.5) * dx - cx
+            for j in range(ja, jb + 1):
+                y = (j + 0.5) * dy - cy
+                u = c * x + s * y
+                v = -s * x + c * y
+                inside = -hx <= u < hx and -hy <= v < hy
+                if inside:
+                    ncol_in += 1
+                elif -ex <= u < ex and -ey <= v < ey:
+                    ncol_shell += 1
+                else:
+                    continue
+                ii = i - i0
+                jj = j - j0
+                if ii < 0 or ii >= ni or jj < 0 or jj >= nj:
+                    continue
+                col = ii * nj + jj
+                hit = False
+                for n in range(col_start[col], col_start[col + 1]):
+                    k = k_sorted[n]
+                    if inside:
+                        if k0 <= k <= k1:
+                            occ += 1
+                            hit = True
+                            out[b, bins[n, 0]] += 1.0
+                            out[b, n_bins + bins[n, 1]] += 1.0
+                            out[b, 2 * n_bins + bins[n, 2]] += 1.0
+                            w = (k + 0.5) * dz - cz
+                            su += u
+                            sv += v
+                            sw += w
+                            suu += u * u
+                            svv += v * v
+                            sww += w * w
+                            suv += u * v
+                        elif ka0 <= k <= ka1:
+                            above += 1
+                        elif kb0 <= k <= kb1:
+                            below += 1
+                    elif k0 <= k <= k1:
+                        side += 1
+                if hit:
+                    ncol_hit += 1
+        ncells = ncol_in * nk
+        g = nh
+        if ncells > 0:
+            inv = 1.0 / ncells
+            for h in range(nh):
+                out[b, h] *= inv
+            out[b, g] = occ * inv
+            out[b, g + 1] = ncol_hit / ncol_in
+        if occ > 0:
+            mu, mv, mw = su / occ, sv / occ, sw / occ
+            vu = max(suu / occ - mu * mu, 0.0)
+            vv = max(svv / occ - mv * mv, 0.0)
+            vw = max(sww / occ - mw * mw, 0.0)
+            cuv = suv / occ - mu * mv
+            if hx >= hy:
+                hmaj, hmin, mmaj, mmin, vmaj, vmin = hx, hy, mu, mv, vu, vv
+            else:
+                hmaj, hmin, mmaj, mmin, vmaj, vmin = hy, hx, mv, mu, vv, vu
+            out[b, g + 2] = abs(mmaj) / hmaj
+            out[b, g + 3] = abs(mmin) / hmin
+            out[b, g + 4] = mw / hz
+            out[b, g + 5] = math.sqrt(vmaj) / hmaj
+            out[b, g + 6] = math.sqrt(vmin) / hmin
+            out[b, g + 7] = math.sqrt(vw) / hz
+            tr = 0.5 * (vu + vv)
+            det = math.sqrt(max(0.25 * (vu - vv) ** 2 + cuv * cuv, 0.0))
+            lmax = tr + det
+            lmin = max(tr - det, 0.0)
+            if lmax > 1e-12:
+                out[b, g + 8] = 1.0 - lmin / lmax
+        out[b, g + 9] = 2.0 * max(hx, hy)
+        out[b, g + 10] = 2.0 * min(hx, hy)
+        out[b, g + 11] = 2.0 * hz
+        out[b, g + 12] = cz
+        if ncol_shell * nk > 0:
+            out[b, g + 13] = side / (ncol_shell * nk)
+        if ncol_in * nka > 0:
+            out[b, g + 14] = above / (ncol_in * nka)
+        if ncol_in * nkb > 0:
+            out[b, g + 15] = below / (ncol_in * nkb)
+    return out
+
+
+def box_features(index: VoxelIndex, boxes: ArrayLike,
+                 spec: FeatureSpec | None = None) -> NDArray[np.float64]:
+    """Feature vectors (B, F) float64 of boxes (B, 7) on an indexed frame.
+
+    Layout: :func:`feature_names` of ``spec`` (whose ``n_bins`` must match the index).
+    """
+    spec = spec or FeatureSpec()
+    if index.n_bins != spec.n_bins:
+        raise ValueError(
+            f"index was built with n_bins={index.n_bins}, features asked for {spec.n_bins}"
+        )
+    b = np.ascontiguousarray(as_boxes(boxes).reshape(-1, 7))
+    if not np.all(np.isfinite(b)) or np.any(b[:, 3:6] <= 0):
+        raise ValueError("boxes must be finite with positive extents")
+    return _box_features_kernel(
+        b, index.voxel_size_m, index.i0, index.j0, index.ni, index.nj, index.col_start,
+        index.k_sorted, index.bins, spec.n_bins, float(spec.shell_margin_m),
+        float(spec.shell_height_m),
+    )
+
+
+def frame_box_features(frame: VoxelFrame, boxes: ArrayLike,
+                       spec: FeatureSpec | None = None) -> NDArray[np.float64]:
+    """Convenience: index ``frame`` and compute the features (B, F) of ``boxes`` (B, 7)."""
+    spec = spec or FeatureSpec()
+    return box_features(VoxelIndex.from_frame(frame, spec), boxes, spec)
+
+
+def warmup() -> None:
+    """Compile (or load from the cache) the numba kernels; nodes call this at start."""
+    ijk = np.array([[0, 0, 0], [1, 0, 2]], dtype=np.int32)
+    sf = np.array([[0.8, 0.1, 0.1], [0.2, 0.7, 0.1]])
+    index = VoxelIndex.build(ijk, sf, (0.015, 0.015, 0.07), FeatureSpec().n_bins)
+    box_features(index, np.array([[0.01, 0.01, 0.05, 0.05, 0.05, 0.2, 0.1]]))

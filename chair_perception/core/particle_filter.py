@@ -1,0 +1,634 @@
+"""Multi-part SIR particle filter: track-before-detect of a changing number of boxes.
+
+First paper, section IV-D, with the second paper's weight (eq. 5). Model apart from engine:
+
+- the **engine** (:func:`normalize_log_weights`, :func:`effective_sample_size`,
+  :func:`systematic_resample`, :class:`SIREngine`) is generic: log weights, ESS, systematic
+  resampling when ESS < ``resample_ess_fraction``·N;
+- the **part model** (:func:`transition_matrix`, :func:`predict_parts`,
+  :func:`part_log_likelihood`, :func:`estimate_parts`) belongs to a part type, configured by
+  :class:`PartFilterConfig`;
+- :class:`PartFilter` composes them: one :meth:`PartFilter.step` a voxel frame.
+
+Particle state ``y = [R; box_1 … box_R]``: ``boxes`` (N, M, 7) float64 rows
+``[cx, cy, cz, sx, sy, sz, yaw]`` in odom (metres, radians; slots ≥ R are unused and kept 0)
+and ``counts`` (N,) int64 R ∈ {0 … M}.
+
+Prediction: R follows the Markov chain T (``transition_matrix``); surviving boxes take a random
+walk (C_u = diag(σ²), paper 100, 100, 2500 mm²; small size and yaw noise), extents clipped to
+the type's bounds, centre height to its band; deaths drop parts chosen uniformly; births add
+boxes at occupied voxels of the frame, rejected when they overlap a box of the same particle
+(separating-axis test) and retried ``birth_attempts`` times (a birth that still fails is not
+made, so that particle keeps fewer parts). The paper imposes the no-overlap constraint at
+sampling time; here it also holds for the random walk: a move that makes two boxes of one
+particle overlap is rejected for that particle (it keeps its previous boxes), otherwise boxes
+drift onto the same well-scored structure and count it twice.
+
+Births decide what can be found (DESIGN §5). The birth density is a data-driven proposal:
+``birth_candidates`` occupied voxels inside the type's voxel band are drawn with probability
+∝ ``birth_uniform_weight`` + (shape factors · ``birth_shape_preference``), a box of the
+type's typical size is put at each, the classifier scores it, and births pick candidates with
+probability ∝ ``birth_score_floor`` + a. No importance correction is applied: in this
+track-before-detect filter the birth density is the paper's *initialisation density*
+p̃(y | z_{k−1}), which is itself conditioned on the last observation (the paper's uniform
+choice over occupied voxels is just as data-dependent and uncorrected); it is part of the
+transition model, not a proposal for a fixed prior. Dividing by q would undo the focusing
+(a leg voxel among thousands of floor and wall voxels would again be proposed rarely). False
+parts are kept out by the likelihood applied to every part at every step: a part adds
+(2a − 1)/b + c to the log weight, i.e. it survives only where a > (1 − b·c)/2. The floor terms
+keep every in-band voxel reachable.
+
+Update: log π = −(1/b) Σ_i (1 − 2 a_i) + R·c (second paper eq. 5; 0 for R = 0), a_i the
+classifier probability of box i.
+
+Estimate: P(R_k = r) is the weighted share of particles with R = r, taken after the update and
+before resampling (the same in expectation as the share after resampling, with less noise).
+r̂ is the MAP count; the parts of every particle with r̂ parts are matched to those of the
+heaviest such particle by optimal assignment (all permutations at once for r̂ ≤ 6, scipy's
+``linear_sum_assignment`` above), then averaged with the weights (label switching, DESIGN §5).
+Each estimate's existence probability is the weighted share of all particles that have a part
+within the gate (``existence_gate_xy_m``, ``existence_gate_z_m``) of it; parts above
+``existence_threshold`` are published.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from chair_perception.core.boxes import boxes_intersect, pairwise_intersections
+from chair_perception.core.config import param, validate
+from chair_perception.core.features import FeatureSpec, VoxelIndex, box_features
+from chair_perception.core.parts import DEFAULT_PART_MODELS, PartEstimates, PartTypeModel
+from chair_perception.core.voxels import VoxelFrame
+from chair_perception.errors import ConfigError
+
+_LEG = DEFAULT_PART_MODELS["leg"]
+
+
+@dataclass(frozen=True)
+class PartFilterConfig:
+    """Parameters of one part filter (one part type); node ``part_filter``."""
+
+    part_type: str = param("leg", "part type this filter detects (topics /parts/<type>)",
+                           read_only=True)
+    model_path: str = param(
+        "models/leg.json",
+        "classifier model JSON; relative paths resolve against the package's config directory",
+        read_only=True,
+    )
+    num_particles: int = param(1000, "number of particles N", low=1, high=200000)
+    max_parts: int = param(5, "maximum number of parts M", low=1, high=16, read_only=True)
+    transition_stay: float = param(0.7, "Markov chain: P(R stays r) before row normalisation",
+                                   low=0.0, high=1.0)
+    transition_up: float = param(0.1, "Markov chain: P(r -> r+1) before row normalisation",
+                                 low=0.0, high=1.0)
+    transition_other: float = param(0.05, "Markov chain: every other P(r -> r') before row "
+                                    "normalisation", low=0.0, high=1.0)
+    position_noise_std_m: tuple[float, ...] = param(
+        (0.01, 0.01, 0.05), "random walk std of the box centre x, y, z (C_u), metres",
+        low=0.0, high=1.0, length=3)
+    size_noise_std_m: tuple[float, ...] = param(
+        (0.003, 0.003, 0.02), "random walk std of the box extents, metres", low=0.0, high=1.0,
+        length=3)
+    yaw_noise_std_rad: float = param(0.05, "random walk std of the yaw, radians", low=0.0,
+                                     high=3.2)
+    size_min_m: tuple[float, ...] = param(_LEG.size_min_m, "smallest box extents x, y, z, m",
+                                          low=0.001, high=10.0, length=3)
+    size_max_m: tuple[float, ...] = param(_LEG.size_max_m, "largest box extents x, y, z, m",
+                                          low=0.001, high=10.0, length=3)
+    height_min_m: float = param(_LEG.height_min_m, "lowest box centre above the floor, m",
+                                low=-5.0, high=5.0)
+    height_max_m: float = param(_LEG.height_max_m, "highest box centre above the floor, m",
+                                low=-5.0, high=5.0)
+    has_yaw: bool = param(False, "boxes turn about z (seat, back) or stay axis aligned (leg)")
+    likelihood_b: float = param(0.5, "observation sensitivity b of exp(-(1/b) sum(1 - 2a))",
+                                low=1e-3, high=100.0)
+    likelihood_c: float = param(-0.3, "per-part prior term c of exp(... + r c)", low=-100.0,
+                                high=100.0)
+    resample_ess_fraction: float = param(0.5, "resample when ESS < this fraction of N",
+                                         low=0.0, high=1.0)
+    existence_threshold: float = param(0.5, "publish parts whose existence probability exceeds "
+                                       "this", low=0.0, high=1.0)
+    existence_gate_xy_m: float = param(0.06, "a particle supports an estimated part if it has a "
+                                       "part this close horizontally, m", low=0.0, high=5.0)
+    existence_gate_z_m: float = param(0.2, "... and this close vertically, m", low=0.0,
+                                      high=5.0)
+    birth_candidates: int = param(256, "voxels scored per frame as birth candidates", low=1,
+                                  high=100000)
+    birth_band_min_m: float = param(0.08, "births only at voxels with centre z above this, m",
+                                    low=-5.0, high=5.0)
+    birth_band_max_m: float = param(0.60, "births only at voxels with centre z below this, m",
+                                    low=-5.0, high=5.0)
+    birth_shape_preference: tuple[float, ...] = param(
+        _LEG.shape_preference, "weights of linear, planar, spherical shape factors in the birth "
+        "proposal", low=0.0, high=100.0, length=3)
+    birth_uniform_weight: float = param(0.05, "uniform share of the voxel proposal", low=0.0,
+                                        high=100.0)
+    birth_score_floor: float = param(0.02, "added to the classifier score of a candidate when "
+                                     "picking births", low=0.0, high=100.0)
+    birth_size_log_std: float = param(0.2, "log-normal spread of a born box's extents around "
+                                      "the typical size", low=0.0, high=3.0)
+    birth_attempts: int = param(3, "tries per birth against overlapping boxes", low=1, high=50)
+    seed: int = param(0, "random seed of the filter", low=0, high=2**31 - 1)
+    voxel_size_m: tuple[float, ...] = param((0.015, 0.015, 0.07), "voxel size of the incoming "
+                                            "frames (must match the preprocessor), metres",
+                                            low=1e-4, high=10.0, length=3)
+    frame_id: str = param("odom", "frame of the voxels and of the published parts")
+    max_marker_particles: int = param(1000, "particles drawn in the markers", low=0,
+                                      high=200000)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        lo, hi = np.asarray(self.size_min_m), np.asarray(self.size_max_m)
+        if np.any(hi < lo):
+            raise ConfigError(
+                f"parameter 'size_max_m' {self.size_max_m} must be >= 'size_min_m' "
+                f"{self.size_min_m} element-wise"
+            )
+        if self.height_max_m < self.height_min_m:
+            raise ConfigError("parameter 'height_max_m' must be >= 'height_min_m'")
+        if self.birth_band_max_m < self.birth_band_min_m:
+            raise ConfigError("parameter 'birth_band_max_m' must be >= 'birth_band_min_m'")
+        if not self.part_type or not self.part_type.replace("_", "").isalnum():
+            raise ConfigError(
+                f"parameter 'part_type' must be a non-empty name of letters, digits and _, got "
+                f"{self.part_type!r}"
+            )
+        transition_matrix(self.max_parts, self.transition_stay, self.transition_up,
+                          self.transition_other)
+
+    def part_model(self) -> PartTypeModel:
+        """The box prior of this filter's part type."""
+        return PartTypeModel(
+            name=self.part_type,
+            size_min_m=tuple(self.size_min_m),  # type: ignore[arg-type]
+            size_max_m=tuple(self.size_max_m),  # type: ignore[arg-type]
+            height_min_m=self.height_min_m,
+            height_max_m=self.height_max_m,
+            has_yaw=self.has_yaw,
+            shape_preference=tuple(self.birth_shape_preference),  # type: ignore[arg-type]
+        )
+
+    def transition(self) -> NDArray[np.float64]:
+        return transition_matrix(self.max_parts, self.transition_stay, self.transition_up,
+                                 self.transition_other)
+
+
+# --------------------------------------------------------------------------- engine
+
+
+def normalize_log_weights(log_w: ArrayLike) -> NDArray[np.float64]:
+    """Log weights (N,) shifted so that the weights sum to one (log-sum-exp)."""
+    lw = np.asarray(log_w, dtype=np.float64)
+    m = np.max(lw)
+    if not np.isfinite(m):
+        return np.full(lw.shape, -math.log(lw.size))
+    return np.asarray(lw - (m + math.log(np.exp(lw - m).sum())))
+
+
+def effective_sample_size(weights: ArrayLike) -> float:
+    """ESS = 1 / Σ w² of normalised weights (N,)."""
+    w = np.asarray(weights, dtype=np.float64)
+    return float(1.0 / np.sum(w * w))
+
+
+def systematic_resample(weights: ArrayLike, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Indices (N,) of systematic resampling of normalised weights (N,): one uniform draw."""
+    w = np.asarray(weights, dtype=np.float64)
+    n = w.size
+    positions = (rng.random() + np.arange(n)) / n
+    cum = np.cumsum(w)
+    cum[-1] = 1.0
+    return np.asarray(np.searchsorted(cum, positions, side="right"), dtype=np.int64).clip(0, n - 1)
+
+
+class SIREngine:
+    """Generic sampling-importance-resampling bookkeeping over N particles (log weights)."""
+
+    def __init__(self, num_particles: int, ess_fraction: float) -> None:
+        if num_particles < 1:
+            raise ValueError("num_particles must be >= 1")
+        self.num_particles = num_particles
+        self.ess_fraction = ess_fraction
+        self.log_weights = np.full(num_particles, -math.log(num_particles))
+
+    def reset(self) -> None:
+        self.log_weights = np.full(self.num_particles, -math.log(self.num_particles))
+
+    @property
+    def weights(self) -> NDArray[np.float64]:
+        return np.asarray(np.exp(self.log_weights))
+
+    def update(self, log_likelihood: ArrayLike) -> None:
+        """Multiply the weights by exp(log_likelihood) (N,) and normalise."""
+        self.log_weights = normalize_log_weights(self.log_weights + np.asarray(log_likelihood))
+
+    def ess(self) -> float:
+        return effective_sample_size(self.weights)
+
+    def resample_indices(self, rng: np.random.Generator) -> NDArray[np.int64] | None:
+        """Systematic resampling indices when ESS < fraction·N (weights reset), else None."""
+        if self.ess() >= self.ess_fraction * self.num_particles:
+            return None
+        idx = systematic_resample(self.weights, rng)
+        self.reset()
+        return idx
+
+
+# --------------------------------------------------------------------------- part model
+
+
+def transition_matrix(max_parts: int, stay: float = 0.7, up: float = 0.1,
+                      other: float = 0.05) -> NDArray[np.float64]:
+    """(M+1, M+1) Markov chain of the part count: T[r, r'] = P(R_k = r' | R_{k−1} = r).
+
+    Diagonal ``stay``, r → r+1 ``up``, every other entry ``other``; rows normalised
+    (first paper, section V: 0.7, 0.1, 0.05). Raises ConfigError if a row sums to zero.
+    """
+    m = int(max_parts)
+    if m < 1:
+        raise ConfigError(f"parameter 'max_parts' must be >= 1, got {max_parts}")
+    t = np.full((m + 1, m + 1), float(other))
+    t[np.arange(m + 1), np.arange(m + 1)] = stay
+    t[np.arange(m), np.arange(1, m + 1)] = up
+    rows = t.sum(axis=1, keepdims=True)
+    if np.any(rows <= 0) or np.any(t < 0):
+        raise ConfigError(
+            "parameters 'transition_stay', 'transition_up', 'transition_other' give a row with "
+            "no probability; allowed: non-negative values with a positive sum"
+        )
+    return np.asarray(t / rows)
+
+
+def check_stochastic(t: ArrayLike) -> NDArray[np.float64]:
+    """Validate a square row-stochastic matrix (non-negative rows summing to one)."""
+    a = np.asarray(t, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ConfigError(f"transition matrix must be square, got shape {a.shape}")
+    if np.any(a < 0) or not np.allclose(a.sum(axis=1), 1.0, atol=1e-9):
+        raise ConfigError("transition matrix rows must be non-negative and sum to one")
+    return a
+
+
+class BoxScorer(Protocol):
+    """Anything that gives the part probability a (B,) of boxes (B, 7) on an indexed frame."""
+
+    feature_spec: FeatureSpec
+
+    def predict_proba(self, features: ArrayLike) -> NDArray[np.float64]: ...
+
+
+ScoreFn = Callable[[VoxelIndex, NDArray[np.float64]], NDArray[np.float64]]
+
+
+def classifier_score_fn(classifier: Any) -> ScoreFn:
+    """Score function of a classifier: either it has ``box_probabilities(index, boxes)``
+    (a custom scorer) or ``feature_spec`` + ``predict_proba(features)`` (PartClassifier)."""
+    direct = getattr(classifier, "box_probabilities", None)
+    if callable(direct):
+        return direct
+    spec = classifier.feature_spec
+
+    def score(index: VoxelIndex, boxes: NDArray[np.float64]) -> NDArray[np.float64]:
+        if boxes.shape[0] == 0:
+            return np.zeros(0)
+        return np.asarray(classifier.predict_proba(box_features(index, boxes, spec)))
+
+    return score
+
+
+@dataclass
+class ParticleState:
+    """Particles: ``boxes`` (N, M, 7) float64, ``counts`` (N,) int64 (slots ≥ count unused)."""
+
+    boxes: NDArray[np.float64]
+    counts: NDArray[np.int64]
+
+    @staticmethod
+    def empty(num_particles: int, max_parts: int) -> ParticleState:
+        return ParticleState(np.zeros((num_particles, max_parts, 7)),
+                             np.zeros(num_particles, dtype=np.int64))
+
+    def valid(self) -> NDArray[np.bool_]:
+        """(N, M) True for the slots that hold a part."""
+        m = self.boxes.shape[1]
+        return np.asarray(np.arange(m)[None, :] < self.counts[:, None])
+
+    def copy(self) -> ParticleState:
+        return ParticleState(self.boxes.copy(), self.counts.copy())
+
+    def take(self, idx: NDArray[np.int64]) -> ParticleState:
+        return ParticleState(self.boxes[idx], self.counts[idx])
+
+
+def _clip_boxes(boxes: NDArray[np.float64], model: PartTypeModel) -> None:
+    """In place: extents to the type's bounds, centre z to its band, yaw to [−π/2, π/2)."""
+    np.clip(boxes[..., 3:6], model.size_min_m, model.size_max_m, out=boxes[..., 3:6])
+    np.clip(boxes[..., 2], model.height_min_m, model.height_max_m, out=boxes[..., 2])
+    if model.has_yaw:
+        boxes[..., 6] = (boxes[..., 6] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+    else:
+        boxes[..., 6] = 0.0
+
+
+@dataclass(frozen=True)
+class BirthProposal:
+    """Scored birth candidates of one frame: boxes (C, 7) and pick probabilities (C,)."""
+
+    boxes: NDArray[np.float64]
+    probabilities: NDArray[np.float64]
+
+
+def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
+                   config: PartFilterConfig, rng: np.random.Generator) -> BirthProposal | None:
+    """Draw and score birth candidates at occupied in-band voxels (None if there are none)."""
+    centers = frame.centers_m
+    z = centers[:, 2]
+    band = np.flatnonzero((z >= config.birth_band_min_m) & (z <= config.birth_band_max_m))
+    if band.size == 0:
+        return None
+    pref = np.asarray(config.birth_shape_preference, dtype=np.float64)
+    q = config.birth_uniform_weight + frame.shape_factors[band].astype(np.float64) @ pref
+    if not np.any(q > 0):
+        q = np.ones(band.size)
+    q = q / q.sum()
+    pick = band[rng.choice(band.size, size=config.birth_candidates, p=q)]
+    model = config.part_model()
+    c = config.birth_candidates
+    boxes = np.empty((c, 7))
+    vs = frame.voxel_size_m
+    boxes[:, 0:2] = centers[pick, 0:2] + (rng.random((c, 2)) - 0.5) * vs[:2]
+    size = model.typical_size_m()[None, :] * np.exp(
+        config.birth_size_log_std * rng.standard_normal((c, 3)))
+    boxes[:, 3:6] = np.clip(size, model.size_min_m, model.size_max_m)
+    vz = centers[pick, 2]
+    lo = np.maximum(model.height_min_m, vz - 0.5 * boxes[:, 5])
+    hi = np.minimum(model.height_max_m, vz + 0.5 * boxes[:, 5])
+    u = rng.random(c)
+    boxes[:, 2] = np.where(hi > lo, lo + u * (hi - lo),
+                           np.clip(vz, model.height_min_m, model.height_max_m))
+    boxes[:, 6] = (rng.random(c) - 0.5) * math.pi if model.has_yaw else 0.0
+    a = np.asarray(score(index, boxes), dtype=np.float64)
+    p = config.birth_score_floor + np.clip(a, 0.0, 1.0)
+    if not np.any(p > 0):
+        p = np.ones(c)
+    return BirthProposal(boxes, p / p.sum())
+
+
+def predict_parts(state: ParticleState, transition: NDArray[np.float64],
+                  proposal: BirthProposal | None, config: PartFilterConfig,
+                  rng: np.random.Generator) -> ParticleState:
+    """Transition p(y_k | y_{k−1}): count chain, deaths, random walk, births (new state)."""
+    n, m, _ = state.boxes.shape
+    model = config.part_model()
+    boxes = state.boxes.copy()
+    old = state.counts
+    cum = np.cumsum(transition, axis=1)
+    cum[:, -1] = 1.0
+    u: NDArray[np.float64] = np.asarray(rng.random(n))
+    new = (u[:, None] > cum[old]).sum(axis=1).astype(np.int64)
+    if proposal is None:
+        new = np.minimum(new, old)
+    # Deaths: keep a uniformly chosen subset of the old parts.
+    dying = np.flatnonzero(new < old)
+    if dying.size:
+        keys = rng.random((dying.size, m))
+        keys[np.arange(m)[None, :] >= old[dying, None]] = 2.0
+        order = np.argsort(keys, axis=1)
+        boxes[dying] = np.take_along_axis(boxes[dying], order[:, :, None], axis=1)
+    # Random walk on the surviving parts.
+    keep = np.minimum(old, new)
+    alive = np.arange(m)[None, :] < keep[:, None]
+    k = int(alive.sum())
+    if k:
+        noise = np.empty((k, 7))
+        noise[:, 0:3] = rng.standard_normal((k, 3)) * config.position_noise_std_m
+        noise[:, 3:6] = rng.standard_normal((k, 3)) * config.size_noise_std_m
+        noise[:, 6] = rng.standard_normal(k) * config.yaw_noise_std_rad if model.has_yaw else 0.0
+        before = boxes.copy()
+        boxes[alive] += noise
+        _clip_boxes(boxes, model)
+        # Two parts of a kind cannot share space: a move that makes boxes of one particle
+        # overlap is rejected (the particle keeps its previous, non-overlapping boxes).
+        multi = np.flatnonzero(keep > 1)
+        if multi.size:
+            clash = pairwise_intersections(boxes[multi], alive[multi]).any(axis=(1, 2))
+            back = multi[clash]
+            boxes[back] = before[back]
+    boxes[~alive] = 0.0
+    counts = keep.copy()
+    # Births, one slot at a time, each tried against the particle's boxes.
+    if proposal is not None:
+        for slot in range(m):
+            need = np.flatnonzero((counts == slot) & (new > slot))
+            if need.size == 0:
+                continue
+            pending = need
+            for _ in range(config.birth_attempts):
+                c = rng.choice(proposal.boxes.shape[0], size=pending.size,
+                               p=proposal.probabilities)
+                cand = proposal.boxes[c].copy()
+                cand[:, 0:3] += rng.standard_normal((pending.size, 3)) * \
+                    config.position_noise_std_m
+                _clip_boxes(cand, model)
+                existing = boxes[pending, :slot]
+                hit = boxes_intersect(cand[:, None, :], existing).any(axis=1) if slot else \
+                    np.zeros(pending.size, dtype=bool)
+                ok = pending[~hit]
+                boxes[ok, slot] = cand[~hit]
+                counts[ok] = slot + 1
+                pending = pending[hit]
+                if pending.size == 0:
+                    break
+            # Particles whose birth failed stay at ``slot`` parts (counts unchanged).
+    _clip_boxes(boxes, model)
+    boxes[np.arange(m)[None, :] >= counts[:, None]] = 0.0
+    return ParticleState(boxes, counts)
+
+
+def part_probabilities(state: ParticleState, index: VoxelIndex,
+                       score: ScoreFn) -> NDArray[np.float64]:
+    """Classifier probability a (N, M) of every part (0 in unused slots)."""
+    valid = state.valid()
+    a = np.zeros(valid.shape)
+    if valid.any():
+        a[valid] = score(index, state.boxes[valid])
+    return a
+
+
+def part_log_likelihood(probabilities: NDArray[np.float64], counts: NDArray[np.int64],
+                        b: float, c: float) -> NDArray[np.float64]:
+    """log π (N,) = −(1/b) Σ_{i<R} (1 − 2 a_i) + R·c; 0 for R = 0 (second paper, eq. 5)."""
+    m = probabilities.shape[1]
+    valid = np.arange(m)[None, :] < counts[:, None]
+    s = np.where(valid, 1.0 - 2.0 * probabilities, 0.0).sum(axis=1)
+    return np.asarray(-s / b + counts * c)
+
+
+_PERMS: dict[int, NDArray[np.int64]] = {}
+
+
+def _permutations(r: int) -> NDArray[np.int64]:
+    if r not in _PERMS:
+        _PERMS[r] = np.array(list(itertools.permutations(range(r))), dtype=np.int64)
+    return _PERMS[r]
+
+
+def match_to_reference(boxes: NDArray[np.float64], reference: NDArray[np.float64],
+                       z_scale: float = 0.5) -> NDArray[np.float64]:
+    """Reorder the r parts of each particle (S, r, 7) to best match ``reference`` (r, 7).
+
+    Optimal assignment on squared centre distance (z scaled by ``z_scale``, the vertical
+    uncertainty being larger): every permutation at once for r ≤ 6, scipy's Hungarian
+    method per particle above. Returns (S, r, 7) with part j matched to reference part j.
+    """
+    s, r, _ = boxes.shape
+    if r <= 1 or s == 0:
+        return boxes.copy()
+    w = np.array([1.0, 1.0, z_scale * z_scale])
+    d = boxes[:, :, None, 0:3] - reference[None, None, :, 0:3]
+    cost = (d * d * w).sum(axis=-1)  # (S, r_particle, r_ref)
+    if r <= 6:
+        perms = _permutations(r)  # (P, r): particle part perms[p, j] goes to reference j
+        total = cost[:, perms, np.arange(r)[None, :]].sum(axis=-1)  # (S, P)
+        best = perms[np.argmin(total, axis=1)]  # (S, r)
+    else:
+        from scipy.optimize import linear_sum_assignment
+
+        best = np.empty((s, r), dtype=np.int64)
+        for n in range(s):
+            rows, cols = linear_sum_assignment(cost[n])
+            best[n, cols] = rows
+    return np.asarray(np.take_along_axis(boxes, best[:, :, None], axis=1))
+
+
+def estimate_parts(state: ParticleState, weights: NDArray[np.float64],
+                   config: PartFilterConfig, stamp_s: float) -> PartEstimates:
+    """MAP count, matched mean boxes, existence probabilities (see the module docstring)."""
+    m = state.boxes.shape[1]
+    w = np.asarray(weights, dtype=np.float64)
+    count_p = np.bincount(state.counts, weights=w, minlength=m + 1)[: m + 1]
+    count_p = count_p / max(count_p.sum(), 1e-300)
+    r_hat = int(np.argmax(count_p))
+    if r_hat == 0:
+        est = PartEstimates.empty(config.part_type, stamp_s, m)
+        return PartEstimates(est.part_type, est.stamp_s, est.centers_m, est.sizes_m,
+                             est.yaws_rad, est.probabilities, est.position_std_m, count_p)
+    sel = np.flatnonzero(state.counts == r_hat)
+    ws = w[sel] / w[sel].sum()
+    ref = state.boxes[sel[np.argmax(w[sel])], :r_hat]
+    matched = match_to_reference(state.boxes[sel, :r_hat], ref)
+    centers = np.einsum("s,sjd->jd", ws, matched[:, :, 0:3])
+    sizes = np.einsum("s,sjd->jd", ws, matched[:, :, 3:6])
+    var = np.einsum("s,sjd->jd", ws, (matched[:, :, 0:3] - centers[None]) ** 2)
+    if config.has_yaw:
+        # Boxes are symmetric under a half turn: average 2·yaw on the circle.
+        two = 2.0 * matched[:, :, 6]
+        yaws = 0.5 * np.arctan2(ws @ np.sin(two), ws @ np.cos(two))
+    else:
+        yaws = np.zeros(r_hat)
+    # Existence: weighted share of all particles with a part inside the gate.
+    valid = state.valid()
+    d = state.boxes[:, :, None, 0:3] - centers[None, None, :, :]  # (N, M, K, 3)
+    near = (np.hypot(d[..., 0], d[..., 1]) <= config.existence_gate_xy_m) & (
+        np.abs(d[..., 2]) <= config.existence_gate_z_m) & valid[:, :, None]
+    exist = w @ near.any(axis=1)
+    keep = exist > config.existence_threshold
+    return PartEstimates(
+        part_type=config.part_type,
+        stamp_s=float(stamp_s),
+        centers_m=centers[keep],
+        sizes_m=sizes[keep],
+        yaws_rad=np.asarray(yaws)[keep],
+        probabilities=np.asarray(exist)[keep],
+        position_std_m=np.sqrt(var)[keep],
+        count_probabilities=count_p,
+    )
+
+
+# --------------------------------------------------------------------------- the filter
+
+
+class PartFilter:
+    """SIR filter over particles [R; box_1 … box_R] for one part type.
+
+    ``classifier``: a :class:`~chair_perception.core.classifier.PartClassifier` (features +
+    Platt probability) or any object with ``box_probabilities(index, boxes) -> (B,)``.
+    ``rng``: the only source of randomness; the same frames and seed give the same output.
+    """
+
+    def __init__(self, config: PartFilterConfig, classifier: Any,
+                 rng: np.random.Generator) -> None:
+        self.config = config
+        self._classifier = classifier
+        self._score = classifier_score_fn(classifier)
+        spec = getattr(classifier, "feature_spec", None)
+        self._spec: FeatureSpec = spec if isinstance(spec, FeatureSpec) else FeatureSpec()
+        self._rng = rng
+        self._transition = config.transition()
+        self._engine = SIREngine(config.num_particles, config.resample_ess_fraction)
+        self._state = ParticleState.empty(config.num_particles, config.max_parts)
+        self._last: PartEstimates | None = None
+        self._shown = (self._state, self._engine.weights)
+
+    @property
+    def transition(self) -> NDArray[np.float64]:
+        return self._transition.copy()
+
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """Forget everything: all particles R = 0, uniform weights (optionally a new rng)."""
+        if rng is not None:
+            self._rng = rng
+        self._engine.reset()
+        self._state = ParticleState.empty(self.config.num_particles, self.config.max_parts)
+        self._last = None
+        self._shown = (self._state, self._engine.weights)
+
+    def particles(self) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+        """Copies of boxes (N, M, 7), counts (N,), normalised weights (N,) after the last
+        update (before resampling), for visualisation (first paper, figure 5)."""
+        state, weights = self._shown
+        return state.boxes.copy(), state.counts.copy(), weights.copy()
+
+    @property
+    def last_estimate(self) -> PartEstimates | None:
+        return self._last
+
+    def step(self, frame: VoxelFrame) -> PartEstimates:
+        """One predict–update–estimate–resample cycle on a voxel frame."""
+        if not np.allclose(frame.voxel_size_m, self.config.voxel_size_m, rtol=1e-6, atol=1e-9):
+            raise ValueError(
+                f"frame voxel size {frame.voxel_size_m.tolist()} differs from parameter "
+                f"'voxel_size_m' {list(self.config.voxel_size_m)}"
+            )
+        index = VoxelIndex.from_frame(frame, self._spec)
+        proposal = birth_proposal(frame, index, self._score, self.config, self._rng) \
+            if len(frame) else None
+        self._state = predict_parts(self._state, self._transition, proposal, self.config,
+                                    self._rng)
+        a = part_probabilities(self._state, index, self._score)
+        self._engine.update(part_log_likelihood(a, self._state.counts, self.config.likelihood_b,
+                                                self.config.likelihood_c))
+        weights = self._engine.weights
+        self._shown = (self._state, weights)
+        est = estimate_parts(self._state, weights, self.config, frame.stamp_s)
+        idx = self._engine.resample_indices(self._rng)
+        if idx is not None:
+            self._state = self._state.take(idx)
+        self._last = est
+        return est
+
+
+def warmup() -> None:
+    """Compile the numba kernels the filter uses."""
+    from chair_perception.core import boxes, features
+
+    boxes.warmup()
+    features.warmup()

@@ -1,0 +1,492 @@
+"""``chair-perception train``: labelled boxes from simulated runs, one linear SVM a part type.
+
+Data (all from the simulator, in process; labels from its ground truth):
+
+- training runs: every scene, seeds 0…S−1, chairs of the TRAIN designs; evaluation runs:
+  every scene, seeds from 10000 on (never used in training), chairs of the HELD-OUT designs.
+- each run is cut into short windows of K consecutive frames (K = the preprocessor's
+  ``accumulate_clouds``); each window goes through :class:`Preprocessor` with the TRUE robot
+  pose (so voxels and labels share the world frame) and gives one voxel frame.
+- boxes per frame and part type: positives = the visible true parts of chairs, jittered in
+  position, size and yaw; negatives = the same parts shifted beside themselves (near misses),
+  boxes drawn exactly as the filter's births draw them (``birth_proposal``), boxes at random
+  occupied voxels at any height, and boxes in empty space. Every box is labelled by the same
+  rule: positive within the type's gate of a true part, negative when far from every part of
+  the type, ignored in between. Parts of the same type on other furniture (table legs for the
+  leg classifier) are ignored, not negatives: they are the same primitive, and the structure
+  verifier, not the part classifier, tells a table from a chair (DESIGN §5); everything else
+  on tables, stools and shelves is a negative.
+- balanced as the paper did (negatives subsampled to the number of positives); the training
+  runs are split by run into a fit part (StandardScaler + LinearSVC) and a calibration part
+  (Platt sigmoid on the SVM decision values).
+
+Outputs in ``--out``: ``<type>.json`` (the model as numbers), ``<type>_roc.png`` (ROC on the
+held-out designs) and ``training_metrics.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from chair_perception.core.boxes import make_boxes, points_in_box
+from chair_perception.core.classifier import PartClassifier, fit_platt
+from chair_perception.core.config import from_mapping
+from chair_perception.core.features import FeatureSpec, VoxelIndex, box_features, feature_names
+from chair_perception.core.particle_filter import PartFilterConfig, birth_proposal
+from chair_perception.core.voxels import VoxelFrame
+
+PART_TYPES = ("leg", "seat", "back")
+
+
+@dataclass(frozen=True)
+class LabelRule:
+    """Gates of one part type (metres / radians): positive inside, negative outside."""
+
+    pos_xy_m: float
+    pos_z_m: float
+    neg_xy_m: float
+    neg_z_m: float
+    jitter_m: tuple[float, float, float]
+    size_log_std: float
+    yaw_std_rad: float
+    yaw_gate_rad: float | None  # positives must be this close in yaw (mod π); None: any
+
+
+RULES: dict[str, LabelRule] = {
+    "leg": LabelRule(0.02, 0.10, 0.05, 0.30, (0.008, 0.008, 0.04), 0.15, 0.0, None),
+    "seat": LabelRule(0.06, 0.05, 0.20, 0.12, (0.025, 0.025, 0.015), 0.1, 0.15, None),
+    "back": LabelRule(0.05, 0.10, 0.14, 0.30, (0.02, 0.015, 0.04), 0.12, 0.1, 0.35),
+}
+
+
+def _config_dir() -> Path:
+    return Path(__file__).resolve().parents[2] / "config"
+
+
+def load_filter_config(part_type: str, config_dir: Path) -> PartFilterConfig:
+    """The part filter's configuration from ``config/part_<type>.yaml`` (defaults if absent)."""
+    import yaml
+
+    path = config_dir / f"part_{part_type}.yaml"
+    if not path.exists():
+        return PartFilterConfig(part_type=part_type)
+    doc = yaml.safe_load(path.read_text()) or {}
+    block: dict[str, Any] = {}
+    for value in doc.values():
+        if isinstance(value, dict) and "ros__parameters" in value:
+            block = dict(value["ros__parameters"])
+    return from_mapping(PartFilterConfig, block, strict=False)
+
+
+# --------------------------------------------------------------------------- labelling
+
+
+def _yaw_diff(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """|a − b| modulo π (boxes are symmetric under a half turn), in [0, π/2]."""
+    d = np.abs((a - b + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
+    return np.asarray(d)
+
+
+def label_boxes(boxes: NDArray[np.float64], positives: NDArray[np.float64],
+                ignored: NDArray[np.float64], rule: LabelRule) -> NDArray[np.int64]:
+    """1 (positive), 0 (negative) or −1 (ignored) for boxes (B, 7) against true parts."""
+    out = np.zeros(len(boxes), dtype=np.int64)
+    if len(boxes) == 0:
+        return out
+    for parts, can_be_positive in ((positives, True), (ignored, False)):
+        if len(parts) == 0:
+            continue
+        dxy = np.hypot(boxes[:, None, 0] - parts[None, :, 0],
+                       boxes[:, None, 1] - parts[None, :, 1])
+        dz = np.abs(boxes[:, None, 2] - parts[None, :, 2])
+        near = ~((dxy >= rule.neg_xy_m) | (dz >= rule.neg_z_m))
+        out[near.any(axis=1)] = -1
+        if can_be_positive:
+            pos = (dxy <= rule.pos_xy_m) & (dz <= rule.pos_z_m)
+            if rule.yaw_gate_rad is not None:
+                pos &= _yaw_diff(boxes[:, None, 6], parts[None, :, 6]) <= rule.yaw_gate_rad
+            out[pos.any(axis=1)] = 1
+    return out
+
+
+def true_part_boxes(objects: Any, part_type: str) -> tuple[NDArray[np.float64],
+                                                           NDArray[np.float64]]:
+    """(chair parts of the type (P, 7), same-type parts of other furniture (Q, 7)), world."""
+    chair: list[NDArray[np.float64]] = []
+    other: list[NDArray[np.float64]] = []
+    for obj in objects:
+        for p in obj.parts:
+            if p.part_type != part_type:
+                continue
+            row = np.concatenate([p.center_m, p.size_m, [p.yaw_rad]])
+            (chair if obj.kind == "chair" else other).append(row)
+    return (np.asarray(chair, dtype=np.float64).reshape(-1, 7),
+            np.asarray(other, dtype=np.float64).reshape(-1, 7))
+
+
+def _as_filter_box(parts: NDArray[np.float64], cfg: PartFilterConfig) -> NDArray[np.float64]:
+    """True parts expressed as the filter can hold them (extents, height band, yaw rule)."""
+    b = parts.copy()
+    b[:, 3:6] = np.clip(b[:, 3:6], cfg.size_min_m, cfg.size_max_m)
+    b[:, 2] = np.clip(b[:, 2], cfg.height_min_m, cfg.height_max_m)
+    if cfg.has_yaw:
+        # The longer horizontal side along the box's own x (backs: width x, depth y).
+        swap = b[:, 4] > b[:, 3]
+        b[swap, 3], b[swap, 4] = parts[swap, 4], parts[swap, 3]
+        b[swap, 6] += 0.5 * math.pi
+        b[:, 3:6] = np.clip(b[:, 3:6], cfg.size_min_m, cfg.size_max_m)
+        b[:, 6] = (b[:, 6] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+    else:
+        b[:, 6] = 0.0
+    return b
+
+
+def _jitter(parts: NDArray[np.float64], n: int, rule: LabelRule, cfg: PartFilterConfig,
+            rng: np.random.Generator, shift_xy: tuple[float, float] | None = None
+            ) -> NDArray[np.float64]:
+    if len(parts) == 0:
+        return np.zeros((0, 7))
+    b = np.repeat(parts, n, axis=0)
+    k = len(b)
+    b[:, 0:3] += rng.standard_normal((k, 3)) * np.asarray(rule.jitter_m)
+    b[:, 3:6] *= np.exp(rule.size_log_std * rng.standard_normal((k, 3)))
+    if cfg.has_yaw:
+        b[:, 6] += rule.yaw_std_rad * rng.standard_normal(k)
+    if shift_xy is not None:
+        r = rng.uniform(shift_xy[0], shift_xy[1], k)
+        a = rng.uniform(-math.pi, math.pi, k)
+        b[:, 0] += r * np.cos(a)
+        b[:, 1] += r * np.sin(a)
+    b[:, 3:6] = np.clip(b[:, 3:6], cfg.size_min_m, cfg.size_max_m)
+    b[:, 2] = np.clip(b[:, 2], cfg.height_min_m, cfg.height_max_m)
+    if not cfg.has_yaw:
+        b[:, 6] = 0.0
+    return b
+
+
+class _ConstantScore:
+    """Scorer for drawing birth candidates without a model: every box equally likely."""
+
+    def __call__(self, index: VoxelIndex, boxes: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.full(len(boxes), 0.5)
+
+
+def frame_samples(frame: VoxelFrame, objects: Any, cfg: PartFilterConfig, spec: FeatureSpec,
+                  rng: np.random.Generator, *, n_jitter: int = 8, n_near: int = 4,
+                  n_proposal: int = 48, n_random: int = 24, n_empty: int = 6,
+                  min_part_voxels: int = 3) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Features (B, F) and labels (B,) in {0, 1} of labelled boxes of one frame."""
+    rule = RULES.get(cfg.part_type, RULES["leg"])
+    chair, other = true_part_boxes(objects, cfg.part_type)
+    centers = frame.centers_m
+    visible = np.array([points_in_box(centers, p).sum() >= min_part_voxels for p in chair],
+                       dtype=bool) if len(chair) else np.zeros(0, dtype=bool)
+    pos_parts = _as_filter_box(chair, cfg)
+    ign_parts = _as_filter_box(other, cfg) if len(other) else other
+    seen = pos_parts[visible]
+    boxes = [_jitter(seen, n_jitter, rule, cfg, rng),
+             _jitter(seen, n_near, rule, cfg, rng,
+                     shift_xy=(rule.neg_xy_m, 2.5 * rule.neg_xy_m))]
+    index = VoxelIndex.from_frame(frame, spec)
+    if len(frame):
+        pcfg = dataclasses.replace(cfg, birth_candidates=n_proposal)
+        prop = birth_proposal(frame, index, _ConstantScore(), pcfg, rng)
+        if prop is not None:
+            boxes.append(prop.boxes)
+        pick = rng.integers(0, len(frame), n_random)
+        typical = np.sqrt(np.asarray(cfg.size_min_m) * np.asarray(cfg.size_max_m))
+        size = np.clip(typical * np.exp(0.2 * rng.standard_normal((n_random, 3))),
+                       cfg.size_min_m, cfg.size_max_m)
+        c = centers[pick].copy()
+        c[:, 2] = np.clip(c[:, 2], cfg.height_min_m, cfg.height_max_m)
+        yaw = rng.uniform(-0.5 * math.pi, 0.5 * math.pi, n_random) if cfg.has_yaw else \
+            np.zeros(n_random)
+        boxes.append(make_boxes(c, size, yaw))
+        lo, hi = centers.min(axis=0), centers.max(axis=0)
+        e = rng.uniform(lo, hi, (n_empty, 3))
+        e[:, 2] = rng.uniform(cfg.height_min_m, cfg.height_max_m, n_empty)
+        boxes.append(make_boxes(e, np.tile(typical, (n_empty, 1)), np.zeros(n_empty)))
+    all_boxes = np.concatenate(boxes) if boxes else np.zeros((0, 7))
+    # Parts that are not seen carry no evidence: boxes at them are ignored, not labelled.
+    hidden = pos_parts[~visible]
+    ignored = np.concatenate([ign_parts, hidden]) if len(hidden) else ign_parts
+    labels = label_boxes(all_boxes, seen, ignored, rule)
+    keep = labels >= 0
+    feats = box_features(index, all_boxes[keep], spec)
+    return feats, labels[keep]
+
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    scene: str
+    seed: int
+    designs: str
+
+
+def plan_runs(quick: bool) -> tuple[list[RunSpec], list[RunSpec]]:
+    """Training runs (TRAIN designs) and evaluation runs (HELD-OUT designs, unseen seeds)."""
+    from chair_perception.core.scenes import SCENE_NAMES
+
+    n_train = 2 if quick else 6
+    n_eval = 1 if quick else 2
+    train = [RunSpec(s, 100 * i + j, "train") for i in range(n_train)
+             for j, s in enumerate(SCENE_NAMES)]
+    evaluation = [RunSpec(s, 10000 + 100 * i + j, "heldout") for i in range(n_eval)
+                  for j, s in enumerate(SCENE_NAMES)]
+    return train, evaluation
+
+
+def run_frames(run: RunSpec, windows: int, duration_s: float) -> list[tuple[VoxelFrame, Any]]:
+    """Voxel frames (world frame, true poses) of ``windows`` windows spread over one run."""
+    from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig
+    from chair_perception.core.simulation import SimConfig, Simulator
+
+    sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs,
+                              config=SimConfig(duration_s=duration_s))
+    pcfg = PreprocessorConfig()
+    k = pcfg.accumulate_clouds
+    n = sim.frame_count
+    starts = np.linspace(0, max(n - k, 0), windows).astype(int)
+    pre = Preprocessor(pcfg)
+    out = []
+    for s in starts:
+        pre.reset()
+        frame = None
+        for j in range(s, min(s + k, n)):
+            f = sim.frame(int(j))
+            frame = pre.process(f.points_optical, f.true_T_world_base, f.stamp_s)
+        if frame is not None and len(frame):
+            out.append((frame, sim.objects))
+    return out
+
+
+def collect(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig], spec: FeatureSpec,
+            windows: int, duration_s: float, seed: int, log: Any
+            ) -> dict[str, list[tuple[NDArray[np.float64], NDArray[np.int64]]]]:
+    """Per part type, per run: (features, labels)."""
+    data: dict[str, list[tuple[NDArray[np.float64], NDArray[np.int64]]]] = {t: [] for t in cfgs}
+    for r, run in enumerate(runs):
+        t0 = time.perf_counter()
+        frames = run_frames(run, windows, duration_s)
+        rng = np.random.default_rng([seed, run.seed])
+        for t, cfg in cfgs.items():
+            xs, ys = [], []
+            for frame, objects in frames:
+                x, y = frame_samples(frame, objects, cfg, spec, rng)
+                xs.append(x)
+                ys.append(y)
+            nf = len(feature_names(spec))
+            data[t].append((np.concatenate(xs) if xs else np.zeros((0, nf)),
+                            np.concatenate(ys) if ys else np.zeros(0, np.int64)))
+        log(f"  run {r + 1}/{len(runs)} {run.scene} seed {run.seed} ({run.designs}): "
+            f"{len(frames)} frames, {time.perf_counter() - t0:.1f} s")
+    return data
+
+
+def balance(x: NDArray[np.float64], y: NDArray[np.int64], rng: np.random.Generator
+            ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Equal numbers of positives and negatives (the larger class subsampled)."""
+    pos, neg = np.flatnonzero(y == 1), np.flatnonzero(y == 0)
+    n = min(len(pos), len(neg))
+    idx = np.concatenate([rng.choice(pos, n, replace=False), rng.choice(neg, n, replace=False)])
+    idx.sort()
+    return x[idx], y[idx]
+
+
+# --------------------------------------------------------------------------- training
+
+
+def _versions() -> dict[str, str]:
+    import numba
+    import scipy
+    import sklearn
+
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "scikit-learn": sklearn.__version__,
+            "numba": numba.__version__}
+
+
+def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
+               train: list[tuple[NDArray[np.float64], NDArray[np.int64]]],
+               evaluation: list[tuple[NDArray[np.float64], NDArray[np.int64]]],
+               out_dir: Path, seed: int, svm_c: float) -> dict[str, Any]:
+    from sklearn.metrics import roc_auc_score, roc_curve
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import LinearSVC
+
+    rng = np.random.default_rng([seed, 7])
+    # Split the training runs: two in three fit the SVM, the rest calibrate it.
+    fit_runs = [d for i, d in enumerate(train) if i % 3 != 2]
+    cal_runs = [d for i, d in enumerate(train) if i % 3 == 2]
+    nf = len(feature_names(spec))
+
+    def cat(runs: list[tuple[NDArray[np.float64], NDArray[np.int64]]]
+            ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        if not runs:
+            return np.zeros((0, nf)), np.zeros(0, np.int64)
+        return np.concatenate([r[0] for r in runs]), np.concatenate([r[1] for r in runs])
+
+    x_fit, y_fit = balance(*cat(fit_runs), rng)
+    x_cal, y_cal = balance(*cat(cal_runs), rng)
+    x_ev, y_ev = balance(*cat(evaluation), rng)
+    if min(y_fit.sum(), (1 - y_fit).sum(), y_cal.sum(), y_ev.sum()) < 5:
+        raise RuntimeError(f"too few labelled boxes for '{part_type}'")
+    pipe = Pipeline([("scaler", StandardScaler()),
+                     ("svm", LinearSVC(C=svm_c, max_iter=20000, random_state=seed))])
+    pipe.fit(x_fit, y_fit)
+    a, b = fit_platt(pipe.decision_function(x_cal), y_cal)
+    scaler, svm = pipe.named_steps["scaler"], pipe.named_steps["svm"]
+    scale = np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
+    model = PartClassifier(
+        part_type=part_type, feature_names=feature_names(spec), feature_spec=spec,
+        mean=scaler.mean_, scale=scale, weights=svm.coef_[0], bias=float(svm.intercept_[0]),
+        platt_a=a, platt_b=b,
+        box_prior={"size_min_m": list(cfg.size_min_m), "size_max_m": list(cfg.size_max_m),
+                   "height_min_m": cfg.height_min_m, "height_max_m": cfg.height_max_m,
+                   "has_yaw": cfg.has_yaw},
+        versions=_versions(),
+    )
+    p_ev = model.predict_proba(x_ev)
+    auc = float(roc_auc_score(y_ev, p_ev))
+    p_fit = model.predict_proba(x_fit)
+    auc_fit = float(roc_auc_score(y_fit, p_fit))
+    fpr, tpr, _ = roc_curve(y_ev, p_ev)
+    pred = p_ev > 0.5
+    metrics = {
+        "auc_heldout": auc,
+        "auc_train": auc_fit,
+        "n_fit": len(y_fit), "n_calibration": len(y_cal), "n_heldout": len(y_ev),
+        "accuracy_heldout": float((pred == (y_ev == 1)).mean()),
+        "tpr_at_0.5": float(pred[y_ev == 1].mean()),
+        "fpr_at_0.5": float(pred[y_ev == 0].mean()),
+        "mean_p_negative_heldout": float(p_ev[y_ev == 0].mean()),
+        "mean_p_positive_heldout": float(p_ev[y_ev == 1].mean()),
+        "svm_C": svm_c,
+    }
+    model = dataclasses.replace(model, metrics=metrics)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model.save(out_dir / f"{part_type}.json")
+    _plot_roc(fpr, tpr, auc, part_type, out_dir / f"{part_type}_roc.png")
+    return metrics
+
+
+def _plot_roc(fpr: NDArray[np.float64], tpr: NDArray[np.float64], auc: float, part_type: str,
+              path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.5, 4.5), dpi=100)
+    ax.plot(fpr, tpr, lw=2, label=f"{part_type}: AUC {auc:.3f}")
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.set_title(f"ROC, held-out chair designs ({part_type})")
+    ax.legend(loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default=None,
+                        help="output directory of the models (default: config/models)")
+    parser.add_argument("--data", default=None,
+                        help="directory to cache the labelled boxes (features.npz) in")
+    parser.add_argument("--quick", action="store_true", help="few runs (a smoke test)")
+    parser.add_argument("--types", default=",".join(PART_TYPES),
+                        help="comma-separated part types (default: leg,seat,back)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed")
+    parser.add_argument("--svm-c", type=float, default=0.1, help="LinearSVC C")
+    parser.add_argument("--windows", type=int, default=None,
+                        help="voxel frames a run (default 12, quick 5)")
+
+
+def run(args: argparse.Namespace) -> int:
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    types = tuple(t.strip() for t in str(args.types).split(",") if t.strip())
+    config_dir = _config_dir()
+    out = Path(args.out) if args.out else config_dir / "models"
+    try:
+        cfgs = {t: load_filter_config(t, config_dir) for t in types}
+    except (ValueError, OSError) as exc:
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
+    spec = FeatureSpec()
+    windows = args.windows or (5 if args.quick else 12)
+    duration = 12.0 if args.quick else 20.0
+    train_runs, eval_runs = plan_runs(args.quick)
+    t0 = time.perf_counter()
+    cache = Path(args.data) / "features.npz" if args.data else None
+    if cache is not None and cache.exists():
+        log(f"train: labelled boxes from {cache}")
+        z = np.load(cache)
+        train_data = {t: [(z[f"{t}_train_x_{i}"], z[f"{t}_train_y_{i}"])
+                          for i in range(int(z[f"{t}_n_train"]))] for t in types}
+        eval_data = {t: [(z[f"{t}_eval_x_{i}"], z[f"{t}_eval_y_{i}"])
+                         for i in range(int(z[f"{t}_n_eval"]))] for t in types}
+    else:
+        log(f"train: {len(train_runs)} training runs (train designs), {len(eval_runs)} "
+            "evaluation runs (held-out designs)")
+        train_data = collect(train_runs, cfgs, spec, windows, duration, args.seed, log)
+        eval_data = collect(eval_runs, cfgs, spec, windows, duration, args.seed + 1, log)
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            arrays: dict[str, Any] = {}
+            for t in types:
+                arrays[f"{t}_n_train"] = len(train_data[t])
+                arrays[f"{t}_n_eval"] = len(eval_data[t])
+                for i, (x, y) in enumerate(train_data[t]):
+                    arrays[f"{t}_train_x_{i}"], arrays[f"{t}_train_y_{i}"] = x, y
+                for i, (x, y) in enumerate(eval_data[t]):
+                    arrays[f"{t}_eval_x_{i}"], arrays[f"{t}_eval_y_{i}"] = x, y
+            np.savez_compressed(cache, **arrays)
+    all_metrics: dict[str, Any] = {
+        "train_runs": [r.__dict__ for r in train_runs],
+        "eval_runs": [r.__dict__ for r in eval_runs],
+        "feature_spec": spec.to_mapping(), "seed": args.seed, "quick": bool(args.quick),
+    }
+    for t in types:
+        m = train_type(t, cfgs[t], spec, train_data[t], eval_data[t], out, args.seed,
+                       args.svm_c)
+        all_metrics[t] = m
+        log(f"train: {t}: AUC held-out {m['auc_heldout']:.4f} (train {m['auc_train']:.4f}), "
+            f"{m['n_fit']} fit / {m['n_calibration']} calibration / {m['n_heldout']} held-out "
+            "boxes")
+    all_metrics["elapsed_s"] = time.perf_counter() - t0
+    (out / "training_metrics.json").write_text(json.dumps(all_metrics, indent=1) + "\n")
+    log(f"train: wrote {out} in {all_metrics['elapsed_s']:.0f} s")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="chair-perception train", description=__doc__)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,36 @@
+# part_filter for chair legs: vertical sticks, axis-aligned boxes (first paper, section V).
+/**:
+  ros__parameters:
+    part_type: leg
+    model_path: models/leg.json            # relative to the package's config directory
+    num_particles: 1000                    # N
+    max_parts: 5                           # M
+    transition_stay: 0.7                   # Markov chain of R, rows normalised
+    transition_up: 0.1
+    transition_other: 0.05
+    position_noise_std_m: [0.01, 0.01, 0.05]   # C_u = diag(100, 100, 2500) mm^2
+    size_noise_std_m: [0.003, 0.003, 0.02]
+    yaw_noise_std_rad: 0.0
+    size_min_m: [0.015, 0.015, 0.15]
+    size_max_m: [0.08, 0.08, 0.55]
+    height_min_m: 0.08                     # band of the box centre above the floor
+    height_max_m: 0.40
+    has_yaw: false
+    likelihood_b: 0.5
+    likelihood_c: -0.3
+    resample_ess_fraction: 0.5
+    existence_threshold: 0.5
+    existence_gate_xy_m: 0.06
+    existence_gate_z_m: 0.2
+    birth_candidates: 256
+    birth_band_min_m: 0.08                 # voxel centres proposed for births
+    birth_band_max_m: 0.60
+    birth_shape_preference: [1.0, 0.2, 0.1]   # linear, planar, spherical
+    birth_uniform_weight: 0.05
+    birth_score_floor: 0.02
+    birth_size_log_std: 0.2
+    birth_attempts: 3
+    seed: 1
+    voxel_size_m: [0.015, 0.015, 0.07]     # must match voxel_preprocessor
+    frame_id: odom
+    max_marker_particles: 1000

@@ -1,0 +1,36 @@
+# part_filter for chair seats: horizontal plates with a yaw (second paper).
+/**:
+  ros__parameters:
+    part_type: seat
+    model_path: models/seat.json
+    num_particles: 600
+    max_parts: 4
+    transition_stay: 0.7
+    transition_up: 0.1
+    transition_other: 0.05
+    position_noise_std_m: [0.01, 0.01, 0.01]
+    size_noise_std_m: [0.01, 0.01, 0.005]
+    yaw_noise_std_rad: 0.05
+    size_min_m: [0.30, 0.30, 0.02]
+    size_max_m: [0.60, 0.60, 0.12]
+    height_min_m: 0.30
+    height_max_m: 0.65
+    has_yaw: true
+    likelihood_b: 0.5
+    likelihood_c: -0.3
+    resample_ess_fraction: 0.5
+    existence_threshold: 0.5
+    existence_gate_xy_m: 0.12
+    existence_gate_z_m: 0.08
+    birth_candidates: 128
+    birth_band_min_m: 0.28
+    birth_band_max_m: 0.70
+    birth_shape_preference: [0.2, 1.0, 0.3]
+    birth_uniform_weight: 0.05
+    birth_score_floor: 0.02
+    birth_size_log_std: 0.15
+    birth_attempts: 3
+    seed: 2
+    voxel_size_m: [0.015, 0.015, 0.07]
+    frame_id: odom
+    max_marker_particles: 600

@@ -1,0 +1,251 @@
+"""Multi-part SIR filter: transition chain, births, deaths, convergence, label switching."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from chair_perception.core.boxes import pairwise_intersections
+from chair_perception.core.features import FeatureSpec, VoxelIndex
+from chair_perception.core.particle_filter import (
+    PartFilter,
+    PartFilterConfig,
+    ParticleState,
+    SIREngine,
+    birth_proposal,
+    check_stochastic,
+    classifier_score_fn,
+    effective_sample_size,
+    estimate_parts,
+    part_log_likelihood,
+    part_probabilities,
+    predict_parts,
+    systematic_resample,
+    transition_matrix,
+)
+from chair_perception.core.voxels import VoxelFrame
+from chair_perception.errors import ConfigError
+
+SIZE = np.array([0.015, 0.015, 0.07])
+STICKS = np.array([[1.0, 0.2], [1.4, 0.2], [1.0, 0.6], [1.4, 0.6]])
+
+
+def stick_frame(rng, stamp, sticks=STICKS, floor=300):
+    """Voxels of vertical sticks (linear) on a noisy floor (planar)."""
+    ijk, sf = [], []
+    for x, y in sticks:
+        for k in range(1, 7):
+            ijk.append([int(x / 0.015), int(y / 0.015), k])
+            sf.append([0.9, 0.05, 0.05])
+    f = np.stack([rng.integers(40, 120, floor), rng.integers(-20, 60, floor),
+                  np.zeros(floor, int)], axis=1)
+    ijk += f.tolist()
+    sf += [[0.1, 0.8, 0.1]] * floor
+    ijk = np.array(ijk, np.int32)
+    uniq, first = np.unique(ijk, axis=0, return_index=True)
+    return VoxelFrame(stamp, SIZE, uniq, np.full(len(uniq), 4, np.int32),
+                      np.array(sf, np.float32)[first])
+
+
+class StickScorer:
+    """Fake classifier: high probability when a stick's axis lies inside the box footprint."""
+
+    feature_spec = FeatureSpec()
+
+    def __init__(self, sticks):
+        self.sticks = np.asarray(sticks, dtype=float).reshape(-1, 2)
+
+    def box_probabilities(self, index, boxes):
+        if len(self.sticks) == 0:
+            return np.full(len(boxes), 0.05)
+        dx = np.abs(boxes[:, None, 0] - self.sticks[None, :, 0]) < boxes[:, None, 3] / 2
+        dy = np.abs(boxes[:, None, 1] - self.sticks[None, :, 1]) < boxes[:, None, 4] / 2
+        inside = (dx & dy).any(axis=1)
+        return 0.05 + 0.9 * inside * np.exp(-(((boxes[:, 2] - 0.24) / 0.15) ** 2))
+
+
+def _centres_of(sticks):
+    return (np.floor(sticks / 0.015) + 0.5) * 0.015
+
+
+def test_transition_matrix_rows():
+    t = transition_matrix(5)
+    assert t.shape == (6, 6)
+    np.testing.assert_allclose(t.sum(axis=1), 1.0)
+    np.testing.assert_allclose(t[2], [0.05, 0.05, 0.7, 0.1, 0.05, 0.05])
+    np.testing.assert_allclose(t[0], [0.7, 0.1, 0.05, 0.05, 0.05, 0.05])
+    last = np.array([0.05] * 5 + [0.7])
+    np.testing.assert_allclose(t[5], last / last.sum())
+    check_stochastic(t)
+    with pytest.raises(ConfigError):
+        check_stochastic(np.ones((3, 3)))
+    with pytest.raises(ConfigError):
+        PartFilterConfig(transition_stay=0.0, transition_up=0.0, transition_other=0.0)
+    with pytest.raises(ConfigError):
+        PartFilterConfig(size_min_m=(0.1, 0.1, 0.1), size_max_m=(0.05, 0.2, 0.2))
+
+
+def test_engine_functions():
+    rng = np.random.default_rng(0)
+    w = rng.random(1000)
+    w /= w.sum()
+    idx = systematic_resample(w, rng)
+    counts = np.bincount(idx, minlength=1000)
+    # Systematic resampling: every count is floor or ceil of N·w.
+    assert np.all(np.abs(counts - 1000 * w) < 1.0 + 1e-9)
+    assert effective_sample_size(np.full(10, 0.1)) == pytest.approx(10)
+    eng = SIREngine(4, 0.5)
+    eng.update(np.array([0.0, 0.0, 0.0, 50.0]))
+    assert eng.ess() == pytest.approx(1.0, rel=1e-6)
+    assert eng.resample_indices(rng) is not None
+    np.testing.assert_allclose(eng.weights, 0.25)
+
+
+def test_likelihood_matches_formula():
+    a = np.array([[0.9, 0.2, 0.0], [0.7, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    counts = np.array([2, 1, 0])
+    got = part_log_likelihood(a, counts, b=0.5, c=-0.3)
+    exp = [-(1 / 0.5) * ((1 - 1.8) + (1 - 0.4)) - 0.6, -(1 / 0.5) * (1 - 1.4) - 0.3, 0.0]
+    np.testing.assert_allclose(got, exp)
+
+
+def test_births_never_overlap_and_respect_bounds():
+    rng = np.random.default_rng(1)
+    cfg = PartFilterConfig(num_particles=400, transition_up=0.6)
+    frame = stick_frame(rng, 0.0)
+    index = VoxelIndex.from_frame(frame)
+    score = classifier_score_fn(StickScorer(STICKS))
+    state = ParticleState.empty(cfg.num_particles, cfg.max_parts)
+    t = cfg.transition()
+    for _ in range(10):
+        prop = birth_proposal(frame, index, score, cfg, rng)
+        state = predict_parts(state, t, prop, cfg, rng)
+        valid = state.valid()
+        assert not pairwise_intersections(state.boxes, valid).any()
+        b = state.boxes[valid]
+        assert np.all(b[:, 3:6] >= np.array(cfg.size_min_m) - 1e-12)
+        assert np.all(b[:, 3:6] <= np.array(cfg.size_max_m) + 1e-12)
+        assert np.all((b[:, 2] >= cfg.height_min_m) & (b[:, 2] <= cfg.height_max_m))
+        assert np.all(b[:, 6] == 0.0)
+        assert np.all(state.boxes[~valid] == 0.0)
+    assert state.counts.max() >= 3
+
+
+def test_deaths_remove_uniformly_chosen_parts():
+    rng = np.random.default_rng(2)
+    cfg = PartFilterConfig(num_particles=3000, position_noise_std_m=(0, 0, 0),
+                           size_noise_std_m=(0, 0, 0))
+    n, m = cfg.num_particles, cfg.max_parts
+    state = ParticleState.empty(n, m)
+    parts = np.array([[0.0, 0, 0.2, 0.03, 0.03, 0.3, 0], [1.0, 0, 0.2, 0.03, 0.03, 0.3, 0],
+                      [2.0, 0, 0.2, 0.03, 0.03, 0.3, 0]])
+    state.boxes[:, :3] = parts
+    state.counts[:] = 3
+    to_one = np.zeros((m + 1, m + 1))
+    to_one[:, 1] = 1.0
+    out = predict_parts(state, to_one, None, cfg, rng)
+    assert np.all(out.counts == 1)
+    kept = out.boxes[:, 0, 0]
+    assert set(np.unique(kept)) <= {0.0, 1.0, 2.0}
+    share = np.array([(kept == v).mean() for v in (0.0, 1.0, 2.0)])
+    np.testing.assert_allclose(share, 1 / 3, atol=0.04)
+    assert np.all(out.boxes[:, 1:] == 0.0)
+
+
+def _run(seed, steps, sticks=STICKS, cfg=None):
+    cfg = cfg or PartFilterConfig()
+    frames_rng = np.random.default_rng(100)
+    pf = PartFilter(cfg, StickScorer(sticks), np.random.default_rng(seed))
+    ests = [pf.step(stick_frame(frames_rng, 0.5 * k, sticks)) for k in range(steps)]
+    return pf, ests
+
+
+def test_seeded_determinism():
+    _, a = _run(7, 6)
+    _, b = _run(7, 6)
+    _, c = _run(8, 6)
+    for ea, eb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(ea.count_probabilities, eb.count_probabilities)
+        np.testing.assert_array_equal(ea.centers_m, eb.centers_m)
+    assert not np.array_equal(a[-1].count_probabilities, c[-1].count_probabilities)
+
+
+def test_converges_to_four_sticks():
+    pf, ests = _run(3, 20)
+    est = ests[-1]
+    assert int(np.argmax(est.count_probabilities)) == 4
+    assert est.count_probabilities[4] > 0.6
+    assert len(est) == 4
+    truth = _centres_of(STICKS)
+    d = np.hypot(est.centers_m[:, None, 0] - truth[None, :, 0],
+                 est.centers_m[:, None, 1] - truth[None, :, 1])
+    assert np.all(d.min(axis=1) < 0.05)
+    assert len(set(d.argmin(axis=1))) == 4
+    assert np.all(est.probabilities > 0.5)
+    assert np.all(est.position_std_m < 0.1)
+    boxes, counts, weights = pf.particles()
+    assert boxes.shape == (1000, 5, 7) and counts.shape == (1000,)
+    np.testing.assert_allclose(weights.sum(), 1.0)
+
+
+def test_label_switching_gives_two_good_boxes():
+    rng = np.random.default_rng(4)
+    cfg = PartFilterConfig(num_particles=500)
+    state = ParticleState.empty(500, cfg.max_parts)
+    legs = np.array([[0.0, 0.0, 0.22, 0.04, 0.04, 0.4, 0.0],
+                     [0.5, 0.0, 0.22, 0.04, 0.04, 0.4, 0.0]])
+    state.boxes[:, :2] = legs + np.concatenate(
+        [rng.normal(0, 0.01, (500, 2, 3)), np.zeros((500, 2, 4))], axis=-1)
+    swap = rng.random(500) < 0.5
+    state.boxes[swap, :2] = state.boxes[swap][:, 1::-1]
+    state.counts[:] = 2
+    est = estimate_parts(state, np.full(500, 1 / 500), cfg, 1.0)
+    assert len(est) == 2
+    order = np.argsort(est.centers_m[:, 0])
+    np.testing.assert_allclose(est.centers_m[order], legs[:, :3], atol=0.01)
+    assert np.all(est.position_std_m[:, :2] < 0.02)
+    np.testing.assert_allclose(est.probabilities, 1.0)
+
+
+def test_empty_scene_keeps_zero_parts():
+    # Floor only, a classifier that finds nothing: P(R = 0) must stay dominant.
+    _, ests = _run(5, 20, sticks=np.zeros((0, 2)))
+    p0 = np.array([e.count_probabilities[0] for e in ests[5:]])
+    assert np.all(p0 > 0.5)
+    assert all(len(e) == 0 for e in ests[5:])
+    # And a frame without any voxel.
+    pf = PartFilter(PartFilterConfig(), StickScorer(STICKS), np.random.default_rng(0))
+    for k in range(5):
+        est = pf.step(VoxelFrame.empty(float(k), SIZE))
+    assert est.count_probabilities[0] > 0.9
+
+
+def test_class_and_functions_agree():
+    cfg = dataclasses.replace(PartFilterConfig(), num_particles=300)
+    scorer = StickScorer(STICKS)
+    frames_rng = np.random.default_rng(9)
+    frames = [stick_frame(frames_rng, 0.5 * k) for k in range(4)]
+    pf = PartFilter(cfg, scorer, np.random.default_rng(11))
+    rng = np.random.default_rng(11)
+    state = ParticleState.empty(cfg.num_particles, cfg.max_parts)
+    eng = SIREngine(cfg.num_particles, cfg.resample_ess_fraction)
+    score = classifier_score_fn(scorer)
+    for frame in frames:
+        est_class = pf.step(frame)
+        index = VoxelIndex.from_frame(frame)
+        prop = birth_proposal(frame, index, score, cfg, rng)
+        state = predict_parts(state, cfg.transition(), prop, cfg, rng)
+        a = part_probabilities(state, index, score)
+        eng.update(part_log_likelihood(a, state.counts, cfg.likelihood_b, cfg.likelihood_c))
+        est_fn = estimate_parts(state, eng.weights, cfg, frame.stamp_s)
+        idx = eng.resample_indices(rng)
+        if idx is not None:
+            state = state.take(idx)
+        np.testing.assert_array_equal(est_class.count_probabilities, est_fn.count_probabilities)
+        np.testing.assert_array_equal(est_class.centers_m, est_fn.centers_m)
+
+
+def test_voxel_size_mismatch():
+    pf = PartFilter(PartFilterConfig(), StickScorer(STICKS), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="voxel_size_m"):
+        pf.step(VoxelFrame.empty(0.0, (0.02, 0.02, 0.07)))
