@@ -1,0 +1,54 @@
+"""The whole graph, every node its own process, through the launcher (as launch_testing does).
+
+One run of the simulator scene with a recording: every node starts, data flows through every
+topic of DESIGN.md's contract, and every process exits cleanly when the run ends.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import Counter
+
+import pytest
+
+from chair_perception.io.bags import BagReader
+
+pytestmark = pytest.mark.graph
+
+GRAPH_TOPICS = (
+    "/camera/points", "/odom", "/clock", "/voxels", "/voxels/markers",
+    "/parts/leg", "/parts/seat", "/parts/back", "/parts/leg/count", "/parts/leg/markers",
+    "/chairs", "/chairs/markers", "/diagnostics",
+)
+
+
+def test_launch_runs_the_graph_and_stops_cleanly(tmp_path, ros_domain):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "chair_perception.tools.cli", "launch", "--scene",
+           "single_chair", "--duration", "25", "--domain-id", str(ros_domain),
+           "--record", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-3000:]
+    for node in ("camera_sim", "voxel_preprocessor", "part_filter_leg", "part_filter_seat",
+                 "part_filter_back", "structure_verifier", "recorder"):
+        assert f"[{node}]" in log, f"no output from {node}"
+    assert "Traceback" not in log, log[-3000:]
+
+    with BagReader(out) as reader:
+        counts = Counter(m.topic for m in reader.messages())
+        types = reader.topics
+    for topic in GRAPH_TOPICS:
+        assert counts[topic] > 0, f"nothing recorded on {topic}: {dict(counts)}"
+    assert types["/chairs"] == "geometry_msgs/msg/PoseArray"
+    assert types["/voxels"] == "sensor_msgs/msg/PointCloud2"
+    # Outputs copy the input stamp: every /parts/leg stamp is a /voxels stamp (from the first
+    # /voxels the recorder saw: it subscribes to topics as they appear).
+    with BagReader(out, topics=["/voxels", "/parts/leg"]) as reader:
+        stamps: dict[str, set[int]] = {"/voxels": set(), "/parts/leg": set()}
+        for m in reader.messages():
+            s = reader.deserialize(m).header.stamp
+            stamps[m.topic].add(s.sec * 1_000_000_000 + s.nanosec)
+    first = min(stamps["/voxels"])
+    assert {s for s in stamps["/parts/leg"] if s >= first} <= stamps["/voxels"]
