@@ -11,14 +11,26 @@
     nms_radius_m: 0.3                   # non-maximum suppression radius
     vote_cutoff_sigma: 3.0              # a vote reaches this many std from its ring
     min_vote_std_m: 0.05                # floor of the model's spreads (unseen chair designs)
-    required_part_types: [back]         # a table or a stool has legs and a plate, no back;
-                                        # [""] = none required
+    required_part_types: [back, seat]   # a table or a stool has legs and a plate, no back;
+                                        # a shelf has legs and panels: the back AND its
+                                        # relation to the seat separate chairs; [""] = none required
     min_matched_types: 2                # distinct part types a chair needs
     min_part_probability: 0.5           # parts below do not vote
+    vote_weighting: model               # per type weight from the shape model (learned: 1 +
+                                        # P(type|chair) - P(type|distractor); back ~2,
+                                        # leg/seat ~1.17); "equal" = the paper (all 1)
     weight_by_probability: false        # the paper: all votes equal
+    vertical_extent_allowance: 0.5      # a taller/shorter part may sit half the difference
+    max_vertical_allowance_m: 0.2       #   higher/lower (0 = the paper's plain Gaussian)
+    tangential_part_types: [back]       # a back's long axis runs across the seat direction
+    opposed_part_types: [back]          # two backs facing across a plate: a shelf
+    tangential_min_elongation: 1.6
+    yaw_layout_kappa: 3.0               # heading cues: legs (quarter turn), box axes
+    yaw_side_kappa: 1.5                 #   the back's side (broad; picks the quarter)
+    yaw_seat_weight: 0.5
     match_sigma: 2.5                    # box check: position within 2.5 std (+ margin)
     match_margin_m: 0.04
-    match_size_ratio: 3.0               # box check: extents within a factor 3 (0 = off)
+    match_size_ratio: 3.0               # box check: extents at most a factor 3 (0 = off)
     limit_part_counts: true             # at most as many parts of a type as a training chair
     refine_position: true               # least-squares fit of the seat centre to the parts
     # --- chair map (core.chair_map.ChairMapConfig)
@@ -32,7 +44,15 @@
     miss_rate_per_s: 0.5                # evidence lost a second while in view and not verified
     max_dt_s: 1.0
     forget_below: 0.0
-    min_hits: 2                         # reported once verified twice
+    min_hits: 2                         # reported once verified twice,
+    confirm_vote_score: 5.0             #   or at once by one verification this strong
+    occlusion_check: true               # /voxels: a hidden chair does not lose evidence
+    occlusion_radius_m: 0.3
+    occlusion_max_voxels: 2
+    occlusion_floor_m: 0.06
+    occlusion_clearance_m: 0.4
+    occlusion_cell_m: 0.05
+    occlusion_min_cells: 2
     camera_mount_xyz: [0.0, 0.0, 1.1]   # as the voxel_preprocessor's
     camera_mount_rpy: [0.0, 0.2618, 0.0]
     camera_hfov_rad: 0.83               # 47.5 deg (SR-3000-like camera)

@@ -99,3 +99,42 @@ def test_config_checks() -> None:
         ChairMapConfig(forget_below=2.0, initial_score=1.0)
     with pytest.raises(ConfigError):
         ChairMapConfig(association_distance_m=-1.0)
+
+
+def test_occluded_chair_keeps_its_evidence() -> None:
+    """A chair in the field of view hidden behind a table top: its place has no voxels and
+    the ray from the camera passes through the table, so it does not decay; once the place
+    is seen empty (no occluder), it does."""
+    from chair_perception.core.chair_map import hidden_from_camera
+
+    cfg = ChairMapConfig(min_hits=1, miss_rate_per_s=1.0)
+    m = ChairMap(cfg)
+    m.update([chair(3.0, 0.0)], 0.0, LOOK, FOV)
+    m.update([chair(3.0, 0.0)], 0.1, LOOK, FOV)
+    s0 = m.chairs()[0].score
+    # A table top 0.74 m high between camera and chair (voxel centres every 2 cm).
+    gx, gy = np.meshgrid(np.arange(1.6, 2.4, 0.02), np.arange(-0.4, 0.4, 0.02))
+    table = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, 0.74)], axis=1)
+    cam = LOOK[:3, 3]
+    assert hidden_from_camera(np.array([[3.0, 0.0, 0.45]]), cam, table).tolist() == [True]
+    # The same table with the chair's own voxels visible: not hidden.
+    seen = np.concatenate([table, [[3.0, 0.1, 0.45], [3.1, 0.0, 0.5], [2.9, 0.0, 0.45]]])
+    assert hidden_from_camera(np.array([[3.0, 0.0, 0.45]]), cam, seen).tolist() == [False]
+    for k in range(10):
+        m.update([], 0.2 + 0.1 * k, LOOK, FOV, table)
+    assert m.chairs()[0].score == pytest.approx(s0)
+    assert m.chairs()[0].in_view
+    # Nothing in front and nothing at its place: the chair is gone, evidence decays.
+    m.update([], 1.2, LOOK, FOV, np.zeros((0, 3)))
+    assert m.chairs()[0].score == pytest.approx(s0 - 0.1)
+    m.update([], 1.3, LOOK, FOV, table[:0])
+    assert m.chairs()[0].score == pytest.approx(s0 - 0.2)
+
+
+def test_strong_verification_is_reported_at_once() -> None:
+    m = ChairMap(ChairMapConfig(min_hits=2, confirm_vote_score=5.0))
+    assert m.update([chair(3.0, 0.0, score=4.0)], 0.0, LOOK, FOV) == []
+    out = m.update([chair(5.0, 1.0, score=6.0)], 0.1, LOOK, FOV)
+    assert [c.track_id for c in out] == [2]
+    m2 = ChairMap(ChairMapConfig(min_hits=2, confirm_vote_score=0.0))
+    assert m2.update([chair(5.0, 1.0, score=60.0)], 0.0, LOOK, FOV) == []

@@ -33,6 +33,10 @@ def fake_models(tmp: Path) -> Path:
         lines.append(f"part_filter_{t}:\n  ros__parameters:\n    model_path: {path}\n"
                      "    num_particles: 64\n")
     lines.append("voxel_preprocessor:\n  ros__parameters:\n    window_voxels: [5, 5, 3]\n")
+    # The flat classifiers still leave a few random boxes on the wall; with the learned
+    # per-type weights one leg, a seat and a back in relation can pass 2.9, so this test of
+    # the output format keeps the paper's equal votes (three random parts stay below 2.9).
+    lines.append("structure_verifier:\n  ros__parameters:\n    vote_weighting: equal\n")
     params = tmp / "params.yaml"
     params.write_text("".join(lines))
     return params

@@ -106,7 +106,7 @@ def test_package_config_loads() -> None:
     cfg = load_pipeline_config([], REPO_CONFIG)
     assert cfg.part_types == ("leg", "seat", "back")
     assert len({f.seed for f in cfg.part_filters}) == 3  # each filter its own stream
-    assert cfg.verifier.required_part_types == ("back",)
+    assert cfg.verifier.required_part_types == ("back", "seat")
 
 
 def cloud(shift: float = 0.0) -> np.ndarray:

@@ -64,18 +64,26 @@ def chair_parts(x: float, y: float, yaw: float, *, back: bool = True, half: floa
         "leg": [at(sx * half, sy * half, seat_h / 2) for sx in (-1, 1) for sy in (-1, 1)],
         "seat": [at(0, 0, seat_h)],
         "back": [at(-0.21, 0, seat_h + 0.33)] if back else [],
+        "heading": [np.float64(yaw)],
     }
     return out
 
 
-def as_estimates(groups: list[dict[str, list[np.ndarray]]], yaw: float = 0.0):
+def as_estimates(groups: list[dict[str, list[np.ndarray]]], yaw: float | None = None):
+    """Part estimates of ``groups``; box yaws follow each chair's heading (``yaw`` overrides):
+    seats square to it, the back's own x (the plate's long side) across it."""
     merged: dict[str, list[np.ndarray]] = {"leg": [], "seat": [], "back": []}
+    yaws: dict[str, list[float]] = {"leg": [], "seat": [], "back": []}
+    turn = {"leg": 0.0, "seat": 0.0, "back": 0.5 * math.pi}
     for g in groups:
+        heading = float(g.get("heading", [0.0])[0]) if yaw is None else yaw
         for k, v in g.items():
-            merged[k].extend(v)
+            if k in merged:
+                merged[k].extend(v)
+                yaws[k].extend([heading + turn[k]] * len(v))
     sizes = {"leg": (0.03, 0.03, 0.42), "seat": (0.42, 0.42, 0.04), "back": (0.40, 0.03, 0.40)}
     return {
-        t: estimates(t, np.array(v).reshape(-1, 3), sizes[t], np.full(len(v), yaw))
+        t: estimates(t, np.array(v).reshape(-1, 3), sizes[t], np.array(yaws[t]))
         for t, v in merged.items()
     }
 
@@ -136,7 +144,8 @@ def test_two_chairs_and_part_assignment() -> None:
         ch = min(chairs, key=lambda c: np.linalg.norm(c.position_m - truth["seat"][0]))
         assert np.linalg.norm(ch.position_m - truth["seat"][0]) < 0.03
         got = sorted(tuple(np.round(p.center_m, 6)) for p in ch.parts)
-        want = sorted(tuple(np.round(p, 6)) for v in truth.values() for p in v)
+        want = sorted(tuple(np.round(p, 6)) for k, v in truth.items() if k != "heading"
+                      for p in v)
         assert got == want
     # No part belongs to two chairs.
     ids = [id(p) for c in chairs for p in c.parts]
@@ -204,3 +213,103 @@ def test_float32_round_trip_gives_the_same_chair() -> None:
     assert len(a) == len(b) == 1
     assert isinstance(a[0], Chair)
     np.testing.assert_allclose(a[0].position_m, b[0].position_m, atol=1e-4)
+
+
+def test_yaw_from_legs_when_the_back_is_a_side_post() -> None:
+    """Only one side post of the back was found (16 cm off the back's centre): the legs fix
+    the heading up to a quarter turn, the post's side picks the quarter."""
+    for yaw in (0.4, -2.2, 2.9):
+        parts = chair_parts(0.5, 0.5, yaw)
+        c, s = math.cos(yaw), math.sin(yaw)
+        parts["back"] = [parts["back"][0] + 0.16 * np.array([-s, c, 0.0])]
+        est = as_estimates([parts])
+        post = est["back"]
+        est["back"] = estimates("back", post.centers_m, (0.04, 0.04, 0.40))
+        chairs = verifier().verify(est)
+        assert len(chairs) == 1
+        assert abs(math.remainder(chairs[0].yaw_rad - yaw, 2 * math.pi)) < math.radians(6)
+
+
+def test_yaw_from_back_plate_axis_without_legs() -> None:
+    """An office chair: a central post, a seat and a back plate; the back's long axis is
+    across the heading, its side says which way."""
+    office = ShapeModel(parts={**model().parts,
+                               "leg": PartModel("leg", 0.0, 0.02, -0.23, 0.03,
+                                                (0.05, 0.05, 0.3))})
+    yaw = 1.1
+    c, s = math.cos(yaw), math.sin(yaw)
+    centre = np.array([2.0, 1.0, SEAT_H])
+    back = centre + np.array([-0.21 * c + 0.08 * -s, -0.21 * s + 0.08 * c, 0.33])
+    parts = {
+        "leg": estimates("leg", centre - [0, 0, 0.23], (0.05, 0.05, 0.3)),
+        "seat": estimates("seat", centre, (0.44, 0.44, 0.05), [yaw + 0.05]),
+        "back": estimates("back", back, (0.42, 0.04, 0.40), [yaw + 0.5 * math.pi]),
+    }
+    chairs = StructureVerifier(VerifierConfig(), office).verify(parts)
+    assert len(chairs) == 1
+    assert abs(math.remainder(chairs[0].yaw_rad - yaw, 2 * math.pi)) < math.radians(6)
+
+
+def three_part_model() -> ShapeModel:
+    """The model of chairs with legs at the corners or one central post, and the learned
+    discriminative weights (a back counts twice: no distractor has one)."""
+    base = model().parts
+    from chair_perception.core.shape_model import Ring
+
+    leg = PartModel("leg", 0.25, 0.05, -0.23, 0.03, (0.03, 0.03, 0.44), weight=1.17,
+                    count_max=4, direction_harmonic=4, direction_mean_rad=math.pi,
+                    direction_resultant=0.95,
+                    rings=(Ring(0.0, 0.01, -0.23, 0.03, 0.05), Ring(0.27, 0.03, -0.23, 0.03)))
+    seat = PartModel("seat", 0.0, 0.01, 0.0, 0.01, (0.44, 0.42, 0.04), weight=1.17)
+    back = PartModel("back", 0.21, 0.03, 0.33, 0.04, (0.40, 0.03, 0.40), weight=2.0,
+                     direction_harmonic=1, direction_mean_rad=math.pi, direction_resultant=0.99)
+    assert set(base) == {"leg", "seat", "back"}
+    return ShapeModel(parts={"leg": leg, "seat": seat, "back": back})
+
+
+def test_three_part_office_chair_verified_at_the_paper_threshold() -> None:
+    rng = np.random.default_rng(3)
+    yaw = -0.8
+    c, s = math.cos(yaw), math.sin(yaw)
+    centre = np.array([1.0, -2.0, SEAT_H])
+    noisy = lambda p: p + rng.normal(0.0, 0.02, 3)  # noqa: E731
+    parts = {
+        "leg": estimates("leg", noisy(centre - [0, 0, 0.23]), (0.05, 0.05, 0.30), std=0.03),
+        "seat": estimates("seat", noisy(centre), (0.46, 0.44, 0.07), [yaw], std=0.03),
+        "back": estimates("back", noisy(centre + np.array([-0.21 * c, -0.21 * s, 0.36])),
+                          (0.42, 0.05, 0.48), [yaw + 0.5 * math.pi], std=0.03),
+    }
+    weighted = StructureVerifier(VerifierConfig(), three_part_model())
+    chairs = weighted.verify(parts)
+    assert len(chairs) == 1 and chairs[0].score >= 2.9
+    assert sorted(p.part_type for p in chairs[0].parts) == ["back", "leg", "seat"]
+    # The paper's equal votes: three noisy parts stay below 2.9.
+    equal = StructureVerifier(VerifierConfig(vote_weighting="equal"), three_part_model())
+    assert equal.verify(parts) == []
+
+
+def test_stool_table_and_shelf_still_rejected_with_weights() -> None:
+    v = StructureVerifier(VerifierConfig(), three_part_model())
+    stool = chair_parts(0.0, 0.0, 0.4, back=False, half=0.16)
+    table = {"leg": [np.array([3 + sx * 0.55, sy * 0.35, 0.36]) for sx in (-1, 1)
+                     for sy in (-1, 1)], "seat": [np.array([3.0, 0.0, 0.65])], "back": []}
+    assert v.verify(as_estimates([stool, table])) == []
+    # Legs and a back-like panel without a seat: not a chair (the seat is required).
+    legs_and_panel = chair_parts(6.0, 0.0, 0.0)
+    legs_and_panel["seat"] = []
+    assert v.verify(as_estimates([legs_and_panel])) == []
+    # A narrow shelf: a board (seat-like) between two side panels (back-like, along the
+    # depth): the panels lie on opposite sides, so no chair.
+    board = np.array([0.0, 5.0, SEAT_H])
+    shelf = {
+        "leg": estimates("leg", np.zeros((0, 3)), (0.03, 0.03, 0.4)),
+        "seat": estimates("seat", board, (0.35, 0.42, 0.03)),
+        "back": estimates("back", [board + np.array([0, 0.24, 0.3]),
+                                   board + np.array([0, -0.24, 0.3])],
+                          (0.40, 0.03, 0.45), [0.5 * math.pi, 0.5 * math.pi]),
+    }
+    assert v.verify(shelf) == []
+    # One side panel whose long axis runs along the direction to the board: no back.
+    shelf["back"] = estimates("back", board + np.array([0, 0.24, 0.3]), (0.40, 0.03, 0.45),
+                              [0.5 * math.pi])
+    assert v.verify(shelf) == []

@@ -38,11 +38,12 @@ def chair_tables() -> dict[str, dict[str, np.ndarray]]:
     leg, back = model["leg"], model["back"]
     tables: dict[str, dict[str, np.ndarray]] = {}
 
-    def table(centres: np.ndarray, size: tuple[float, float, float]) -> dict[str, np.ndarray]:
+    def table(centres: np.ndarray, size: tuple[float, float, float],
+              yaw: float = YAW) -> dict[str, np.ndarray]:
         k = len(centres)
         cols = {"x": centres[:, 0], "y": centres[:, 1], "z": centres[:, 2]}
         cols |= {"size_x": np.full(k, size[0]), "size_y": np.full(k, size[1]),
-                 "size_z": np.full(k, size[2]), "yaw": np.full(k, YAW),
+                 "size_z": np.full(k, size[2]), "yaw": np.full(k, yaw),
                  "probability": np.full(k, 0.9)}
         cols |= {f"std_{a}": np.full(k, 0.02) for a in "xyz"}
         return {n: cols[n] for n in PART_FIELDS}
@@ -55,7 +56,8 @@ def chair_tables() -> dict[str, dict[str, np.ndarray]]:
                          back.radial_mean_m * math.sin(YAW + math.pi), back.dz_mean_m])
     tables["leg"] = table(legs, leg.size_m)
     tables["seat"] = table(SEAT[None, :], model["seat"].size_m)
-    tables["back"] = table(b[None, :], back.size_m)
+    # The back box's own x is the plate's long side, across the heading.
+    tables["back"] = table(b[None, :], back.size_m, YAW + math.pi / 2)
     return tables
 
 

@@ -12,10 +12,15 @@ score:
   ``score -= miss_rate_per_s * dt`` (dt since the previous update, capped at ``max_dt_s``):
   absence of evidence where the camera looks contradicts the chair;
 - out of view the score stays: the chair is remembered;
+- occluded, the score stays too: when the registered voxels of this frame are given, a track
+  whose seat centre has (almost) no occupied voxels around it while the ray from the camera
+  to it passes through occupied space well before it is hidden (behind a table, a person),
+  not gone — its place is not observable, so its absence is no evidence;
 - the track is forgotten when its score falls below ``forget_below``.
 
-A track is reported once it has been verified ``min_hits`` times. Occlusion is not modelled: a
-chair hidden behind a table while in the field of view loses evidence as if it were gone.
+A track is reported (confirmed) once it has been verified ``min_hits`` times, or at once when
+one verification is as strong as ``confirm_vote_score`` (many parts in the model's relation
+are rarely a coincidence; a weak hypothesis must repeat before a robot acts on it).
 """
 
 from __future__ import annotations
@@ -71,6 +76,35 @@ class ChairMapConfig:
     )
     min_hits: int = param(
         2, "a track is reported once it has been verified this many times", low=1, high=1000
+    )
+    confirm_vote_score: float = param(
+        5.0, "... or once a single verification reaches this vote score (0 = only min_hits)",
+        low=0.0, high=1000.0,
+    )
+    occlusion_check: bool = param(
+        True, "with the frame's voxels, a track whose place is hidden does not lose evidence"
+    )
+    occlusion_radius_m: float = param(
+        0.3, "horizontal radius around the seat centre that must be (nearly) empty of voxels "
+        "for the chair to count as hidden (m)", low=0.01, high=2.0,
+    )
+    occlusion_max_voxels: int = param(
+        2, "at most this many voxels near the seat centre (above the floor band) for a hidden "
+        "chair", low=0, high=100000,
+    )
+    occlusion_floor_m: float = param(
+        0.06, "voxels below this height are floor and do not count near the seat (m)",
+        low=0.0, high=1.0,
+    )
+    occlusion_clearance_m: float = param(
+        0.4, "the blocking voxels must be this much nearer to the camera than the seat "
+        "centre (m)", low=0.0, high=5.0,
+    )
+    occlusion_cell_m: float = param(
+        0.05, "cell of the occupancy lookup along the ray (m)", low=0.005, high=0.5
+    )
+    occlusion_min_cells: int = param(
+        2, "occupied cells on the ray needed for it to count as blocked", low=1, high=1000
     )
     camera_mount_xyz: tuple[float, ...] = param(
         (0.0, 0.0, 1.1), "camera position in base_link, metres (in-view test)",
@@ -134,7 +168,61 @@ class ChairTrack:
     last_seen_s: float = 0.0
     in_view: bool = True
     verified_now: bool = True
+    occluded: bool = False
+    max_vote_score: float = 0.0
     _yaw_vec: NDArray[np.float64] = field(default_factory=lambda: np.zeros(2))
+
+
+def hidden_from_camera(
+    points_odom: NDArray[np.float64],
+    camera_xyz: NDArray[np.float64],
+    occupied_m: NDArray[np.float64],
+    *,
+    radius_m: float = 0.3,
+    max_voxels: int = 2,
+    floor_m: float = 0.06,
+    clearance_m: float = 0.4,
+    cell_m: float = 0.05,
+    min_cells: int = 2,
+) -> NDArray[np.bool_]:
+    """Which seat centres (N, 3) (odom) are hidden from a camera at ``camera_xyz`` (3,) given
+    the occupied voxel centres ``occupied_m`` (V, 3) of the frame (odom, metres).
+
+    A point is hidden when (a) at most ``max_voxels`` voxels above ``floor_m`` lie within
+    ``radius_m`` of it horizontally and below 1.5 m — nothing of the chair is seen — and
+    (b) the segment from the camera to it, up to ``clearance_m`` before it, passes through at
+    least ``min_cells`` distinct occupied cells of a ``cell_m`` lattice (cells of ``cell_m``
+    on which the voxel centres are binned). Returns (N,) bool.
+    """
+    pts = np.asarray(points_odom, dtype=np.float64).reshape(-1, 3)
+    occ = np.asarray(occupied_m, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(pts), dtype=bool)
+    if len(pts) == 0 or len(occ) == 0:
+        return out
+    cam = np.asarray(camera_xyz, dtype=np.float64).reshape(3)
+    keys = np.unique(_cell_keys(np.floor(occ / cell_m).astype(np.int64)))
+    above = occ[(occ[:, 2] >= floor_m) & (occ[:, 2] <= 1.5)]
+    for n, p in enumerate(pts):
+        near = np.hypot(above[:, 0] - p[0], above[:, 1] - p[1]) <= radius_m
+        if int(np.count_nonzero(near)) > max_voxels:
+            continue
+        d = p - cam
+        length = float(np.linalg.norm(d)) - clearance_m
+        if length <= 0.0:
+            continue
+        s = np.arange(0.0, length, 0.5 * cell_m)
+        ray = cam + np.outer(s / (length + clearance_m), d)
+        cells = np.unique(_cell_keys(np.floor(ray / cell_m).astype(np.int64)))
+        pos = np.clip(np.searchsorted(keys, cells), 0, len(keys) - 1)
+        out[n] = int(np.count_nonzero(keys[pos] == cells)) >= min_cells
+    return out
+
+
+def _cell_keys(ijk: NDArray[np.int64]) -> NDArray[np.int64]:
+    """One int64 a cell index (i, j, k), each within ±2**20."""
+    b = np.int64(1 << 21)
+    off = np.int64(1 << 20)
+    return np.asarray(((ijk[:, 0] + off) * b + (ijk[:, 1] + off)) * b + (ijk[:, 2] + off))
 
 
 def in_field_of_view(
@@ -194,14 +282,16 @@ class ChairMap:
         self._last_stamp_s = None
 
     def update_from_base(
-        self, chairs: Sequence[Chair], stamp_s: float, T_odom_base: NDArray[np.float64] | None
+        self, chairs: Sequence[Chair], stamp_s: float, T_odom_base: NDArray[np.float64] | None,
+        occupied_m: NDArray[np.float64] | None = None,
     ) -> list[Chair]:
         """:meth:`update` with the camera pose from the robot pose and the configured mount
-        and field of view (``T_odom_base`` (4, 4) at ``stamp_s``, or None)."""
+        and field of view (``T_odom_base`` (4, 4) at ``stamp_s``, or None); ``occupied_m``
+        (V, 3) the frame's voxel centres in odom for the occlusion test, or None."""
         if T_odom_base is None:
             return self.update(chairs, stamp_s)
         t_cam = np.asarray(T_odom_base, dtype=np.float64) @ self._config.T_base_optical
-        return self.update(chairs, stamp_s, t_cam, self._config.camera_fov)
+        return self.update(chairs, stamp_s, t_cam, self._config.camera_fov, occupied_m)
 
     def update(
         self,
@@ -209,6 +299,7 @@ class ChairMap:
         stamp_s: float,
         T_odom_camera: NDArray[np.float64] | None = None,
         camera_fov: tuple[float, float, float] | None = None,
+        occupied_m: NDArray[np.float64] | None = None,
     ) -> list[Chair]:
         """Feed the chairs verified at ``stamp_s`` (odom); return all known chairs.
 
@@ -216,7 +307,9 @@ class ChairMap:
         ``camera_fov`` = (horizontal fov rad, vertical fov rad, max range m; e.g.
         ``config.camera_fov``); without them no track counts as in view (nothing decays).
         Returned chairs carry ``track_id``, ``in_view`` (seat centre in the field of view
-        now) and the track's evidence as ``score``; sorted by track id.
+        now) and the track's evidence as ``score``; sorted by track id. ``occupied_m``
+        (V, 3): the voxel centres registered for this frame (odom); with them (and
+        ``occlusion_check``) tracks in view whose place is hidden do not decay.
         """
         cfg = self._config
         dt = 0.0
@@ -236,9 +329,23 @@ class ChairMap:
             )
         else:
             view = np.zeros(len(self._tracks), dtype=bool)
-        for tr, v in zip(self._tracks, view, strict=True):
+        hidden = np.zeros(len(self._tracks), dtype=bool)
+        missed = view & ~np.array([t.verified_now for t in self._tracks], dtype=bool)
+        if (cfg.occlusion_check and occupied_m is not None and T_odom_camera is not None
+                and missed.any()):
+            idx = np.flatnonzero(missed)
+            hidden[idx] = hidden_from_camera(
+                np.stack([self._tracks[int(i)].position_m for i in idx]),
+                np.asarray(T_odom_camera, dtype=np.float64)[:3, 3],
+                np.asarray(occupied_m, dtype=np.float64),
+                radius_m=cfg.occlusion_radius_m, max_voxels=cfg.occlusion_max_voxels,
+                floor_m=cfg.occlusion_floor_m, clearance_m=cfg.occlusion_clearance_m,
+                cell_m=cfg.occlusion_cell_m, min_cells=cfg.occlusion_min_cells,
+            )
+        for tr, v, h in zip(self._tracks, view, hidden, strict=True):
             tr.in_view = bool(v) or tr.verified_now
-            if bool(v) and not tr.verified_now:
+            tr.occluded = bool(h)
+            if bool(v) and not tr.verified_now and not bool(h):
                 tr.score -= cfg.miss_rate_per_s * dt
         self._tracks = [t for t in self._tracks if t.score >= cfg.forget_below]
         self._merge()
@@ -256,8 +363,14 @@ class ChairMap:
                 in_view=t.in_view,
             )
             for t in sorted(self._tracks, key=lambda t: t.track_id)
-            if t.hits >= self._config.min_hits
+            if self._confirmed(t)
         ]
+
+    def _confirmed(self, t: ChairTrack) -> bool:
+        cfg = self._config
+        return t.hits >= cfg.min_hits or (
+            cfg.confirm_vote_score > 0.0 and t.max_vote_score >= cfg.confirm_vote_score
+        )
 
     # ------------------------------------------------------------------ internals
 
@@ -286,6 +399,7 @@ class ChairMap:
                 yaw_rad=float(ch.yaw_rad),
                 score=cfg.initial_score,
                 vote_score=float(ch.score),
+                max_vote_score=float(ch.score),
                 parts=ch.parts,
                 hits=1,
                 first_stamp_s=stamp_s,
@@ -308,6 +422,7 @@ class ChairMap:
             tr.yaw_rad = math.atan2(float(tr._yaw_vec[1]), float(tr._yaw_vec[0]))
         tr.score = min(cfg.max_score, tr.score + cfg.hit_gain)
         tr.vote_score = float(ch.score)
+        tr.max_vote_score = max(tr.max_vote_score, float(ch.score))
         tr.parts = ch.parts
         tr.hits += 1
         tr.last_seen_s = stamp_s
@@ -328,6 +443,7 @@ class ChairMap:
                 kept.append(t)
             else:
                 twin.hits += t.hits
+                twin.max_vote_score = max(twin.max_vote_score, t.max_vote_score)
                 twin.score = max(twin.score, t.score)
                 twin.in_view = twin.in_view or t.in_view
                 twin.verified_now = twin.verified_now or t.verified_now

@@ -8,7 +8,8 @@ clouds), so that the offline result equals the graph's on the same recording:
 - the part filters see ``VoxelFrame.to_float32_roundtrip()`` (what ``/voxels`` carries);
 - each part filter draws from ``numpy.random.default_rng(seed)`` with the ``seed`` parameter of
   its own block, as its node does;
-- the verifier sees ``PartEstimates.to_float32_roundtrip()`` (what ``/parts/<type>`` carries).
+- the verifier sees ``PartEstimates.to_float32_roundtrip()`` (what ``/parts/<type>`` carries),
+  and the chair map's occlusion test the float32 voxel centres (the x, y, z of ``/voxels``).
 
 :class:`CloudRegistrar` applies the preprocessor node's odometry rules to a recording: a cloud
 waits for odometry covering its stamp (at most ``odom_timeout_s`` of recording time, at most
@@ -234,7 +235,9 @@ class Pipeline:
         t0 = time.perf_counter()
         verified = self.verifier.verify(parts)
         t1 = time.perf_counter()
-        chairs = self.chair_map.update_from_base(verified, stamp_s, T_odom_base)
+        # The verifier node reads the x, y, z (float32) of /voxels for the occlusion test.
+        occupied = voxels.centers_m.astype(np.float32).astype(np.float64)
+        chairs = self.chair_map.update_from_base(verified, stamp_s, T_odom_base, occupied)
         t2 = time.perf_counter()
         timings["verification"] = 1e3 * (t1 - t0)
         timings["chair_map"] = 1e3 * (t2 - t1)

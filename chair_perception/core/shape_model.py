@@ -387,6 +387,42 @@ def split_rings(
     )
 
 
+def discriminative_weights(
+    objects: Iterable[_ObjectLike],
+    part_types: Sequence[str],
+    *,
+    kind: str = "chair",
+    aliases: Mapping[str, str] | None = None,
+) -> dict[str, float]:
+    """Vote weight of each part type from how well its presence tells a chair from the other
+    objects: ``w_t = 1 + P(t | chair) - P(t | other)``, the presence probabilities counted
+    over ``objects`` (chairs are those of ``kind``; the others' parts are renamed by
+    ``aliases``, e.g. a table's ``plate`` is what the seat detector finds on it).
+
+    A type every chair and every distractor has (legs) votes 1, as in the paper; a type only
+    chairs have (the back) votes up to 2. Without other objects every weight is 1.
+    """
+    names = dict(aliases or {})
+    present: dict[bool, dict[str, int]] = {True: {}, False: {}}
+    total = {True: 0, False: 0}
+    for obj in objects:
+        is_kind = obj.kind == kind
+        total[is_kind] += 1
+        types = {p.part_type if is_kind else names.get(p.part_type, p.part_type)
+                 for p in obj.parts}
+        for t in types:
+            present[is_kind][t] = present[is_kind].get(t, 0) + 1
+    out: dict[str, float] = {}
+    for t in part_types:
+        if total[False] == 0 or total[True] == 0:
+            out[t] = 1.0
+            continue
+        p_kind = present[True].get(t, 0) / total[True]
+        p_other = present[False].get(t, 0) / total[False]
+        out[t] = float(max(1e-3, 1.0 + p_kind - p_other))
+    return out
+
+
 def learn_shape_model(
     objects: Iterable[_ObjectLike],
     *,

@@ -121,8 +121,9 @@ class VerifierConfig:
         "designs unlike the training ones within reach", low=0.0, high=0.5,
     )
     required_part_types: tuple[str, ...] = param(
-        ("back",), "part types a chair must have among its matched parts (tables and stools "
-        "have legs and a plate, not a back)",
+        ("back", "seat"), "part types a chair must have among its matched parts (tables and "
+        "stools have legs and a plate, not a back; shelves have legs and panels: the back in "
+        "its relation to the seat is what only a chair has)",
     )
     min_matched_types: int = param(
         2, "minimum number of distinct part types among a chair's parts", low=1, high=16
@@ -130,8 +131,47 @@ class VerifierConfig:
     min_part_probability: float = param(
         0.5, "parts with a lower existence probability do not vote", low=0.0, high=1.0
     )
+    vote_weighting: str = param(
+        "model", "peak of a part's vote: 'model' = its type's weight in the shape model "
+        "(learned from how well the type tells chairs from tables and stools; the back "
+        "counts most), 'equal' = 1 for every part (the paper)", choices=("model", "equal"),
+    )
     weight_by_probability: bool = param(
         False, "scale each part's vote by its existence probability (the paper: equal weights)"
+    )
+    vertical_extent_allowance: float = param(
+        0.5, "a part's centre may lie this fraction of the difference between its vertical "
+        "extent and the model's away from the model's height without penalty (0 = the "
+        "paper's plain Gaussian)", low=0.0, high=1.0,
+    )
+    max_vertical_allowance_m: float = param(
+        0.2, "cap of that vertical allowance (m)", low=0.0, high=1.0
+    )
+    tangential_part_types: tuple[str, ...] = param(
+        ("back",), "part types whose box's long horizontal axis runs across the direction to "
+        "the seat centre (a back plate): the box check rejects an elongated one lying along "
+        "it (the side panel of a shelf) and the heading uses its axis; [''] = none",
+    )
+    opposed_part_types: tuple[str, ...] = param(
+        ("back",), "part types a chair has on one side only: a second one fitting the model "
+        "opposite the first (more than 120° round the seat) rejects the hypothesis (a shelf's "
+        "two side panels); [''] = none",
+    )
+    tangential_min_elongation: float = param(
+        1.6, "a box counts as elongated when its long horizontal side is this many times its "
+        "short one (then its axis is checked)", low=1.0, high=100.0,
+    )
+    yaw_layout_kappa: float = param(
+        3.0, "concentration of the heading cues that repeat (legs every quarter turn, the "
+        "back's and the seat's box axes)", low=0.1, high=100.0,
+    )
+    yaw_side_kappa: float = param(
+        1.5, "concentration of the back's direction from the seat centre as heading cue "
+        "(broad: it decides between the legs' quarter turns)", low=0.1, high=100.0,
+    )
+    yaw_seat_weight: float = param(
+        0.5, "weight of the seat box's axes as heading cue (quarter-turn ambiguous)",
+        low=0.0, high=10.0,
     )
     match_sigma: float = param(
         2.5, "box check: a part matches the projected model part within this many (inflated) "
@@ -141,8 +181,9 @@ class VerifierConfig:
         0.04, "box check: extra position tolerance (m)", low=0.0, high=1.0
     )
     match_size_ratio: float = param(
-        3.0, "box check: the largest horizontal and the vertical extent must be within this "
-        "factor of the model's; 0 disables the size check", low=0.0, high=100.0,
+        3.0, "box check: the largest horizontal and the vertical extent (+ match_margin_m) "
+        "must be at most this factor of the model's (smaller is fine: parts are often seen in "
+        "part); 0 disables the size check", low=0.0, high=100.0,
     )
     limit_part_counts: bool = param(
         True, "a chair takes at most as many parts of a type as the most of any training chair"
@@ -156,6 +197,8 @@ class VerifierConfig:
         object.__setattr__(
             self, "required_part_types", tuple(t for t in self.required_part_types if t)
         )
+        for name in ("tangential_part_types", "opposed_part_types"):
+            object.__setattr__(self, name, tuple(t for t in getattr(self, name) if t))
         validate(self)
         if not self.part_types:
             raise ConfigError("parameter 'part_types' must name at least one part type")
@@ -233,6 +276,7 @@ class _Votes:
     mu_z: NDArray[np.float64]        # (J,) height of the part above the seat centre
     s_r: NDArray[np.float64]         # (J,) inflated radial std
     s_z: NDArray[np.float64]         # (J,) inflated vertical std
+    a_z: NDArray[np.float64]         # (J,) vertical dead zone from the part's extent (m)
 
     def __len__(self) -> int:
         return len(self.types)
@@ -328,7 +372,7 @@ class StructureVerifier:
         floor2 = cfg.min_vote_std_m**2
         cols: dict[str, list[Any]] = {k: [] for k in (
             "index", "centers", "sizes", "yaws", "probs", "weight", "size_ok",
-            "owner", "mu_r", "mu_z", "s_r", "s_z")}
+            "owner", "mu_r", "mu_z", "s_r", "s_z", "a_z")}
         types: list[str] = []
         for t in cfg.part_types:
             est = parts.get(t)
@@ -355,7 +399,7 @@ class StructureVerifier:
             m = self._part_model(t)
             first = len(types)
             types.extend([t] * len(idx))
-            w = np.full(len(idx), m.weight)
+            w = np.full(len(idx), m.weight if cfg.vote_weighting == "model" else 1.0)
             if cfg.weight_by_probability:
                 w = w * np.clip(probs[idx], 0.0, 1.0)
             cols["index"].append(idx)
@@ -367,17 +411,25 @@ class StructureVerifier:
             cols["size_ok"].append(self._size_check(m, sizes[idx]))
             sxy2 = 0.5 * (std[idx, 0] ** 2 + std[idx, 1] ** 2)
             sz2 = std[idx, 2] ** 2
+            # A part taller or shorter than the model's, anchored at one end (a high back
+            # standing on the seat, longer legs under a higher seat) or seen only in part (the
+            # top rail of a back), has its centre up to half the difference away.
+            a_z = np.minimum(
+                cfg.vertical_extent_allowance * np.abs(np.abs(sizes[idx, 2]) - m.size_m[2]),
+                cfg.max_vertical_allowance_m,
+            )
             for ring in m.rings:
                 cols["owner"].append(first + np.arange(len(idx)))
                 cols["mu_r"].append(np.full(len(idx), ring.radial_mean_m))
                 cols["mu_z"].append(np.full(len(idx), ring.dz_mean_m))
                 cols["s_r"].append(np.sqrt(max(ring.radial_std_m**2, floor2) + sxy2))
                 cols["s_z"].append(np.sqrt(max(ring.dz_std_m**2, floor2) + sz2))
+                cols["a_z"].append(a_z)
         if not types:
             e3 = np.zeros((0, 3))
             e = np.zeros(0)
             return _Votes((), np.zeros(0, np.int64), e3, e3, e, e, e, np.zeros(0, bool),
-                          np.zeros(0, np.int64), e, e, e, e)
+                          np.zeros(0, np.int64), e, e, e, e, e)
         cat = {k: np.concatenate(v) for k, v in cols.items()}
         return _Votes(
             types=tuple(types),
@@ -393,28 +445,33 @@ class StructureVerifier:
             mu_z=cat["mu_z"],
             s_r=cat["s_r"],
             s_z=cat["s_z"],
+            a_z=cat["a_z"],
         )
 
     def _size_check(self, m: PartModel, sizes: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Extents of the estimated boxes (K, 3) against the model's: largest horizontal and
-        vertical extent within a factor ``match_size_ratio``."""
+        """Extents of the estimated boxes (K, 3) against the model's: the largest horizontal
+        and the vertical extent at most ``match_size_ratio`` times the model's, both with the
+        position margin ``match_margin_m`` added (a 2 cm seat is as much a seat as a 6 cm
+        one). Only too large is rejected: a part filter often holds part of a part (one side
+        post of a back, its top rail, the upper half of a leg), whereas a 1 m plate is no
+        seat."""
         ratio = self._config.match_size_ratio
         if ratio <= 0.0:
             return np.ones(len(sizes), dtype=bool)
+        a = self._config.match_margin_m
         s = np.abs(sizes)
-        horiz = np.maximum(s[:, 0], s[:, 1])
-        vert = s[:, 2]
-        mh = max(m.size_m[0], m.size_m[1])
-        mv = m.size_m[2]
-        ok_h = (horiz <= mh * ratio) & (horiz >= mh / ratio)
-        ok_v = (vert <= mv * ratio) & (vert >= mv / ratio)
-        return np.asarray(ok_h & ok_v)
+        horiz = np.maximum(s[:, 0], s[:, 1]) + a
+        vert = s[:, 2] + a
+        mh = max(m.size_m[0], m.size_m[1]) + a
+        mv = m.size_m[2] + a
+        return np.asarray((horiz <= mh * ratio) & (vert <= mv * ratio))
 
     def _row_values(self, votes: _Votes, c: NDArray[np.float64]) -> NDArray[np.float64]:
         """Vote of every ring row (J) at every centre c (N, 3) -> (N, J)."""
         d = votes.centers[votes.owner][None, :, :] - c[:, None, :]
         rho = np.hypot(d[..., 0], d[..., 1])
-        e = ((rho - votes.mu_r) / votes.s_r) ** 2 + ((d[..., 2] - votes.mu_z) / votes.s_z) ** 2
+        ez = np.maximum(0.0, np.abs(d[..., 2] - votes.mu_z) - votes.a_z) / votes.s_z
+        e = ((rho - votes.mu_r) / votes.s_r) ** 2 + ez**2
         return np.asarray(votes.weight[votes.owner] * np.exp(-0.5 * e))
 
     def _part_values(self, votes: _Votes, c: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -434,7 +491,7 @@ class StructureVerifier:
         p = votes.centers[votes.owner]
         reach_xy = votes.mu_r + k * votes.s_r
         zc = p[:, 2] - votes.mu_z
-        reach_z = k * votes.s_z
+        reach_z = k * votes.s_z + votes.a_z
         lo_m = np.stack([p[:, 0] - reach_xy, p[:, 1] - reach_xy, zc - reach_z], axis=1)
         hi_m = np.stack([p[:, 0] + reach_xy, p[:, 1] + reach_xy, zc + reach_z], axis=1)
         lo_r = np.floor(lo_m / res).astype(np.int64)
@@ -471,7 +528,8 @@ class StructureVerifier:
             s_r = math.sqrt(votes.s_r[j] ** 2 + q2)
             s_z = math.sqrt(votes.s_z[j] ** 2 + q2)
             er = ((rho - votes.mu_r[j]) / s_r) ** 2                          # (X, Y)
-            ez = ((p[2] - axes[2] - votes.mu_z[j]) / s_z) ** 2               # (Z,)
+            dz = np.maximum(0.0, np.abs(p[2] - axes[2] - votes.mu_z[j]) - votes.a_z[j])
+            ez = (dz / s_z) ** 2                                             # (Z,)
             np.maximum(best, np.exp(-0.5 * (er[:, :, None] + ez[None, None, :])), out=best)
         sl = tuple(slice(int(lo[i, a] - origin[a]), int(hi[i, a] - origin[a])) for a in range(3))
         grid[sl] += votes.weight[i] * best
@@ -524,7 +582,8 @@ class StructureVerifier:
         return kept
 
     def _match(
-        self, votes: _Votes, centre: NDArray[np.float64], free: NDArray[np.bool_]
+        self, votes: _Votes, centre: NDArray[np.float64], free: NDArray[np.bool_],
+        limit: bool = True,
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Box check at a hypothesis: the free parts that match one of the model's parts
         projected back at ``centre`` (3,) (at most ``count_max`` a type, strongest votes
@@ -534,17 +593,20 @@ class StructureVerifier:
         rho = np.hypot(d[:, 0], d[:, 1])
         ok = (
             (np.abs(rho - votes.mu_r) <= cfg.match_sigma * votes.s_r + cfg.match_margin_m)
-            & (np.abs(d[:, 2] - votes.mu_z) <= cfg.match_sigma * votes.s_z + cfg.match_margin_m)
+            & (np.abs(d[:, 2] - votes.mu_z)
+               <= cfg.match_sigma * votes.s_z + cfg.match_margin_m + votes.a_z)
             & free[votes.owner]
             & votes.size_ok[votes.owner]
         )
+        if cfg.tangential_part_types:
+            ok &= self._tangential_ok(votes, centre)[votes.owner]
         v = self._row_values(votes, centre[None, :])[0]
         best_row: dict[int, int] = {}
         for j in np.flatnonzero(ok):
             i = int(votes.owner[j])
             if i not in best_row or v[j] > v[best_row[i]]:
                 best_row[i] = int(j)
-        if cfg.limit_part_counts:
+        if cfg.limit_part_counts and limit:
             keep: list[int] = []
             for t in dict.fromkeys(votes.types[i] for i in best_row):
                 idx = sorted((i for i in best_row if votes.types[i] == t),
@@ -556,6 +618,47 @@ class StructureVerifier:
         return (np.asarray(keep, dtype=np.int64),
                 np.asarray([best_row[i] for i in keep], dtype=np.int64))
 
+    def _opposed(self, votes: _Votes, centre: NDArray[np.float64],
+                 members: NDArray[np.int64]) -> bool:
+        """True when a part of an ``opposed_part_types`` type that is not a member also fits
+        the model at ``centre`` and lies more than 120° round from the member of that type:
+        two backs facing each other across a plate make a shelf or a cabinet, not a chair."""
+        types = self._config.opposed_part_types
+        if not types:
+            return False
+        fit, _ = self._match(votes, centre, np.ones(len(votes), dtype=bool), limit=False)
+        mine = {int(i) for i in members}
+        for t in types:
+            own = [i for i in mine if votes.types[i] == t]
+            other = [int(i) for i in fit if int(i) not in mine and votes.types[int(i)] == t]
+            for a in own:
+                da = votes.centers[a, :2] - centre[:2]
+                for b in other:
+                    db = votes.centers[b, :2] - centre[:2]
+                    na, nb = float(np.linalg.norm(da)), float(np.linalg.norm(db))
+                    if na < 0.05 or nb < 0.05:
+                        continue
+                    if float(da @ db) / (na * nb) < math.cos(math.radians(120.0)):
+                        return True
+        return False
+
+    def _tangential_ok(self, votes: _Votes, centre: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(P,) False for parts of a ``tangential_part_types`` type whose box is elongated
+        (``tangential_min_elongation``) with its long horizontal axis within 45° of the
+        direction from ``centre`` (3,): a back plate runs across that direction, a shelf's
+        side panel along it."""
+        cfg = self._config
+        is_t = np.array([t in cfg.tangential_part_types for t in votes.types], dtype=bool)
+        sx, sy = np.abs(votes.sizes[:, 0]), np.abs(votes.sizes[:, 1])
+        elong = np.maximum(sx, sy) / np.maximum(np.minimum(sx, sy), 1e-3)
+        axis = votes.yaws + np.where(sx >= sy, 0.0, 0.5 * np.pi)
+        d = votes.centers[:, :2] - centre[:2]
+        radial = np.arctan2(d[:, 1], d[:, 0])
+        far = np.hypot(d[:, 0], d[:, 1]) >= 0.05
+        along = np.abs(np.cos(axis - radial)) > math.cos(math.pi / 4)
+        bad = is_t & far & (elong >= cfg.tangential_min_elongation) & along
+        return np.asarray(~bad)
+
     def _refine(
         self, votes: _Votes, rows: NDArray[np.int64], centre: NDArray[np.float64]
     ) -> NDArray[np.float64]:
@@ -563,12 +666,14 @@ class StructureVerifier:
         the ring residuals ``(rho_j - mu_r)/s_r`` and ``(dz_j - mu_z)/s_z`` from ``centre``."""
         p = votes.centers[votes.owner[rows]]
         mu_r, mu_z = votes.mu_r[rows], votes.mu_z[rows]
-        s_r, s_z = votes.s_r[rows], votes.s_z[rows]
+        s_r, s_z, a_z = votes.s_r[rows], votes.s_z[rows], votes.a_z[rows]
 
         def residuals(c: NDArray[np.float64]) -> NDArray[np.float64]:
             d = p - c
             rho = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + 1e-8)
-            return np.concatenate([(rho - mu_r) / s_r, (d[:, 2] - mu_z) / s_z])
+            ez = d[:, 2] - mu_z
+            ez = np.sign(ez) * np.maximum(0.0, np.abs(ez) - a_z)
+            return np.concatenate([(rho - mu_r) / s_r, ez / s_z])
 
         step = self._config.vote_grid_resolution_m
         try:
@@ -585,37 +690,73 @@ class StructureVerifier:
 
     def _yaw(self, votes: _Votes, members: NDArray[np.int64], centre: NDArray[np.float64],
              v: NDArray[np.float64]) -> float:
-        """Heading from the matched parts' directions about the seat centre.
+        """Heading of a verified chair from every cue its parts give, combined robustly.
 
-        Each part type's learned layout ``n * phi ~ direction_mean`` gives ``yaw = (n * phi_j
-        - direction_mean) / n`` modulo 2 pi / n; the part type with the lowest harmonic (the
-        back: n = 1) and a clear layout decides, its parts weighted by their votes. Parts
-        near the centre (a central post, the seat) have no direction."""
-        best: tuple[int, float] | None = None
-        per_type: dict[str, list[int]] = {}
-        for i in members:
-            d = votes.centers[int(i)] - centre
-            if math.hypot(float(d[0]), float(d[1])) >= 0.05:
-                per_type.setdefault(votes.types[int(i)], []).append(int(i))
-        for t, idx in per_type.items():
+        Each cue says ``heading = mu (mod 2 pi / n)`` and scores a candidate heading theta
+        with ``w * exp(kappa * (cos(n * (theta - mu)) - 1))``; the heading is the best
+        candidate on a half-degree grid of the summed scores (a circular mode, so one wrong
+        cue moves it little, unlike a mean). The cues, their part's vote as weight:
+
+        - layout of the parts about the seat centre (the shape model's learned harmonic:
+          ``n * phi ~ direction_mean``): the legs give the heading up to a quarter turn
+          (sharp, ``yaw_layout_kappa``); the back's direction gives it fully but loosely
+          (``yaw_side_kappa``; a back seen as one side post is 45° off), which decides
+          between the legs' quarter turns;
+        - the box of a ``tangential_part_types`` part (the back): its long horizontal axis
+          is across the heading (n = 2), weighted by how elongated the box is (a post has
+          no axis);
+        - the box of the most central part (the seat): its sides are along and across the
+          heading (n = 4), weight ``yaw_seat_weight``.
+
+        Parts nearer than 5 cm to the centre have no direction.
+        """
+        cfg = self._config
+        n_list: list[float] = []
+        mu_list: list[float] = []
+        w_list: list[float] = []
+        k_list: list[float] = []
+
+        def cue(n: float, mu: float, w: float, kappa: float) -> None:
+            if w > 0.0 and math.isfinite(mu):
+                n_list.append(n)
+                mu_list.append(mu)
+                w_list.append(w)
+                k_list.append(kappa)
+
+        members_i = [int(i) for i in members]
+        for i in members_i:
+            t = votes.types[i]
             m = self._part_model(t)
-            if m.direction_resultant < 0.5:
-                continue
-            d = votes.centers[idx] - centre
-            phi = np.arctan2(d[:, 1], d[:, 0])
-            z = np.sum(v[idx] * np.exp(1j * (m.direction_harmonic * phi - m.direction_mean_rad)))
-            if abs(z) < 1e-12:
-                continue
-            yaw = float(np.angle(z)) / m.direction_harmonic
-            if best is None or m.direction_harmonic < best[0]:
-                best = (m.direction_harmonic, yaw)
-        if best is None:
-            # No part type with a layout: the box yaw of the most central part (the seat),
-            # good up to half a turn.
-            central = min((int(i) for i in members),
+            d = votes.centers[i] - centre
+            if math.hypot(float(d[0]), float(d[1])) >= 0.05 and m.direction_resultant >= 0.5:
+                n = m.direction_harmonic
+                phi = math.atan2(float(d[1]), float(d[0]))
+                kappa = cfg.yaw_side_kappa if n == 1 else cfg.yaw_layout_kappa
+                cue(n, (n * phi - m.direction_mean_rad) / n, float(v[i]) * m.direction_resultant,
+                    kappa)
+            if t in cfg.tangential_part_types:
+                sx, sy = abs(float(votes.sizes[i, 0])), abs(float(votes.sizes[i, 1]))
+                long_axis = float(votes.yaws[i]) + (0.0 if sx >= sy else 0.5 * math.pi)
+                elong = max(sx, sy) / max(min(sx, sy), 1e-3)
+                w = float(np.clip((elong - 1.2) / 1.3, 0.0, 1.0))
+                cue(2, long_axis + 0.5 * math.pi, w * float(v[i]), cfg.yaw_layout_kappa)
+        if members_i:
+            central = min(members_i,
                           key=lambda i: self._part_model(votes.types[i]).radial_mean_m)
-            return float(votes.yaws[central])
-        return float(math.remainder(best[1], 2.0 * math.pi))
+            if self._part_model(votes.types[central]).radial_mean_m < 0.05:
+                cue(4, float(votes.yaws[central]), cfg.yaw_seat_weight * float(v[central]),
+                    cfg.yaw_layout_kappa)
+        if not w_list:
+            return 0.0
+        theta = np.linspace(-math.pi, math.pi, 720, endpoint=False)
+        n_a = np.asarray(n_list)[:, None]
+        mu_a = np.asarray(mu_list)[:, None]
+        score = np.sum(
+            np.asarray(w_list)[:, None]
+            * np.exp(np.asarray(k_list)[:, None] * (np.cos(n_a * (theta[None, :] - mu_a)) - 1.0)),
+            axis=0,
+        )
+        return float(math.remainder(float(theta[int(np.argmax(score))]), 2.0 * math.pi))
 
     def _verify_hypothesis(
         self, votes: _Votes, centre: NDArray[np.float64], taken: NDArray[np.bool_]
@@ -638,6 +779,8 @@ class StructureVerifier:
         if any(t not in types for t in cfg.required_part_types):
             return None, members
         if len(types) < cfg.min_matched_types:
+            return None, members
+        if self._opposed(votes, centre, members):
             return None, members
         yaw = self._yaw(votes, members, centre, v)
         parts = tuple(

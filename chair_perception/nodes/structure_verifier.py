@@ -21,7 +21,10 @@ Outputs, with the input stamp, in ``frame_id`` (odom):
   the id and the score (faded when the chair is out of view).
 
 Each chair is printed when the map first reports it. ``/odom`` gives the camera pose for the
-map's in-view test (mount and field of view are parameters). A backward time jump (a looping
+map's in-view test (mount and field of view are parameters); ``/voxels`` (the preprocessor's
+voxel centres, same stamps as the part tables) the occupied space for the map's occlusion test
+(a chair hidden behind a table does not lose evidence). A stamp whose voxels did not arrive is
+processed without the occlusion test (counted as ``no_voxels``). A backward time jump (a looping
 bag) clears the map, the pending tables and the odometry.
 """
 
@@ -164,6 +167,9 @@ class StructureVerifierNode(Node):
                 PointCloud2, f"parts/{t}", lambda msg, t=t: self._on_parts(t, msg), OUTPUT_QOS
             )
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self._voxels: dict[int, np.ndarray] = {}
+        if self._mcfg.occlusion_check:
+            self.create_subscription(PointCloud2, "voxels", self._on_voxels, OUTPUT_QOS)
         self.create_timer(0.05, self._flush)
         watch_config(self, lambda: self._vcfg, self._set_verifier_config)
         watch_config(self, lambda: self._mcfg, self._set_map_config)
@@ -194,6 +200,7 @@ class StructureVerifierNode(Node):
     def _reset(self, why: str) -> None:
         self._map.reset()
         self._pending.clear()
+        self._voxels.clear()
         self._odom.clear()
         self._last_done_ns = None
         self._reported.clear()
@@ -223,9 +230,30 @@ class StructureVerifierNode(Node):
             self._diag.count("bad_odometry")
             self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
 
+    def _on_voxels(self, msg: PointCloud2) -> None:
+        self._diag.tick("voxels")
+        try:
+            cols = read_table(msg, ("x", "y", "z"))
+        except (CloudFormatError, ValueError) as exc:
+            self._diag.count("bad_voxels")
+            self._diag.warn(f"malformed voxels dropped: {exc}", key="bad_voxels")
+            return
+        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
+        self._voxels[key] = xyz[np.isfinite(xyz).all(axis=1)]
+        while len(self._voxels) > self._ncfg.max_pending_stamps:
+            del self._voxels[min(self._voxels)]
+
     def _on_parts(self, part_type: str, msg: PointCloud2) -> None:
         self._diag.tick(f"parts/{part_type}")
         stamp_s = stamp_to_seconds(msg.header.stamp)
+        # Read first: a malformed table must not move the stamp guard (or clear the map).
+        try:
+            est = parts_from_table(part_type, stamp_s, read_table(msg, PART_FIELDS))
+        except (CloudFormatError, ValueError) as exc:
+            self._diag.count("bad_parts")
+            self._diag.warn(f"malformed parts/{part_type} dropped: {exc}", key="bad_parts")
+            return
         check = self._part_guards[part_type].check(stamp_s)
         if check == "old":
             self._diag.count("old_stamp")
@@ -233,12 +261,6 @@ class StructureVerifierNode(Node):
         if check == "jump":
             self._reset(f"parts/{part_type} time jumped back")
             self._part_guards[part_type].check(stamp_s)
-        try:
-            est = parts_from_table(part_type, stamp_s, read_table(msg, PART_FIELDS))
-        except (CloudFormatError, ValueError) as exc:
-            self._diag.count("bad_parts")
-            self._diag.warn(f"malformed parts/{part_type} dropped: {exc}", key="bad_parts")
-            return
         key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if self._last_done_ns is not None and key <= self._last_done_ns:
             self._diag.count("late_parts")
@@ -257,6 +279,8 @@ class StructureVerifierNode(Node):
         """Process waiting stamps in order: complete ones, and incomplete ones whose time is up
         once a newer stamp exists."""
         now = self._now_s()
+        age = self._odom.age_s(now)
+        self._diag.set("odometry_age_s", "none" if age is None else f"{age:.3f}")
         wanted = set(self._vcfg.part_types)
         while self._pending:
             keys = sorted(self._pending)
@@ -296,7 +320,12 @@ class StructureVerifierNode(Node):
             self._diag.warn("no odometry at the parts' stamp; in-view test skipped",
                             key="no_odometry")
             self._diag.count("no_odometry")
-        chairs = self._map.update_from_base(verified, entry.stamp_s, pose)
+        occupied = self._voxels.get(key)
+        for k in [k for k in self._voxels if k <= key]:
+            del self._voxels[k]
+        if occupied is None and self._mcfg.occlusion_check:
+            self._diag.count("no_voxels")
+        chairs = self._map.update_from_base(verified, entry.stamp_s, pose, occupied)
         self._publish(verified, chairs, entry.stamp)
         self._diag.timing(1e3 * (time.perf_counter() - t0))
         self._diag.count("processed")
