@@ -235,6 +235,7 @@ class BagPlayer(Node):
             if time.monotonic() > deadline:
                 self.diagnostics.count("late_ticks")
                 break
+        self.diagnostics.timing(1e3 * (time.monotonic() - now))
         self._report_problems()
         self.diagnostics.set("bag_time_s", f"{bag_now * 1e-9:.3f}")
         self.diagnostics.set("published", self._published)

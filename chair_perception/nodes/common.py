@@ -335,6 +335,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except SystemError as exc:
+        # Ctrl-C while a compiled (numba) kernel runs surfaces as a SystemError whose cause
+        # is the KeyboardInterrupt: still a clean stop.
+        if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            raise
     except (ChairPerceptionError, ParameterException) as exc:
         print(f"[FATAL] {exc}", file=sys.stderr, flush=True)
         code = 2

@@ -122,6 +122,10 @@ class VoxelPreprocessorNode(Node):
             self._diag.count("bad_odometry")
             self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
             return
+        if stamp_s <= 0.0:
+            self._diag.count("zero_stamp")
+            self._diag.warn("odometry with a zero stamp dropped", key="zero_stamp")
+            return
         check = self._odom_guard.check(stamp_s)
         if check == "old":
             self._diag.count("old_stamp")
@@ -152,6 +156,11 @@ class VoxelPreprocessorNode(Node):
                 "using the configured camera mount", key="frame",
             )
         stamp_s = stamp_to_seconds(msg.header.stamp)
+        if stamp_s <= 0.0:
+            # An unset stamp cannot be registered; it is not a backward time jump either.
+            self._diag.count("zero_stamp")
+            self._diag.warn("cloud with a zero stamp dropped", key="zero_stamp")
+            return
         check = self._cloud_guard.check(stamp_s)
         if check == "old":
             self._diag.count("old_stamp")
