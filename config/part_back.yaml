@@ -16,8 +16,8 @@
     height_min_m: 0.55
     height_max_m: 1.20
     has_yaw: true
-    likelihood_b: 0.5
-    likelihood_c: -0.3
+    likelihood_b: 0.5                  # b, c chosen by evaluate-parts on TRAIN-design runs
+    likelihood_c: -0.6
     resample_ess_fraction: 0.5
     existence_threshold: 0.5
     existence_gate_xy_m: 0.12
@@ -28,8 +28,11 @@
     birth_shape_preference: [0.6, 1.0, 0.3]
     birth_uniform_weight: 0.05
     birth_score_floor: 0.02
+    birth_size_m: [0.38, 0.04, 0.38]   # a back is ~35-45 cm wide, thin, 30-50 cm tall
     birth_size_log_std: 0.2
     birth_attempts: 3
+    min_separation_m: 0.35             # two backs: at least a seat width apart
+    min_separation_z_m: 1.0            # parts of a kind never stack
     seed: 3
     voxel_size_m: [0.015, 0.015, 0.07]
     frame_id: odom

@@ -16,8 +16,8 @@
     height_min_m: 0.08                     # band of the box centre above the floor
     height_max_m: 0.40
     has_yaw: false
-    likelihood_b: 0.5
-    likelihood_c: -0.3
+    likelihood_b: 0.5                      # chosen by evaluate-parts on TRAIN-design runs:
+    likelihood_c: -0.6                     # a part survives where a > (1 - b c)/2 = 0.65
     resample_ess_fraction: 0.5
     existence_threshold: 0.5
     existence_gate_xy_m: 0.06
@@ -30,6 +30,8 @@
     birth_score_floor: 0.02
     birth_size_log_std: 0.2
     birth_attempts: 3
+    min_separation_m: 0.12             # two legs are never closer than ~12 cm centre to centre
+    min_separation_z_m: 1.0            # parts of a kind never stack
     seed: 1
     voxel_size_m: [0.015, 0.015, 0.07]     # must match voxel_preprocessor
     frame_id: odom

@@ -110,3 +110,32 @@ def test_iou():
 def test_bad_shape():
     with pytest.raises(ValueError):
         bx.boxes_intersect(np.zeros(6), np.zeros(7))
+
+
+def test_too_close_matches_brute_force_and_kernels():
+    from chair_perception.core.boxes import (
+        boxes_too_close,
+        candidates_in_conflict,
+        particles_in_conflict,
+    )
+
+    rng = np.random.default_rng(12)
+    n = 400
+    a = np.concatenate([rng.uniform(-0.3, 0.3, (n, 3)), rng.uniform(0.02, 0.3, (n, 3)),
+                        rng.uniform(-np.pi, np.pi, (n, 1))], axis=1)
+    b = np.concatenate([rng.uniform(-0.3, 0.3, (n, 3)), rng.uniform(0.02, 0.3, (n, 3)),
+                        rng.uniform(-np.pi, np.pi, (n, 1))], axis=1)
+    sep, sep_z = 0.15, 0.2
+    got = boxes_too_close(a, b, sep, sep_z)
+    d_xy = np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
+    oracle = bx.boxes_intersect(a, b) | ((d_xy < sep) & (np.abs(a[:, 2] - b[:, 2]) < sep_z))
+    np.testing.assert_array_equal(got, oracle)
+    np.testing.assert_array_equal(boxes_too_close(a, b), bx.boxes_intersect(a, b))
+    # The numba kernels agree with the numpy form.
+    pairs = np.stack([a, b], axis=1)
+    counts = np.full(n, 2, dtype=np.int64)
+    np.testing.assert_array_equal(particles_in_conflict(pairs, counts, sep, sep_z), got)
+    counts[:] = 1
+    assert not particles_in_conflict(pairs, counts, sep, sep_z).any()
+    hit = candidates_in_conflict(b, a[:, None, :], np.arange(n, dtype=np.int64), 1, sep, sep_z)
+    np.testing.assert_array_equal(hit, got)

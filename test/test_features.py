@@ -51,7 +51,7 @@ def _brute(frame, box, spec):
         foot[5] = 1e3
         inside = bx.points_in_box(centres, foot) & (kz == np.floor(box[2] / SIZE[2]))
     ids, ncell = occ_of(inside)
-    out = np.zeros(3 * nb + 16)
+    out = np.zeros(3 * nb + 18)
     if ncell:
         sf = frame.shape_factors[ids].astype(np.float64)
         b = np.clip((sf * nb).astype(int), 0, nb - 1)
@@ -74,6 +74,8 @@ def _brute(frame, box, spec):
             out[g + 5] = sd[maj] / h[maj]
             out[g + 6] = sd[mnr] / h[mnr]
             out[g + 7] = sd[2] / h[2]
+            out[g + 16] = np.mean((b[:, 0] + 0.5) / nb)
+            out[g + 17] = np.mean((b[:, 1] + 0.5) / nb)
             if len(ids) > 1:
                 ev = np.linalg.eigvalsh(np.cov(loc[:, :2].T, bias=True))
                 if ev[1] > 1e-12:
@@ -117,14 +119,14 @@ def _brute(frame, box, spec):
 
 def test_layout_names_fixed():
     names = feature_names(FeatureSpec(n_bins=5))
-    assert len(names) == n_features() == 31
+    assert len(names) == n_features() == 33
     assert names[:6] == ("hist_linear_0", "hist_linear_1", "hist_linear_2", "hist_linear_3",
                          "hist_linear_4", "hist_planar_0")
     assert names[15:19] == ("occupancy", "column_occupancy", "centroid_major_abs",
                             "centroid_minor_abs")
-    assert names[-1] == "shell_below_occupancy"
+    assert names[-3:] == ("shell_below_occupancy", "mean_linear_occupied", "mean_planar_occupied")
     assert len(set(names)) == len(names)
-    assert len(feature_names(FeatureSpec(n_bins=3))) == 9 + 16
+    assert len(feature_names(FeatureSpec(n_bins=3))) == 9 + 18
 
 
 @pytest.mark.parametrize("yaw", [False, True])
@@ -169,3 +171,20 @@ def test_empty_frame_and_outside():
     assert np.all(f[0, :15] == 0) and f[0, 15] == 0
     with pytest.raises(ValueError):
         box_features(index, np.array([[0, 0, 0.3, 0.0, 0.05, 0.3, 0.0]]))
+
+
+def test_sampled_footprint_approaches_exact_features():
+    # A fine sampling grid reads the same shares as the exact column walk.
+    rng = np.random.default_rng(5)
+    frame = _random_frame(rng, 6000)
+    boxes = np.array([[0.0, 0.0, 0.9, 0.45, 0.40, 0.14, 0.3],
+                      [0.1, -0.05, 0.6, 0.50, 0.30, 0.21, -1.1]])
+    exact = frame_box_features(frame, boxes, FeatureSpec())
+    fine = frame_box_features(frame, boxes, FeatureSpec(sample_step_m=0.005))
+    coarse = frame_box_features(frame, boxes, FeatureSpec(sample_step_m=0.03))
+    names = feature_names()
+    for name in ("occupancy", "column_occupancy", "shell_side_occupancy", "hist_planar_2",
+                 "mean_planar_occupied", "size_major_m", "center_height_m"):
+        j = names.index(name)
+        np.testing.assert_allclose(fine[:, j], exact[:, j], atol=0.03, err_msg=name)
+        np.testing.assert_allclose(coarse[:, j], exact[:, j], atol=0.08, err_msg=name)

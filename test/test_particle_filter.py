@@ -249,3 +249,61 @@ def test_voxel_size_mismatch():
     pf = PartFilter(PartFilterConfig(), StickScorer(STICKS), np.random.default_rng(0))
     with pytest.raises(ValueError, match="voxel_size_m"):
         pf.step(VoxelFrame.empty(0.0, (0.02, 0.02, 0.07)))
+
+
+def _min_pair_distance(state):
+    """Smallest horizontal centre distance between two parts of one particle (inf if none)."""
+    best = np.inf
+    for boxes, r in zip(state.boxes, state.counts, strict=True):
+        c = boxes[:r, :2]
+        if r > 1:
+            d = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
+            best = min(best, d[np.triu_indices(r, 1)].min())
+    return best
+
+
+def test_min_separation_holds_for_births_and_moves():
+    # Sticks 6 cm apart: without the rule, two parts may sit on them (or on one stick).
+    sticks = np.array([[1.0, 0.2], [1.06, 0.2], [1.4, 0.6]])
+    rng = np.random.default_rng(21)
+    cfg = PartFilterConfig(num_particles=500, transition_up=0.6, min_separation_m=0.12,
+                           min_separation_z_m=1.0, position_noise_std_m=(0.03, 0.03, 0.05))
+    frame = stick_frame(rng, 0.0, sticks)
+    index = VoxelIndex.from_frame(frame)
+    score = classifier_score_fn(StickScorer(sticks))
+    state = ParticleState.empty(cfg.num_particles, cfg.max_parts)
+    t = cfg.transition()
+    for step in range(12):
+        # Alternate births (with a proposal) and pure moves (no proposal: no births).
+        prop = birth_proposal(frame, index, score, cfg, rng) if step % 2 == 0 else None
+        state = predict_parts(state, t, prop, cfg, rng)
+        assert _min_pair_distance(state) >= 0.12
+        assert not pairwise_intersections(state.boxes, state.valid()).any()
+    assert state.counts.max() >= 2
+    # Without the rule the same sampling puts parts closer than 12 cm.
+    loose = dataclasses.replace(cfg, min_separation_m=0.0)
+    state = ParticleState.empty(loose.num_particles, loose.max_parts)
+    for _ in range(6):
+        state = predict_parts(state, t, birth_proposal(frame, index, score, loose, rng),
+                              loose, rng)
+    assert _min_pair_distance(state) < 0.12
+
+
+def test_two_sticks_close_together_count_once_each():
+    # Four sticks of a chair: the filter must not hold two boxes on one stick.
+    cfg = PartFilterConfig(min_separation_m=0.12)
+    _, ests = _run(3, 20, cfg=cfg)
+    est = ests[-1]
+    assert int(np.argmax(est.count_probabilities)) == 4
+    c = est.centers_m
+    d = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
+    assert d[np.triu_indices(len(c), 1)].min() >= 0.12
+
+
+def test_birth_size_parameter():
+    cfg = PartFilterConfig()
+    lo, hi = np.array(cfg.size_min_m), np.array(cfg.size_max_m)
+    np.testing.assert_allclose(cfg.typical_size_m(), np.sqrt(lo * hi))
+    seat = PartFilterConfig(size_min_m=(0.3, 0.3, 0.02), size_max_m=(0.6, 0.6, 0.12),
+                            birth_size_m=(0.42, 0.0, 0.5))
+    np.testing.assert_allclose(seat.typical_size_m(), [0.42, np.sqrt(0.18), 0.12])

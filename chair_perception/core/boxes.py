@@ -13,6 +13,8 @@ overlap (interiors must meet).
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -140,6 +142,89 @@ def pairwise_intersections(boxes: ArrayLike, valid: ArrayLike | None = None) -> 
     return out
 
 
+def boxes_too_close(a: ArrayLike, b: ArrayLike, min_separation_m: float = 0.0,
+                    min_separation_z_m: float = 0.0) -> NDArray[np.bool_]:
+    """(...) True where boxes ``a`` and ``b`` (..., 7) may not both be parts of one particle.
+
+    Two parts of one kind cannot share space (first paper, section IV-D: "a minimum distance
+    constraint between parts is imposed during the sampling ... verified by an intersection
+    check"). A pair conflicts when the boxes overlap (:func:`boxes_intersect`), or when their
+    centres are closer than ``min_separation_m`` horizontally while closer than
+    ``min_separation_z_m`` vertically (metres). With both separations 0 this is the plain
+    overlap test.
+    """
+    a = as_boxes(a)
+    b = as_boxes(b)
+    close = (np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1]) < min_separation_m) & (
+        np.abs(a[..., 2] - b[..., 2]) < min_separation_z_m)
+    return np.asarray(close | boxes_intersect(a, b))
+
+
+@numba.njit(cache=True, inline="always")
+def _conflict(a: NDArray[np.float64], b: NDArray[np.float64], sep_xy: float,
+              sep_z: float) -> bool:
+    """Scalar :func:`boxes_too_close` of two box rows (7,) (same arithmetic)."""
+    dx = b[0] - a[0]
+    dy = b[1] - a[1]
+    dz = abs(a[2] - b[2])
+    if dz < sep_z and math.hypot(dx, dy) < sep_xy:
+        return True
+    if not dz < 0.5 * (a[5] + b[5]):
+        return False
+    ca, sa = math.cos(a[6]), math.sin(a[6])
+    cb, sb = math.cos(b[6]), math.sin(b[6])
+    hax, hay = 0.5 * a[3], 0.5 * a[4]
+    hbx, hby = 0.5 * b[3], 0.5 * b[4]
+    c = ca * cb + sa * sb
+    s = ca * sb - sa * cb
+    ac, as_ = abs(c), abs(s)
+    if not abs(ca * dx + sa * dy) < hax + hbx * ac + hby * as_:
+        return False
+    if not abs(-sa * dx + ca * dy) < hay + hbx * as_ + hby * ac:
+        return False
+    if not abs(cb * dx + sb * dy) < hbx + hax * ac + hay * as_:
+        return False
+    return bool(abs(-sb * dx + cb * dy) < hby + hax * as_ + hay * ac)
+
+
+@numba.njit(cache=True)
+def particles_in_conflict(boxes: NDArray[np.float64], counts: NDArray[np.int64],
+                          min_separation_m: float, min_separation_z_m: float
+                          ) -> NDArray[np.bool_]:
+    """(N,) True for the particles (boxes (N, M, 7), first ``counts`` (N,) slots valid) that
+    hold a pair of parts violating :func:`boxes_too_close`."""
+    n = boxes.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    for p in range(n):
+        r = counts[p]
+        for i in range(r):
+            for j in range(i + 1, r):
+                if _conflict(boxes[p, i], boxes[p, j], min_separation_m, min_separation_z_m):
+                    out[p] = True
+                    break
+            if out[p]:
+                break
+    return out
+
+
+@numba.njit(cache=True)
+def candidates_in_conflict(candidates: NDArray[np.float64], boxes: NDArray[np.float64],
+                           particles: NDArray[np.int64], slots: int, min_separation_m: float,
+                           min_separation_z_m: float) -> NDArray[np.bool_]:
+    """(C,) True where candidate box ``candidates[c]`` (C, 7) conflicts
+    (:func:`boxes_too_close`) with one of the first ``slots`` boxes of particle
+    ``particles[c]`` of ``boxes`` (N, M, 7)."""
+    nc = candidates.shape[0]
+    out = np.zeros(nc, dtype=np.bool_)
+    for c in range(nc):
+        p = particles[c]
+        for i in range(slots):
+            if _conflict(candidates[c], boxes[p, i], min_separation_m, min_separation_z_m):
+                out[c] = True
+                break
+    return out
+
+
 @numba.njit(cache=True)
 def _clip(poly: NDArray[np.float64], n: int, ax: float, ay: float, bx: float, by: float,
           out: NDArray[np.float64]) -> int:
@@ -220,3 +305,6 @@ def warmup() -> None:
     """Compile the numba kernels (cached on disk)."""
     box = np.array([[0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.3]])
     intersection_volume(box, box)
+    two = np.concatenate([box, box])[None]
+    particles_in_conflict(two, np.array([2], dtype=np.int64), 0.1, 0.1)
+    candidates_in_conflict(box, two, np.zeros(1, dtype=np.int64), 2, 0.1, 0.1)

@@ -181,7 +181,8 @@ class PartClassifier:
     @staticmethod
     def load(path: str | Path, spec: FeatureSpec | None = None,
              part_type: str | None = None) -> PartClassifier:
-        """Load a model JSON; with ``spec``, check that it fits the running feature layout.
+        """Load a model JSON and check that its feature names are those the running code
+        computes for ``spec`` (default: the model's own feature spec).
 
         Raises ModelError for a missing file, malformed JSON, a layout mismatch, or (with
         ``part_type``) a model trained for another part type.
@@ -198,8 +199,9 @@ class PartClassifier:
         except json.JSONDecodeError as exc:
             raise ModelError(f"model file {p} is not valid JSON: {exc}") from exc
         model = PartClassifier.from_mapping(data)
-        if spec is not None:
-            model.check_layout(spec)
+        # Without ``spec`` the model's own layout is checked against what this code computes
+        # for it (the feature layout is per model: seats may be read on a coarser grid).
+        model.check_layout(spec if spec is not None else model.feature_spec)
         if part_type is not None and model.part_type != part_type:
             raise ModelError(
                 f"model file {p} is for part type '{model.part_type}', not '{part_type}'"

@@ -24,7 +24,11 @@ The feature vector (layout fixed by :func:`feature_names`) is
 - context: ``shell_side_occupancy`` (occupancy of a ring of width ``shell_margin_m`` around the
   footprint, same z range: a leg is isolated, a wall or a plate is not),
   ``shell_above_occupancy`` / ``shell_below_occupancy`` (the footprint's cells within
-  ``shell_height_m`` above the top / below the bottom face).
+  ``shell_height_m`` above the top / below the bottom face);
+- shape mix of what is there, independent of how densely it was seen:
+  ``mean_linear_occupied``, ``mean_planar_occupied`` (mean linear / planar shape factor of the
+  occupied cells, from their histogram bin centres). A seat plate is planar however sparse its
+  voxels; occupancy varies with range and viewing angle, the mix much less.
 
 The histogram is not PCA-compressed (the second paper's compression is not used: with
 N_b = 5 the linear SVM copes with 15 bins and the layout stays readable).
@@ -35,7 +39,12 @@ for each box, the columns of the axis-aligned cover of its footprint (plus the s
 each column centre against the oriented footprint, and walks the few voxels of that column.
 Empty cells are counted analytically (columns inside × cells per column), so the cost of a box
 grows with its footprint columns and the voxels it holds, not with its empty volume. The same
-kernel serves axis-aligned boxes (legs) and boxes turned about z (seats, backs).
+kernel serves axis-aligned boxes (legs) and boxes turned about z (seats, backs). Large boxes
+can be read on a coarser grid (``FeatureSpec.sample_step_m`` > 0): the footprint and the ring
+are sampled in the box's own frame (a rotated sampling), each sample reading the column it
+falls in, and every share is taken over samples instead of columns. A 45 cm seat then costs
+~15 × 15 samples instead of ~30 × 30 columns; the shares are the same in expectation, and the
+model is trained with the same step (it is part of the layout stored in the model file).
 """
 
 from __future__ import annotations
@@ -73,6 +82,8 @@ _GEOMETRIC_NAMES: tuple[str, ...] = (
     "shell_side_occupancy",
     "shell_above_occupancy",
     "shell_below_occupancy",
+    "mean_linear_occupied",
+    "mean_planar_occupied",
 )
 _N_GEOMETRIC = len(_GEOMETRIC_NAMES)
 
@@ -84,11 +95,15 @@ class FeatureSpec:
     ``n_bins``: histogram bins per shape factor (N_b; 3·N_b bins in all).
     ``shell_margin_m``: width of the horizontal ring around the footprint (metres).
     ``shell_height_m``: height of the slabs above and below the box (metres).
+    ``sample_step_m``: 0 visits every voxel column whose centre lies in the footprint (exact);
+    > 0 samples the footprint (and the shell ring) on a grid of about this spacing in the
+    box's own frame, each sample reading the column it falls in (large, turned boxes: seats).
     """
 
     n_bins: int = 5
     shell_margin_m: float = 0.045
     shell_height_m: float = 0.07
+    sample_step_m: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.n_bins, bool) or not isinstance(self.n_bins, int) or not (
@@ -97,7 +112,7 @@ class FeatureSpec:
             raise ValueError(
                 f"FeatureSpec.n_bins must be an integer in [1, 64], got {self.n_bins}"
             )
-        for name in ("shell_margin_m", "shell_height_m"):
+        for name in ("shell_margin_m", "shell_height_m", "sample_step_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ValueError(f"FeatureSpec.{name} must be in [0, 1] m, got {v}")
@@ -114,7 +129,7 @@ class FeatureSpec:
         kwargs: dict[str, Any] = dict(values)
         if "n_bins" in kwargs:
             kwargs["n_bins"] = int(kwargs["n_bins"])
-        for name in ("shell_margin_m", "shell_height_m"):
+        for name in ("shell_margin_m", "shell_height_m", "sample_step_m"):
             if name in kwargs:
                 kwargs[name] = float(kwargs[name])
         return FeatureSpec(**kwargs)
@@ -233,7 +248,7 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                          margin: float, shell_h: float) -> NDArray[np.float64]:
     nb = boxes.shape[0]
     nh = 3 * n_bins
-    out = np.zeros((nb, nh + 16))
+    out = np.zeros((nb, nh + 18))
     dx, dy, dz = voxel_size[0], voxel_size[1], voxel_size[2]
     for b in range(nb):
         cx, cy, cz = boxes[b, 0], boxes[b, 1], boxes[b, 2]
@@ -272,6 +287,8 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
         svv = 0.0
         sww = 0.0
         suv = 0.0
+        slin = 0.0
+        spla = 0.0
         for i in range(ia, ib + 1):
             x = (i + 0.5) * dx - cx
             for j in range(ja, jb + 1):
@@ -300,6 +317,8 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                             out[b, bins[n, 0]] += 1.0
                             out[b, n_bins + bins[n, 1]] += 1.0
                             out[b, 2 * n_bins + bins[n, 2]] += 1.0
+                            slin += bins[n, 0] + 0.5
+                            spla += bins[n, 1] + 0.5
                             w = (k + 0.5) * dz - cz
                             su += u
                             sv += v
@@ -346,6 +365,149 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
             lmin = max(tr - det, 0.0)
             if lmax > 1e-12:
                 out[b, g + 8] = 1.0 - lmin / lmax
+            out[b, g + 16] = slin / (occ * n_bins)
+            out[b, g + 17] = spla / (occ * n_bins)
+        out[b, g + 9] = 2.0 * max(hx, hy)
+        out[b, g + 10] = 2.0 * min(hx, hy)
+        out[b, g + 11] = 2.0 * hz
+        out[b, g + 12] = cz
+        if ncol_shell * nk > 0:
+            out[b, g + 13] = side / (ncol_shell * nk)
+        if ncol_in * nka > 0:
+            out[b, g + 14] = above / (ncol_in * nka)
+        if ncol_in * nkb > 0:
+            out[b, g + 15] = below / (ncol_in * nkb)
+    return out
+
+
+@numba.njit(cache=True)
+def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.float64],
+                                 i0: int, j0: int, ni: int, nj: int,
+                                 col_start: NDArray[np.int32], k_sorted: NDArray[np.int32],
+                                 bins: NDArray[np.int32], n_bins: int, margin: float,
+                                 shell_h: float, step: float) -> NDArray[np.float64]:
+    nb = boxes.shape[0]
+    nh = 3 * n_bins
+    out = np.zeros((nb, nh + 18))
+    dx, dy, dz = voxel_size[0], voxel_size[1], voxel_size[2]
+    for b in range(nb):
+        cx, cy, cz = boxes[b, 0], boxes[b, 1], boxes[b, 2]
+        hx, hy, hz = 0.5 * boxes[b, 3], 0.5 * boxes[b, 4], 0.5 * boxes[b, 5]
+        c, s = math.cos(boxes[b, 6]), math.sin(boxes[b, 6])
+        ex, ey = hx + margin, hy + margin
+        k0, k1 = _krange(cz - hz, cz + hz, dz)
+        if k1 < k0:
+            # A box thinner than a voxel layer (a seat plate) holds the layer of its centre.
+            k0 = int(math.floor(cz / dz))  # noqa: RUF046
+            k1 = k0
+        ka0, ka1 = _krange(cz + hz, cz + hz + shell_h, dz)
+        kb0, kb1 = _krange(cz - hz - shell_h, cz - hz, dz)
+        ka0 = max(ka0, k1 + 1)
+        kb1 = min(kb1, k0 - 1)
+        nk = max(0, k1 - k0 + 1)
+        nka = max(0, ka1 - ka0 + 1)
+        nkb = max(0, kb1 - kb0 + 1)
+        ncol_in = 0
+        ncol_shell = 0
+        ncol_hit = 0
+        occ = 0
+        side = 0
+        above = 0
+        below = 0
+        su = 0.0
+        sv = 0.0
+        sw = 0.0
+        suu = 0.0
+        svv = 0.0
+        sww = 0.0
+        suv = 0.0
+        slin = 0.0
+        spla = 0.0
+        for ring in range(2):
+            # The footprint, then the ring, on a grid of about ``step`` in the box's frame
+            # (at least one sample a side); each sample reads the column it falls in.
+            gx, gy = (hx, hy) if ring == 0 else (ex, ey)
+            nu = max(1, int(math.ceil(2.0 * gx / step)))  # noqa: RUF046
+            nv = max(1, int(math.ceil(2.0 * gy / step)))  # noqa: RUF046
+            du, dv = 2.0 * gx / nu, 2.0 * gy / nv
+            for a in range(nu):
+                u = -gx + (a + 0.5) * du
+                for q in range(nv):
+                    v = -gy + (q + 0.5) * dv
+                    inside = ring == 0
+                    if inside:
+                        ncol_in += 1
+                    elif -hx <= u < hx and -hy <= v < hy:
+                        continue
+                    else:
+                        ncol_shell += 1
+                    i = int(math.floor((cx + c * u - s * v) / dx))  # noqa: RUF046
+                    j = int(math.floor((cy + s * u + c * v) / dy))  # noqa: RUF046
+                    ii = i - i0
+                    jj = j - j0
+                    if ii < 0 or ii >= ni or jj < 0 or jj >= nj:
+                        continue
+                    col = ii * nj + jj
+                    hit = False
+                    for n in range(col_start[col], col_start[col + 1]):
+                        k = k_sorted[n]
+                        if inside:
+                            if k0 <= k <= k1:
+                                occ += 1
+                                hit = True
+                                out[b, bins[n, 0]] += 1.0
+                                out[b, n_bins + bins[n, 1]] += 1.0
+                                out[b, 2 * n_bins + bins[n, 2]] += 1.0
+                                slin += bins[n, 0] + 0.5
+                                spla += bins[n, 1] + 0.5
+                                w = (k + 0.5) * dz - cz
+                                su += u
+                                sv += v
+                                sw += w
+                                suu += u * u
+                                svv += v * v
+                                sww += w * w
+                                suv += u * v
+                            elif ka0 <= k <= ka1:
+                                above += 1
+                            elif kb0 <= k <= kb1:
+                                below += 1
+                        elif k0 <= k <= k1:
+                            side += 1
+                    if hit:
+                        ncol_hit += 1
+        ncells = ncol_in * nk
+        g = nh
+        if ncells > 0:
+            inv = 1.0 / ncells
+            for h in range(nh):
+                out[b, h] *= inv
+            out[b, g] = occ * inv
+            out[b, g + 1] = ncol_hit / ncol_in
+        if occ > 0:
+            mu, mv, mw = su / occ, sv / occ, sw / occ
+            vu = max(suu / occ - mu * mu, 0.0)
+            vv = max(svv / occ - mv * mv, 0.0)
+            vw = max(sww / occ - mw * mw, 0.0)
+            cuv = suv / occ - mu * mv
+            if hx >= hy:
+                hmaj, hmin, mmaj, mmin, vmaj, vmin = hx, hy, mu, mv, vu, vv
+            else:
+                hmaj, hmin, mmaj, mmin, vmaj, vmin = hy, hx, mv, mu, vv, vu
+            out[b, g + 2] = abs(mmaj) / hmaj
+            out[b, g + 3] = abs(mmin) / hmin
+            out[b, g + 4] = mw / hz
+            out[b, g + 5] = math.sqrt(vmaj) / hmaj
+            out[b, g + 6] = math.sqrt(vmin) / hmin
+            out[b, g + 7] = math.sqrt(vw) / hz
+            tr = 0.5 * (vu + vv)
+            det = math.sqrt(max(0.25 * (vu - vv) ** 2 + cuv * cuv, 0.0))
+            lmax = tr + det
+            lmin = max(tr - det, 0.0)
+            if lmax > 1e-12:
+                out[b, g + 8] = 1.0 - lmin / lmax
+            out[b, g + 16] = slin / (occ * n_bins)
+            out[b, g + 17] = spla / (occ * n_bins)
         out[b, g + 9] = 2.0 * max(hx, hy)
         out[b, g + 10] = 2.0 * min(hx, hy)
         out[b, g + 11] = 2.0 * hz
@@ -373,6 +535,12 @@ def box_features(index: VoxelIndex, boxes: ArrayLike,
     b = np.ascontiguousarray(as_boxes(boxes).reshape(-1, 7))
     if not np.all(np.isfinite(b)) or np.any(b[:, 3:6] <= 0):
         raise ValueError("boxes must be finite with positive extents")
+    if spec.sample_step_m > 0:
+        return _box_features_sampled_kernel(
+            b, index.voxel_size_m, index.i0, index.j0, index.ni, index.nj, index.col_start,
+            index.k_sorted, index.bins, spec.n_bins, float(spec.shell_margin_m),
+            float(spec.shell_height_m), float(spec.sample_step_m),
+        )
     return _box_features_kernel(
         b, index.voxel_size_m, index.i0, index.j0, index.ni, index.nj, index.col_start,
         index.k_sorted, index.bins, spec.n_bins, float(spec.shell_margin_m),
@@ -392,4 +560,6 @@ def warmup() -> None:
     ijk = np.array([[0, 0, 0], [1, 0, 2]], dtype=np.int32)
     sf = np.array([[0.8, 0.1, 0.1], [0.2, 0.7, 0.1]])
     index = VoxelIndex.build(ijk, sf, (0.015, 0.015, 0.07), FeatureSpec().n_bins)
-    box_features(index, np.array([[0.01, 0.01, 0.05, 0.05, 0.05, 0.2, 0.1]]))
+    box = np.array([[0.01, 0.01, 0.05, 0.05, 0.05, 0.2, 0.1]])
+    box_features(index, box)
+    box_features(index, box, FeatureSpec(sample_step_m=0.03))

@@ -17,17 +17,28 @@ and ``counts`` (N,) int64 R ∈ {0 … M}.
 Prediction: R follows the Markov chain T (``transition_matrix``); surviving boxes take a random
 walk (C_u = diag(σ²), paper 100, 100, 2500 mm²; small size and yaw noise), extents clipped to
 the type's bounds, centre height to its band; deaths drop parts chosen uniformly; births add
-boxes at occupied voxels of the frame, rejected when they overlap a box of the same particle
-(separating-axis test) and retried ``birth_attempts`` times (a birth that still fails is not
-made, so that particle keeps fewer parts). The paper imposes the no-overlap constraint at
-sampling time; here it also holds for the random walk: a move that makes two boxes of one
-particle overlap is rejected for that particle (it keeps its previous boxes), otherwise boxes
-drift onto the same well-scored structure and count it twice.
+boxes at occupied voxels of the frame, rejected when they conflict with a box of the same
+particle and retried ``birth_attempts`` times (a birth that still fails is not made, so that
+particle keeps fewer parts). Conflict (:func:`~chair_perception.core.boxes.boxes_too_close`):
+the boxes overlap (separating-axis test), or their centres are closer than
+``min_separation_m`` horizontally while closer than ``min_separation_z_m`` vertically. This is
+the paper's minimum distance constraint between parts ("it is not possible that two parts of
+the same kind can be observed at the same position"): without it two thin boxes a few
+centimetres apart sit on one chair leg, or two thin plates stacked on one seat, and the
+structure is counted twice. The separations are physical: two legs are never closer than
+~12 cm centre to centre (legs of one chair are 25–50 cm apart; 12 cm still allows legs of two
+pieces of furniture pushed together), two seats or two backs never closer than ~35 cm (the
+width of a seat), and parts of a kind never stack (``min_separation_z_m`` larger than the
+height band). The constraint holds for the random walk too: a move that breaks it is
+rejected for that particle (it keeps its previous boxes), otherwise boxes drift onto the same
+well-scored structure and count it twice.
 
 Births decide what can be found (DESIGN §5). The birth density is a data-driven proposal:
 ``birth_candidates`` occupied voxels inside the type's voxel band are drawn with probability
 ∝ ``birth_uniform_weight`` + (shape factors · ``birth_shape_preference``), a box of the
-type's typical size is put at each, the classifier scores it, and births pick candidates with
+type's typical size (``birth_size_m``: a seat is born about as large as a seat, a back as wide
+as a back, so that a birth does not settle on one slat or one post) is put at each, the
+classifier scores it, and births pick candidates with
 probability ∝ ``birth_score_floor`` + a. No importance correction is applied: in this
 track-before-detect filter the birth density is the paper's *initialisation density*
 p̃(y | z_{k−1}), which is itself conditioned on the last observation (the paper's uniform
@@ -53,16 +64,18 @@ within the gate (``existence_gate_xy_m``, ``existence_gate_z_m``) of it; parts a
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from chair_perception.core.boxes import boxes_intersect, pairwise_intersections
+from chair_perception.core.boxes import candidates_in_conflict, particles_in_conflict
 from chair_perception.core.config import param, validate
 from chair_perception.core.features import FeatureSpec, VoxelIndex, box_features
 from chair_perception.core.parts import DEFAULT_PART_MODELS, PartEstimates, PartTypeModel
@@ -135,7 +148,17 @@ class PartFilterConfig:
                                      "picking births", low=0.0, high=100.0)
     birth_size_log_std: float = param(0.2, "log-normal spread of a born box's extents around "
                                       "the typical size", low=0.0, high=3.0)
+    birth_size_m: tuple[float, ...] = param(
+        (0.0, 0.0, 0.0), "typical extents x, y, z of a newly born box, m (0: the geometric "
+        "mean of size_min_m and size_max_m)", low=0.0, high=10.0, length=3)
     birth_attempts: int = param(3, "tries per birth against overlapping boxes", low=1, high=50)
+    min_separation_m: float = param(
+        0.0, "two parts of one particle must have centres at least this far apart "
+        "horizontally (unless min_separation_z_m apart vertically), metres; on top of the "
+        "no-overlap check", low=0.0, high=5.0)
+    min_separation_z_m: float = param(
+        10.0, "min_separation_m applies to parts whose centres are closer than this "
+        "vertically, metres (large: parts of the type never stack)", low=0.0, high=100.0)
     seed: int = param(0, "random seed of the filter", low=0, high=2**31 - 1)
     voxel_size_m: tuple[float, ...] = param((0.015, 0.015, 0.07), "voxel size of the incoming "
                                             "frames (must match the preprocessor), metres",
@@ -166,6 +189,9 @@ class PartFilterConfig:
 
     def part_model(self) -> PartTypeModel:
         """The box prior of this filter's part type."""
+        return _part_model(self)
+
+    def _make_part_model(self) -> PartTypeModel:
         return PartTypeModel(
             name=self.part_type,
             size_min_m=tuple(self.size_min_m),  # type: ignore[arg-type]
@@ -176,9 +202,23 @@ class PartFilterConfig:
             shape_preference=tuple(self.birth_shape_preference),  # type: ignore[arg-type]
         )
 
+    def typical_size_m(self) -> NDArray[np.float64]:
+        """(3,) extents of a newly born box: ``birth_size_m`` where given (> 0), else the
+        geometric mean of the bounds; clipped to the bounds."""
+        geo = self.part_model().typical_size_m()
+        given = np.asarray(self.birth_size_m, dtype=np.float64)
+        size = np.where(given > 0, given, geo)
+        return np.asarray(np.clip(size, self.size_min_m, self.size_max_m))
+
     def transition(self) -> NDArray[np.float64]:
         return transition_matrix(self.max_parts, self.transition_stay, self.transition_up,
                                  self.transition_other)
+
+
+@functools.lru_cache(maxsize=64)
+def _part_model(config: PartFilterConfig) -> PartTypeModel:
+    """The (cached) box prior of a configuration: it is asked for every step."""
+    return config._make_part_model()
 
 
 # --------------------------------------------------------------------------- engine
@@ -328,10 +368,21 @@ class ParticleState:
         return ParticleState(self.boxes[idx], self.counts[idx])
 
 
+@functools.lru_cache(maxsize=64)
+def _bounds(model: PartTypeModel) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    return np.asarray(model.size_min_m, dtype=np.float64), np.asarray(model.size_max_m,
+                                                                      dtype=np.float64)
+
+
 def _clip_boxes(boxes: NDArray[np.float64], model: PartTypeModel) -> None:
     """In place: extents to the type's bounds, centre z to its band, yaw to [−π/2, π/2)."""
-    np.clip(boxes[..., 3:6], model.size_min_m, model.size_max_m, out=boxes[..., 3:6])
-    np.clip(boxes[..., 2], model.height_min_m, model.height_max_m, out=boxes[..., 2])
+    lo, hi = _bounds(model)
+    size = boxes[..., 3:6]
+    np.maximum(size, lo, out=size)
+    np.minimum(size, hi, out=size)
+    z = boxes[..., 2]
+    np.maximum(z, model.height_min_m, out=z)
+    np.minimum(z, model.height_max_m, out=z)
     if model.has_yaw:
         boxes[..., 6] = (boxes[..., 6] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
     else:
@@ -365,7 +416,7 @@ def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
     boxes = np.empty((c, 7))
     vs = frame.voxel_size_m
     boxes[:, 0:2] = centers[pick, 0:2] + (rng.random((c, 2)) - 0.5) * vs[:2]
-    size = model.typical_size_m()[None, :] * np.exp(
+    size = config.typical_size_m()[None, :] * np.exp(
         config.birth_size_log_std * rng.standard_normal((c, 3)))
     boxes[:, 3:6] = np.clip(size, model.size_min_m, model.size_max_m)
     vz = centers[pick, 2]
@@ -415,13 +466,13 @@ def predict_parts(state: ParticleState, transition: NDArray[np.float64],
         before = boxes.copy()
         boxes[alive] += noise
         _clip_boxes(boxes, model)
-        # Two parts of a kind cannot share space: a move that makes boxes of one particle
-        # overlap is rejected (the particle keeps its previous, non-overlapping boxes).
-        multi = np.flatnonzero(keep > 1)
-        if multi.size:
-            clash = pairwise_intersections(boxes[multi], alive[multi]).any(axis=(1, 2))
-            back = multi[clash]
-            boxes[back] = before[back]
+        # Two parts of a kind cannot share space: a move that brings boxes of one particle
+        # closer than the separation rule allows is rejected (the particle keeps its
+        # previous boxes, which obeyed it).
+        if m > 1:
+            clash = particles_in_conflict(boxes, keep, config.min_separation_m,
+                                          config.min_separation_z_m)
+            boxes[clash] = before[clash]
     boxes[~alive] = 0.0
     counts = keep.copy()
     # Births, one slot at a time, each tried against the particle's boxes.
@@ -438,8 +489,9 @@ def predict_parts(state: ParticleState, transition: NDArray[np.float64],
                 cand[:, 0:3] += rng.standard_normal((pending.size, 3)) * \
                     config.position_noise_std_m
                 _clip_boxes(cand, model)
-                existing = boxes[pending, :slot]
-                hit = boxes_intersect(cand[:, None, :], existing).any(axis=1) if slot else \
+                hit = candidates_in_conflict(cand, boxes, pending, slot,
+                                             config.min_separation_m,
+                                             config.min_separation_z_m) if slot else \
                     np.zeros(pending.size, dtype=bool)
                 ok = pending[~hit]
                 boxes[ok, slot] = cand[~hit]
@@ -481,6 +533,28 @@ def _permutations(r: int) -> NDArray[np.int64]:
     return _PERMS[r]
 
 
+@numba.njit(cache=True)
+def _best_permutations(cost: NDArray[np.float64], perms: NDArray[np.int64]
+                       ) -> NDArray[np.int64]:
+    """(S, r) the permutation (row of ``perms`` (P, r)) of least total cost per particle,
+    ``cost`` (S, r, r) [particle part, reference part]; first minimum on ties."""
+    s, r = cost.shape[0], cost.shape[1]
+    out = np.empty((s, r), dtype=np.int64)
+    for n in range(s):
+        best_p = 0
+        best_c = np.inf
+        for p in range(perms.shape[0]):
+            c = 0.0
+            for j in range(r):
+                c += cost[n, perms[p, j], j]
+            if c < best_c:
+                best_c = c
+                best_p = p
+        for j in range(r):
+            out[n, j] = perms[best_p, j]
+    return out
+
+
 def match_to_reference(boxes: NDArray[np.float64], reference: NDArray[np.float64],
                        z_scale: float = 0.5) -> NDArray[np.float64]:
     """Reorder the r parts of each particle (S, r, 7) to best match ``reference`` (r, 7).
@@ -496,9 +570,8 @@ def match_to_reference(boxes: NDArray[np.float64], reference: NDArray[np.float64
     d = boxes[:, :, None, 0:3] - reference[None, None, :, 0:3]
     cost = (d * d * w).sum(axis=-1)  # (S, r_particle, r_ref)
     if r <= 6:
-        perms = _permutations(r)  # (P, r): particle part perms[p, j] goes to reference j
-        total = cost[:, perms, np.arange(r)[None, :]].sum(axis=-1)  # (S, P)
-        best = perms[np.argmin(total, axis=1)]  # (S, r)
+        # perms[p, j]: the particle part that goes to reference part j.
+        best = _best_permutations(np.ascontiguousarray(cost), _permutations(r))
     else:
         from scipy.optimize import linear_sum_assignment
 
@@ -632,3 +705,5 @@ def warmup() -> None:
 
     boxes.warmup()
     features.warmup()
+    for r in (2, 3):
+        _best_permutations(np.zeros((1, r, r)), _permutations(r))

@@ -27,7 +27,6 @@ from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from chair_perception.core.classifier import PartClassifier
-from chair_perception.core.features import FeatureSpec
 from chair_perception.core.particle_filter import PartFilter, PartFilterConfig, warmup
 from chair_perception.core.parts import PartEstimates
 from chair_perception.core.voxels import VoxelFrame
@@ -91,7 +90,7 @@ def load_classifier(cfg: PartFilterConfig, config_dir: Path | None = None) -> Pa
     """The model of ``cfg``; ConfigError naming ``model_path`` when it cannot be used."""
     path = resolve_model_path(cfg.model_path, config_dir)
     try:
-        return PartClassifier.load(path, FeatureSpec(), part_type=cfg.part_type)
+        return PartClassifier.load(path, part_type=cfg.part_type)
     except ModelError as exc:
         raise ConfigError(f"parameter 'model_path' ({cfg.model_path!r} -> {path}): {exc}") \
             from exc
@@ -151,6 +150,13 @@ class PartFilterNode(Node):
     def _on_voxels(self, msg: PointCloud2) -> None:
         self._diag.tick("voxels")
         stamp_s = stamp_to_seconds(msg.header.stamp)
+        # Read first: a malformed message must not move the stamp guard (or reset the filter).
+        try:
+            frame = cloud_to_frame(msg, self._config.voxel_size_m)
+        except (CloudFormatError, ValueError) as exc:
+            self._diag.count("bad_voxels")
+            self._diag.warn(f"voxels dropped: {exc}", key="bad_voxels")
+            return
         check = self._guard.check(stamp_s)
         if check == "old":
             self._diag.count("old_stamp")
@@ -160,7 +166,6 @@ class PartFilterNode(Node):
             self._diag.count("resets")
             self._diag.warn("time jumped back: filter reset", key="reset")
         try:
-            frame = cloud_to_frame(msg, self._config.voxel_size_m)
             t0 = time.perf_counter()
             est = self._filter.step(frame)
             self._diag.timing(1e3 * (time.perf_counter() - t0))

@@ -27,8 +27,12 @@ VERBS: dict[str, tuple[str, str]] = {
     "learn-shape": ("learn_shape", "learn the implicit shape model from training chairs"),
     "evaluate": ("evaluate", "score detections against the simulator's ground truth"),
     "bench-voxels": ("bench_voxels", "benchmark registration, voxels and shape factors"),
+    "evaluate-parts": ("evaluate_parts", "score the part filters against the ground truth"),
+    "bench-filter": ("bench_filter", "benchmark one part-filter step on simulated frames"),
     "bench": ("bench", "benchmark the whole offline pipeline against a plain baseline"),
     "plot": ("plot", "draw P(R=r) over time, snapshots and ROC curves as PNG"),
+    "make-suite": ("suite", "write the benchmark suite of simulated recordings"),
+    "experiments": ("experiments", "re-run the papers' experiments in simulation, with plots"),
 }
 
 

@@ -20,6 +20,15 @@ Data (all from the simulator, in process; labels from its ground truth):
   runs are split by run into a fit part (StandardScaler + LinearSVC) and a calibration part
   (Platt sigmoid on the SVM decision values).
 
+Hard-negative mining (``--mine-rounds``, default 1): the filters, with the models just
+trained, run over consecutive frames of further TRAIN-design runs (seeds apart from the
+training runs); every part they publish that matches no true part of the type (not even one
+of other furniture) is a hard negative, added with two slightly moved copies to the fit and
+the calibration data (run by run), and the models are trained again. The random negatives
+above are mostly easy; these are the boxes the filter actually holds on to.
+
+Feature layouts are per part type (:data:`FEATURE_SPECS`); each model file stores its own.
+
 Outputs in ``--out``: ``<type>.json`` (the model as numbers), ``<type>_roc.png`` (ROC on the
 held-out designs) and ``training_metrics.json``.
 """
@@ -49,6 +58,21 @@ from chair_perception.core.voxels import VoxelFrame
 
 PART_TYPES = ("leg", "seat", "back")
 
+#: Feature layout of each part type. Seats are large boxes (up to 60 × 60 cm, ~1600 voxel
+#: columns): they are read on a 3 cm grid in their own frame (``sample_step_m``, four times
+#: fewer columns; a plate's shares change little at that spacing). Legs and backs are thin
+#: and read exactly.
+FEATURE_SPECS: dict[str, FeatureSpec] = {
+    "leg": FeatureSpec(),
+    "seat": FeatureSpec(sample_step_m=0.03),
+    "back": FeatureSpec(),
+}
+
+
+def feature_spec_for(part_type: str) -> FeatureSpec:
+    """The feature layout a new model of ``part_type`` is trained with."""
+    return FEATURE_SPECS.get(part_type, FeatureSpec())
+
 
 @dataclass(frozen=True)
 class LabelRule:
@@ -61,13 +85,22 @@ class LabelRule:
     jitter_m: tuple[float, float, float]
     size_log_std: float
     yaw_std_rad: float
-    yaw_gate_rad: float | None  # positives must be this close in yaw (mod π); None: any
+    yaw_gate_rad: float | None  # positives must be this close in yaw; None: any
+    yaw_period_rad: float = math.pi  # yaw compared modulo this (π/2: near-square plates)
+    yaw_neg_rad: float | None = None  # a box turned this far off a part is a negative
 
 
+#: Seats and backs must be localised to ~10 cm and ~20° (what the structure verifier and
+#: ``evaluate-parts`` ask of them): boxes 12 cm (seat) / 10 cm (back) off a part, or turned
+#: 0.5 rad off it, are negatives, not ignored, so the classifier learns where the part is and
+#: how it is turned, not only that a plate is near. A seat's yaw is compared modulo a quarter
+#: turn (seat plates are close to square), a back's by the direction of its longer side.
 RULES: dict[str, LabelRule] = {
     "leg": LabelRule(0.02, 0.10, 0.05, 0.30, (0.008, 0.008, 0.04), 0.15, 0.0, None),
-    "seat": LabelRule(0.06, 0.05, 0.20, 0.12, (0.025, 0.025, 0.015), 0.1, 0.15, None),
-    "back": LabelRule(0.05, 0.10, 0.14, 0.30, (0.02, 0.015, 0.04), 0.12, 0.1, 0.35),
+    "seat": LabelRule(0.05, 0.05, 0.12, 0.10, (0.02, 0.02, 0.015), 0.1, 0.12, 0.3,
+                      0.5 * math.pi, 0.5),
+    "back": LabelRule(0.05, 0.10, 0.10, 0.25, (0.02, 0.015, 0.04), 0.12, 0.1, 0.3,
+                      math.pi, 0.5),
 }
 
 
@@ -93,10 +126,17 @@ def load_filter_config(part_type: str, config_dir: Path) -> PartFilterConfig:
 # --------------------------------------------------------------------------- labelling
 
 
-def _yaw_diff(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """|a − b| modulo π (boxes are symmetric under a half turn), in [0, π/2]."""
-    d = np.abs((a - b + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
+def _yaw_diff(a: NDArray[np.float64], b: NDArray[np.float64],
+              period: float = math.pi) -> NDArray[np.float64]:
+    """|a − b| modulo ``period`` (boxes are symmetric under a half turn), in [0, period/2]."""
+    d = np.abs((a - b + 0.5 * period) % period - 0.5 * period)
     return np.asarray(d)
+
+
+def _long_side_yaw(boxes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(B,) direction of each box's longer horizontal side (a box (sx, sy, θ) is the box
+    (sy, sx, θ + π/2))."""
+    return np.asarray(boxes[:, 6] + np.where(boxes[:, 4] > boxes[:, 3], 0.5 * math.pi, 0.0))
 
 
 def label_boxes(boxes: NDArray[np.float64], positives: NDArray[np.float64],
@@ -112,11 +152,17 @@ def label_boxes(boxes: NDArray[np.float64], positives: NDArray[np.float64],
                        boxes[:, None, 1] - parts[None, :, 1])
         dz = np.abs(boxes[:, None, 2] - parts[None, :, 2])
         near = ~((dxy >= rule.neg_xy_m) | (dz >= rule.neg_z_m))
+        dyaw = None
+        if rule.yaw_gate_rad is not None or rule.yaw_neg_rad is not None:
+            dyaw = _yaw_diff(_long_side_yaw(boxes)[:, None], _long_side_yaw(parts)[None, :],
+                             rule.yaw_period_rad)
+        if can_be_positive and rule.yaw_neg_rad is not None and dyaw is not None:
+            near &= dyaw < rule.yaw_neg_rad  # turned well off the part: a negative
         out[near.any(axis=1)] = -1
         if can_be_positive:
             pos = (dxy <= rule.pos_xy_m) & (dz <= rule.pos_z_m)
-            if rule.yaw_gate_rad is not None:
-                pos &= _yaw_diff(boxes[:, None, 6], parts[None, :, 6]) <= rule.yaw_gate_rad
+            if rule.yaw_gate_rad is not None and dyaw is not None:
+                pos &= dyaw <= rule.yaw_gate_rad
             out[pos.any(axis=1)] = 1
     return out
 
@@ -199,6 +245,11 @@ def frame_samples(frame: VoxelFrame, objects: Any, cfg: PartFilterConfig, spec: 
     boxes = [_jitter(seen, n_jitter, rule, cfg, rng),
              _jitter(seen, n_near, rule, cfg, rng,
                      shift_xy=(rule.neg_xy_m, 2.5 * rule.neg_xy_m))]
+    if cfg.has_yaw and rule.yaw_neg_rad is not None and len(seen):
+        turned = _jitter(seen, n_near, rule, cfg, rng)
+        turned[:, 6] += rng.uniform(rule.yaw_neg_rad, rule.yaw_period_rad - rule.yaw_neg_rad,
+                                    len(turned))
+        boxes.append(turned)
     index = VoxelIndex.from_frame(frame, spec)
     if len(frame):
         pcfg = dataclasses.replace(cfg, birth_candidates=n_proposal)
@@ -206,7 +257,7 @@ def frame_samples(frame: VoxelFrame, objects: Any, cfg: PartFilterConfig, spec: 
         if prop is not None:
             boxes.append(prop.boxes)
         pick = rng.integers(0, len(frame), n_random)
-        typical = np.sqrt(np.asarray(cfg.size_min_m) * np.asarray(cfg.size_max_m))
+        typical = cfg.typical_size_m()
         size = np.clip(typical * np.exp(0.2 * rng.standard_normal((n_random, 3))),
                        cfg.size_min_m, cfg.size_max_m)
         c = centers[pick].copy()
@@ -275,8 +326,8 @@ def run_frames(run: RunSpec, windows: int, duration_s: float) -> list[tuple[Voxe
     return out
 
 
-def collect(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig], spec: FeatureSpec,
-            windows: int, duration_s: float, seed: int, log: Any
+def collect(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
+            specs: dict[str, FeatureSpec], windows: int, duration_s: float, seed: int, log: Any
             ) -> dict[str, list[tuple[NDArray[np.float64], NDArray[np.int64]]]]:
     """Per part type, per run: (features, labels)."""
     data: dict[str, list[tuple[NDArray[np.float64], NDArray[np.int64]]]] = {t: [] for t in cfgs}
@@ -287,15 +338,85 @@ def collect(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig], spec: Featur
         for t, cfg in cfgs.items():
             xs, ys = [], []
             for frame, objects in frames:
-                x, y = frame_samples(frame, objects, cfg, spec, rng)
+                x, y = frame_samples(frame, objects, cfg, specs[t], rng)
                 xs.append(x)
                 ys.append(y)
-            nf = len(feature_names(spec))
+            nf = len(feature_names(specs[t]))
             data[t].append((np.concatenate(xs) if xs else np.zeros((0, nf)),
                             np.concatenate(ys) if ys else np.zeros(0, np.int64)))
         log(f"  run {r + 1}/{len(runs)} {run.scene} seed {run.seed} ({run.designs}): "
             f"{len(frames)} frames, {time.perf_counter() - t0:.1f} s")
     return data
+
+
+def mining_runs(quick: bool) -> list[RunSpec]:
+    """Runs for hard-negative mining: TRAIN designs, seeds apart from the training runs."""
+    from chair_perception.core.scenes import SCENE_NAMES
+
+    n = 1 if quick else 2
+    return [RunSpec(s, 700 + 100 * i + j, "train") for i in range(n)
+            for j, s in enumerate(SCENE_NAMES)]
+
+
+def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
+                        models: dict[str, PartClassifier], frames: int, seed: int, log: Any,
+                        n_jitter: int = 2) -> dict[str, list[NDArray[np.float64]]]:
+    """Features of the boxes the filters hold that match no true part (hard negatives).
+
+    Each run is simulated frame by frame (consecutive clouds through the preprocessor at the
+    true pose, so voxels and ground truth share the world frame); each part type's filter,
+    with the current model, steps over the frames; every published estimate (existence
+    > 0.5) that the labelling rule calls negative (off every part of the type by more than
+    the negative gates, in place or in yaw; same-type parts of other furniture are never
+    negatives) gives its features and those of ``n_jitter`` slightly moved
+    copies. Returns, per part type, one (B, F) array a run.
+    """
+    from chair_perception.core.particle_filter import PartFilter
+    from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig
+    from chair_perception.core.simulation import SimConfig, Simulator
+
+    out: dict[str, list[NDArray[np.float64]]] = {t: [] for t in cfgs}
+    for r, run in enumerate(runs):
+        t0 = time.perf_counter()
+        sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs,
+                                  config=SimConfig(duration_s=frames / 15.0 + 1.0))
+        pre = Preprocessor(PreprocessorConfig())
+        rng = np.random.default_rng([seed, run.seed, 3])
+        filters = {t: PartFilter(cfg, models[t], np.random.default_rng([seed, run.seed, i]))
+                   for i, (t, cfg) in enumerate(cfgs.items())}
+        feats: dict[str, list[NDArray[np.float64]]] = {t: [] for t in cfgs}
+        for k in range(min(frames, sim.frame_count)):
+            f = sim.frame(k)
+            frame = pre.process(f.points_optical, f.true_T_world_base, f.stamp_s)
+            if k < pre.config.accumulate_clouds - 1 or not len(frame):
+                continue
+            received = frame.to_float32_roundtrip()
+            for t, pf in filters.items():
+                est = pf.step(received)
+                if len(est) == 0 or k % 2:
+                    continue
+                cfg = cfgs[t]
+                rule = RULES.get(t, RULES["leg"])
+                chair, other = true_part_boxes(sim.objects, t)
+                chair_b = _as_filter_box(chair, cfg)
+                other_b = _as_filter_box(other, cfg) if len(other) else other
+                boxes = make_boxes(est.centers_m, est.sizes_m, est.yaws_rad)
+                wrong = boxes[label_boxes(boxes, chair_b, other_b, rule) == 0]
+                if len(wrong) == 0:
+                    continue
+                moved = _jitter(wrong, n_jitter, rule, cfg, rng)
+                cand = np.concatenate([wrong, moved])
+                cand = cand[label_boxes(cand, chair_b, other_b, rule) == 0]
+                spec = models[t].feature_spec
+                feats[t].append(box_features(VoxelIndex.from_frame(received, spec), cand,
+                                             spec))
+        for t in cfgs:
+            nf = len(models[t].feature_names)
+            out[t].append(np.concatenate(feats[t]) if feats[t] else np.zeros((0, nf)))
+        log(f"  mining run {r + 1}/{len(runs)} {run.scene} seed {run.seed}: " + ", ".join(
+            f"{t} {len(out[t][-1])}" for t in cfgs) + f" hard negatives, "
+            f"{time.perf_counter() - t0:.1f} s")
+    return out
 
 
 def balance(x: NDArray[np.float64], y: NDArray[np.int64], rng: np.random.Generator
@@ -324,7 +445,9 @@ def _versions() -> dict[str, str]:
 def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
                train: list[tuple[NDArray[np.float64], NDArray[np.int64]]],
                evaluation: list[tuple[NDArray[np.float64], NDArray[np.int64]]],
-               out_dir: Path, seed: int, svm_c: float) -> dict[str, Any]:
+               out_dir: Path, seed: int, svm_c: float,
+               hard_negatives: list[NDArray[np.float64]] | None = None,
+               save: bool = True) -> tuple[PartClassifier, dict[str, Any]]:
     from sklearn.metrics import roc_auc_score, roc_curve
     from sklearn.pipeline import Pipeline
     from sklearn.preprocessing import StandardScaler
@@ -344,6 +467,24 @@ def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
 
     x_fit, y_fit = balance(*cat(fit_runs), rng)
     x_cal, y_cal = balance(*cat(cal_runs), rng)
+    n_hard = 0
+    if hard_negatives:
+        # Hard negatives (false parts the filter held) join the fit and the calibration
+        # split, run by run, on top of the balanced sets: the sigmoid is then fitted on the
+        # negatives the filter really meets (DESIGN §5), not only on random boxes.
+        hard_fit = [h for i, h in enumerate(hard_negatives) if i % 3 != 2 and len(h)]
+        hard_cal = [h for i, h in enumerate(hard_negatives) if i % 3 == 2 and len(h)]
+        for hard, which in ((hard_fit, "fit"), (hard_cal, "cal")):
+            if not hard:
+                continue
+            xh = np.concatenate(hard)
+            n_hard += len(xh)
+            if which == "fit":
+                x_fit = np.concatenate([x_fit, xh])
+                y_fit = np.concatenate([y_fit, np.zeros(len(xh), np.int64)])
+            else:
+                x_cal = np.concatenate([x_cal, xh])
+                y_cal = np.concatenate([y_cal, np.zeros(len(xh), np.int64)])
     x_ev, y_ev = balance(*cat(evaluation), rng)
     if min(y_fit.sum(), (1 - y_fit).sum(), y_cal.sum(), y_ev.sum()) < 5:
         raise RuntimeError(f"too few labelled boxes for '{part_type}'")
@@ -378,12 +519,14 @@ def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
         "mean_p_negative_heldout": float(p_ev[y_ev == 0].mean()),
         "mean_p_positive_heldout": float(p_ev[y_ev == 1].mean()),
         "svm_C": svm_c,
+        "n_hard_negatives": n_hard,
     }
     model = dataclasses.replace(model, metrics=metrics)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    model.save(out_dir / f"{part_type}.json")
-    _plot_roc(fpr, tpr, auc, part_type, out_dir / f"{part_type}_roc.png")
-    return metrics
+    if save:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        model.save(out_dir / f"{part_type}.json")
+        _plot_roc(fpr, tpr, auc, part_type, out_dir / f"{part_type}_roc.png")
+    return model, metrics
 
 
 def _plot_roc(fpr: NDArray[np.float64], tpr: NDArray[np.float64], auc: float, part_type: str,
@@ -421,6 +564,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--svm-c", type=float, default=0.1, help="LinearSVC C")
     parser.add_argument("--windows", type=int, default=None,
                         help="voxel frames a run (default 12, quick 5)")
+    parser.add_argument("--mine-rounds", type=int, default=1,
+                        help="rounds of hard-negative mining (run the filters on training "
+                             "runs, add the false parts they hold as negatives, retrain)")
+    parser.add_argument("--mine-frames", type=int, default=60,
+                        help="consecutive frames a mining run")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -435,7 +583,7 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"train: {exc}", file=sys.stderr)
         return 2
-    spec = FeatureSpec()
+    specs = {t: feature_spec_for(t) for t in types}
     windows = args.windows or (5 if args.quick else 12)
     duration = 12.0 if args.quick else 20.0
     train_runs, eval_runs = plan_runs(args.quick)
@@ -451,8 +599,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         log(f"train: {len(train_runs)} training runs (train designs), {len(eval_runs)} "
             "evaluation runs (held-out designs)")
-        train_data = collect(train_runs, cfgs, spec, windows, duration, args.seed, log)
-        eval_data = collect(eval_runs, cfgs, spec, windows, duration, args.seed + 1, log)
+        train_data = collect(train_runs, cfgs, specs, windows, duration, args.seed, log)
+        eval_data = collect(eval_runs, cfgs, specs, windows, duration, args.seed + 1, log)
         if cache is not None:
             cache.parent.mkdir(parents=True, exist_ok=True)
             arrays: dict[str, Any] = {}
@@ -467,12 +615,36 @@ def run(args: argparse.Namespace) -> int:
     all_metrics: dict[str, Any] = {
         "train_runs": [r.__dict__ for r in train_runs],
         "eval_runs": [r.__dict__ for r in eval_runs],
-        "feature_spec": spec.to_mapping(), "seed": args.seed, "quick": bool(args.quick),
+        "feature_specs": {t: specs[t].to_mapping() for t in types}, "seed": args.seed,
+        "quick": bool(args.quick),
     }
+    models: dict[str, PartClassifier] = {}
     for t in types:
-        m = train_type(t, cfgs[t], spec, train_data[t], eval_data[t], out, args.seed,
-                       args.svm_c)
+        models[t], m = train_type(t, cfgs[t], specs[t], train_data[t], eval_data[t], out,
+                                  args.seed, args.svm_c, save=args.mine_rounds <= 0)
+        log(f"train: {t}: AUC held-out {m['auc_heldout']:.4f} before mining")
         all_metrics[t] = m
+    mine = mining_runs(args.quick)
+    hard: dict[str, list[NDArray[np.float64]]] = {t: [] for t in types}
+    for rnd in range(max(0, args.mine_rounds)):
+        log(f"train: hard-negative mining round {rnd + 1} on {len(mine)} runs")
+        found = mine_hard_negatives(mine, cfgs, models, args.mine_frames,
+                                    args.seed + 10 * rnd, log)
+        last = rnd == args.mine_rounds - 1
+        for t in types:
+            if hard[t]:
+                hard[t] = [np.concatenate([a, b]) for a, b in zip(hard[t], found[t],
+                                                                   strict=True)]
+            else:
+                hard[t] = found[t]
+            models[t], m = train_type(t, cfgs[t], specs[t], train_data[t], eval_data[t], out,
+                                      args.seed, args.svm_c, hard_negatives=hard[t],
+                                      save=last)
+            m["mining_rounds"] = rnd + 1
+            all_metrics[t] = m
+    all_metrics["mining_runs"] = [r.__dict__ for r in mine] if args.mine_rounds > 0 else []
+    for t in types:
+        m = all_metrics[t]
         log(f"train: {t}: AUC held-out {m['auc_heldout']:.4f} (train {m['auc_train']:.4f}), "
             f"{m['n_fit']} fit / {m['n_calibration']} calibration / {m['n_heldout']} held-out "
             "boxes")

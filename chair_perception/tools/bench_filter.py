@@ -1,0 +1,125 @@
+"""``chair-perception bench-filter``: time one part-filter step on simulated voxel frames.
+
+``chair-perception bench-filter [--scene S] [--seed K] [--designs D] [--frames F]
+[--types leg,seat,back] [--particles N] [--max-parts M] [--repeat R]`` simulates a run in
+process (the scene's camera frames through the voxel preprocessor at the odometry pose, then
+the ``/voxels`` float32 round trip), and times :meth:`PartFilter.step` of each part type on
+every frame after the first ``accumulate_clouds`` (the voxel window is full from then on).
+It prints, per part type, the median and 95th percentile step time in milliseconds over all
+timed steps, the particles and parts used, and the machine load (``os.getloadavg``, what
+``uptime`` shows), because the machine is shared: a loaded machine gives slower steps. The
+process CPU time of a step is printed too (less sensitive to other processes, though not
+to cache and memory-bandwidth contention).
+
+The filters use the parameter files in ``config/`` (``part_<type>.yaml``) and their models;
+``--particles`` / ``--max-parts`` override N and M for every type.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+PART_TYPES = ("leg", "seat", "back")
+
+
+def simulated_frames(scene: str, seed: int, designs: str, frames: int) -> list[Any]:
+    """Voxel frames (as a ``/voxels`` subscriber sees them) of ``frames`` simulated clouds."""
+    from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig
+    from chair_perception.core.simulation import SimConfig, Simulator
+
+    sim = Simulator.from_seed(scene, seed, designs=designs,
+                              config=SimConfig(duration_s=frames / 15.0 + 1.0))
+    pre = Preprocessor(PreprocessorConfig())
+    out = []
+    for k in range(min(frames, sim.frame_count)):
+        f = sim.frame(k)
+        vf = pre.process(f.points_optical, f.odom_T_odom_base, f.stamp_s)
+        if k >= pre.config.accumulate_clouds - 1:
+            out.append(vf.to_float32_roundtrip())
+    return out
+
+
+def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = None,
+                 max_parts: int | None = None, repeat: int = 1, seed: int = 0
+                 ) -> dict[str, float]:
+    """Median / p95 step time (ms) of the ``part_type`` filter over ``frames`` (× repeat)."""
+    from chair_perception.core.classifier import PartClassifier
+    from chair_perception.core.particle_filter import PartFilter, warmup
+    from chair_perception.core.pipeline import resolve_model_path
+    from chair_perception.tools.train import _config_dir, load_filter_config
+
+    cfg = load_filter_config(part_type, _config_dir())
+    if particles is not None:
+        cfg = dataclasses.replace(cfg, num_particles=particles)
+    if max_parts is not None:
+        cfg = dataclasses.replace(cfg, max_parts=max_parts)
+    clf = PartClassifier.load(resolve_model_path(cfg.model_path, _config_dir()),
+                              part_type=part_type)
+    warmup()
+    times = []
+    cpu = []
+    r_hat = []
+    for r in range(repeat):
+        pf = PartFilter(cfg, clf, np.random.default_rng([seed, r]))
+        for frame in frames:
+            t0 = time.perf_counter()
+            c0 = time.process_time()
+            est = pf.step(frame)
+            cpu.append(1e3 * (time.process_time() - c0))
+            times.append(1e3 * (time.perf_counter() - t0))
+            r_hat.append(int(np.argmax(est.count_probabilities)))
+    t = np.asarray(times)
+    return {"median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
+            "mean_ms": float(t.mean()), "steps": float(t.size),
+            "cpu_median_ms": float(np.median(cpu)),
+            "num_particles": float(cfg.num_particles), "max_parts": float(cfg.max_parts),
+            "mean_map_count": float(np.mean(r_hat))}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scene", default="single_chair", help="built-in scene")
+    parser.add_argument("--seed", type=int, default=20001, help="scene seed")
+    parser.add_argument("--designs", default="heldout", help="chair designs (train|heldout|all)")
+    parser.add_argument("--frames", type=int, default=120, help="simulated camera frames")
+    parser.add_argument("--types", default=",".join(PART_TYPES), help="part types to time")
+    parser.add_argument("--particles", type=int, default=None, help="override N")
+    parser.add_argument("--max-parts", type=int, default=None, help="override M")
+    parser.add_argument("--repeat", type=int, default=1, help="runs over the frames")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.frames < 6 or args.repeat < 1:
+        print("bench-filter: --frames must be >= 6 and --repeat >= 1", file=sys.stderr)
+        return 2
+    types = [t.strip() for t in str(args.types).split(",") if t.strip()]
+    frames = simulated_frames(args.scene, args.seed, args.designs, args.frames)
+    voxels = np.median([len(f) for f in frames])
+    print(f"bench-filter: {args.scene} seed {args.seed} ({args.designs}), {len(frames)} "
+          f"frames, median {voxels:.0f} voxels a frame")
+    for t in types:
+        load = os.getloadavg()
+        m = bench_filter(t, frames, particles=args.particles, max_parts=args.max_parts,
+                         repeat=args.repeat)
+        print(f"  {t:5s} N={m['num_particles']:.0f} M={m['max_parts']:.0f}: median "
+              f"{m['median_ms']:.2f} ms, p95 {m['p95_ms']:.2f} ms over {m['steps']:.0f} steps "
+              f"(CPU time median {m['cpu_median_ms']:.2f} ms) "
+              f"(mean MAP count {m['mean_map_count']:.2f}); load average "
+              f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="chair-perception bench-filter", description=__doc__)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
