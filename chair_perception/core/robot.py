@@ -258,6 +258,18 @@ def simulate_trajectory(
     return Trajectory(times, true, odom, vel, wps)
 
 
+def standing_trajectory(pose: Sequence[float], duration_s: float, dt_s: float) -> Trajectory:
+    """A robot that stands at ``pose`` (x, y, yaw) for ``duration_s``: odometry equals the
+    truth (the wheels do not turn), for runs where only the camera moves."""
+    if not duration_s > 0:
+        raise ValueError(f"duration_s must be > 0, got {duration_s}")
+    n = math.ceil(duration_s / dt_s) + 1
+    times = np.arange(n, dtype=np.float64) * dt_s
+    true = np.tile(np.asarray(pose, dtype=np.float64), (n, 1))
+    odom = np.zeros((n, 3))
+    return Trajectory(times, true, odom, np.zeros((n, 2)), true[:1, :2].copy())
+
+
 def integrate_odometry(velocity: NDArray[np.float64], dt_s: float, config: RobotConfig,
                        rng: np.random.Generator) -> NDArray[np.float64]:
     """Odometry poses (N, 3) in odom from true velocities (N, 2) (v, ω) sampled every ``dt_s``.

@@ -1314,13 +1314,34 @@ SCENE_BUILDERS: dict[str, Callable[[np.random.Generator, Sequence[str]], Scene]]
 SCENE_NAMES: tuple[str, ...] = tuple(SCENE_BUILDERS)
 
 
+def scene_paper1_rising(rng: np.random.Generator, designs: Sequence[str]) -> Scene:
+    """The first paper's experiment: one chair 1.4–1.7 m in front of a camera that is not
+    driven but lifted (``SimConfig(trajectory="rise")``), turned 20–40° from facing the
+    camera so that its four legs do not hide each other."""
+    lay = _Layout(rng, (3.0, 0.0), (4.5, 3.5))  # far wall at 7.5 m: the camera's range
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    lay.add(_chair_from(rng, designs),
+            lambda: (_u(rng, 1.4, 1.7), _u(rng, -0.1, 0.1),
+                     math.pi + side * math.radians(_u(rng, 20.0, 40.0))), required=True)
+    return _finish("paper1_rising", rng, lay, (0.0, 0.0, 0.0))
+
+
+#: Scenes of the papers' experiments (``chair-perception experiments``); kept apart from
+#: :data:`SCENE_NAMES`, which training and the benchmark suite iterate over.
+EXPERIMENT_SCENE_BUILDERS: dict[str, Callable[[np.random.Generator, Sequence[str]], Scene]] = {
+    "paper1_rising": scene_paper1_rising,
+}
+
+
 def build_scene(name: str, rng: np.random.Generator,
                 designs: str | Sequence[str] | None = None) -> Scene:
-    """Build built-in scene ``name`` (:data:`SCENE_NAMES`) with chairs drawn from ``designs``
-    (None = all, ``"train"``, ``"heldout"`` or a list of family names).
+    """Build built-in scene ``name`` (:data:`SCENE_NAMES`, or an experiment scene of
+    :data:`EXPERIMENT_SCENE_BUILDERS`) with chairs drawn from ``designs`` (None = all,
+    ``"train"``, ``"heldout"`` or a list of family names).
 
     Deterministic for the state of ``rng``; raises ``ValueError`` for an unknown name.
     """
-    if name not in SCENE_BUILDERS:
+    builder = SCENE_BUILDERS.get(name) or EXPERIMENT_SCENE_BUILDERS.get(name)
+    if builder is None:
         raise ValueError(f"unknown scene {name!r}; known: {', '.join(SCENE_NAMES)}")
-    return SCENE_BUILDERS[name](rng, resolve_designs(designs))
+    return builder(rng, resolve_designs(designs))

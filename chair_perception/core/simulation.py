@@ -30,7 +30,13 @@ from chair_perception.core.geometry import (
     yaw_to_quat,
 )
 from chair_perception.core.ground_truth import FrameTruth, ObjectTruth, save_ground_truth
-from chair_perception.core.robot import RobotConfig, Trajectory, pose_matrix, simulate_trajectory
+from chair_perception.core.robot import (
+    RobotConfig,
+    Trajectory,
+    pose_matrix,
+    simulate_trajectory,
+    standing_trajectory,
+)
 from chair_perception.core.scenes import Scene, build_scene
 from chair_perception.errors import ConfigError
 
@@ -59,11 +65,29 @@ class SimConfig:
         8, "pixels of an object that must be seen for it to count as in view",
         low=1, high=100000,
     )
+    trajectory: str = param(
+        "drive", "drive: the robot approaches the furniture; rise: it stands at the start "
+        "pose and base_link is lifted from rise_start_z_m to rise_end_z_m (a camera moved "
+        "from the bottom to the top, first paper section V)", choices=("drive", "rise"),
+    )
+    rise_start_z_m: float = param(0.0, "height of base_link at the start (rise), metres",
+                                  low=-5.0, high=5.0)
+    rise_end_z_m: float = param(0.0, "height of base_link at the end of the run (rise), m",
+                                low=-5.0, high=5.0)
 
     def __post_init__(self) -> None:
         validate(self)
         if int(self.odom_rate_multiple) != self.odom_rate_multiple:
             raise ConfigError("parameter 'odom_rate_multiple' must be an integer")
+
+    def base_height_m(self, t_s: float) -> float:
+        """Height of base_link above the floor ``t_s`` seconds into the run: 0 when driving;
+        linear from ``rise_start_z_m`` to ``rise_end_z_m`` over ``duration_s`` when rising
+        (odometry measures it exactly: the lift is a calibrated rig)."""
+        if self.trajectory != "rise":
+            return 0.0
+        w = min(max(t_s / self.duration_s, 0.0), 1.0)
+        return float(self.rise_start_z_m + w * (self.rise_end_z_m - self.rise_start_z_m))
 
     @property
     def frame_count(self) -> int:
@@ -83,7 +107,9 @@ class OdomSample:
     @property
     def T_odom_base(self) -> NDArray[np.float64]:
         yaw = 2.0 * math.atan2(self.quaternion[2], self.quaternion[3])
-        return pose_matrix((self.position_m[0], self.position_m[1], yaw))
+        T = pose_matrix((self.position_m[0], self.position_m[1], yaw))
+        T[2, 3] = float(self.position_m[2])
+        return T
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,8 +167,12 @@ class Simulator:
         seeds = rng.integers(0, 2**62, size=2)
         self._noise_seed = int(seeds[1])
         traj_rng = np.random.default_rng(int(seeds[0]))
-        self.trajectory: Trajectory = simulate_trajectory(
-            scene, self.robot, self.config.duration_s, traj_rng)
+        if self.config.trajectory == "rise":
+            self.trajectory: Trajectory = standing_trajectory(
+                scene.start_pose, self.config.duration_s, self.robot.dt_s)
+        else:
+            self.trajectory = simulate_trajectory(
+                scene, self.robot, self.config.duration_s, traj_rng)
         self.T_base_optical = camera_mount_transform(self.config.camera_mount_xyz,
                                                      self.config.camera_mount_rpy)
         self.T_world_odom = pose_matrix(scene.start_pose)
@@ -195,11 +225,18 @@ class Simulator:
         return float(self.trajectory.times_s[moving[-1]])
 
     # ---------------------------------------------------------------- poses
+    def _lifted(self, xyyaw: NDArray[np.float64], t_s: float) -> NDArray[np.float64]:
+        T = pose_matrix(xyyaw)
+        T[2, 3] = self.config.base_height_m(t_s)
+        return T
+
     def true_T_world_base(self, stamp_s: float) -> NDArray[np.float64]:
-        return pose_matrix(self.trajectory.true_pose(stamp_s - self.config.start_time_s))
+        t = stamp_s - self.config.start_time_s
+        return self._lifted(self.trajectory.true_pose(t), t)
 
     def odom_T_odom_base(self, stamp_s: float) -> NDArray[np.float64]:
-        return pose_matrix(self.trajectory.odom_pose(stamp_s - self.config.start_time_s))
+        t = stamp_s - self.config.start_time_s
+        return self._lifted(self.trajectory.odom_pose(t), t)
 
     def T_odom_world(self, stamp_s: float) -> NDArray[np.float64]:
         """World → odom at ``stamp_s``: odom pose ∘ inverse true pose (drifts with time)."""
@@ -216,7 +253,8 @@ class Simulator:
         c, s = math.cos(pose[2]), math.sin(pose[2])
         linear = (c * step[0] + s * step[1]) / dt if t > 0 else 0.0
         dyaw = math.atan2(math.sin(pose[2] - prev[2]), math.cos(pose[2] - prev[2]))
-        return OdomSample(stamp, np.array([pose[0], pose[1], 0.0]), yaw_to_quat(pose[2]),
+        z = self.config.base_height_m(t)
+        return OdomSample(stamp, np.array([pose[0], pose[1], z]), yaw_to_quat(pose[2]),
                           float(linear), float(dyaw / dt) if t > 0 else 0.0)
 
     def odometry_for_frame(self, k: int) -> list[OdomSample]:
@@ -248,8 +286,8 @@ class Simulator:
         t = stamp - self.config.start_time_s
         true_pose = self.trajectory.true_pose(t)
         odom_pose = self.trajectory.odom_pose(t)
-        T_wb = pose_matrix(true_pose)
-        T_ob = pose_matrix(odom_pose)
+        T_wb = self._lifted(true_pose, t)
+        T_ob = self._lifted(odom_pose, t)
         T_world_optical = T_wb @ self.T_base_optical
         rng = np.random.default_rng([self._noise_seed, k])
         points, intensity, hits = self.camera.render(self._packed, T_world_optical, rng)
