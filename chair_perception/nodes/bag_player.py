@@ -24,10 +24,7 @@ import time
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import NameValidationException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -36,7 +33,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from chair_perception.core.config import param, validate
 from chair_perception.errors import BagError, ConfigError
 from chair_perception.io.bags import BagMessage, BagReader, QosDict, message_class
-from chair_perception.nodes.common import SENSOR_QOS, Diagnostics, declare_config, watch_config
+from chair_perception.nodes.common import (
+    SENSOR_QOS,
+    Diagnostics,
+    declare_config,
+    run_node,
+    watch_config,
+)
 
 NODE_NAME = "bag_player"
 
@@ -176,6 +179,10 @@ class BagPlayer(Node):
 
     # -- playback
 
+    def close(self) -> None:
+        """Close the recording (called by ``run_node`` before the node is destroyed)."""
+        self.reader.close()
+
     def _restart(self, now: float) -> None:
         self._iter = self.reader.messages(start_ns=self._begin_ns)
         self._next = next(self._iter, None)
@@ -273,39 +280,7 @@ def run_player(args: Sequence[str] | None = None, **defaults: Any) -> int:
     Returns the exit code: 0 at the end or on Ctrl-C, 1 for a bad recording, 2 for a bad
     parameter; both errors are one line on stderr.
     """
-    try:
-        rclpy.init(args=list(args) if args is not None else sys.argv)
-    except Exception as exc:  # rcl's own error for unparsable --ros-args
-        text = " ".join(str(exc).split())
-        print(f"[FATAL] {NODE_NAME}: bad ROS arguments: {text}", file=sys.stderr, flush=True)
-        return 2
-    node: BagPlayer | None = None
-    code = 0
-    executor = SingleThreadedExecutor()
-    try:
-        node = BagPlayer(**defaults)
-        executor.add_node(node)
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-        code = node.exit_code
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
-    except (ConfigError, ParameterException, NameValidationException) as exc:
-        # rclpy enforces the declared ranges itself and raises its own exceptions.
-        text = " ".join(str(exc).split())
-        print(f"[FATAL] {NODE_NAME}: {text}", file=sys.stderr, flush=True)
-        code = 2
-    except BagError as exc:
-        print(f"[FATAL] {NODE_NAME}: {exc}", file=sys.stderr, flush=True)
-        code = 1
-    finally:
-        if node is not None:
-            node.reader.close()
-            executor.remove_node(node)
-            node.destroy_node()
-        executor.shutdown(timeout_sec=0.5)
-        rclpy.try_shutdown()
-    return code
+    return run_node(lambda: BagPlayer(**defaults), args, name=NODE_NAME, bag_error_code=1)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -28,12 +28,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import rclpy
 from nav_msgs.msg import Odometry
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import NameValidationException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -46,7 +43,6 @@ from chair_perception.core.ground_truth import ObjectTruth
 from chair_perception.core.robot import RobotConfig
 from chair_perception.core.scenes import DESIGN_SETS, SCENE_NAMES
 from chair_perception.core.simulation import OdomSample, SimConfig, SimFrame, Simulator
-from chair_perception.errors import ConfigError
 from chair_perception.io.messages import (
     box_marker,
     delete_all_marker,
@@ -62,6 +58,7 @@ from chair_perception.nodes.common import (
     SENSOR_QOS,
     Diagnostics,
     declare_config,
+    run_node,
     watch_config,
 )
 
@@ -301,43 +298,8 @@ def run_sim(args: Sequence[str] | None = None, **defaults: Any) -> int:
 
     Returns the exit code: 0 at the end or on Ctrl-C, 2 for a bad parameter (one line).
     """
-    try:
-        rclpy.init(args=list(args) if args is not None else sys.argv)
-    except Exception as exc:  # rcl's own error for unparsable --ros-args
-        text = " ".join(str(exc).split())
-        print(f"[FATAL] {NODE_NAME}: bad ROS arguments: {text}", file=sys.stderr, flush=True)
-        return 2
-    node: CameraSim | None = None
-    code = 0
-    executor = SingleThreadedExecutor()
-    try:
-        node = CameraSim(**defaults)
-        executor.add_node(node)
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-        if node.finished:
-            # Let the last messages leave before the process goes.
-            end = time.monotonic() + 0.3
-            while rclpy.ok() and time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
-    except SystemError as exc:
-        # Ctrl-C while the ray-casting kernel runs surfaces as a SystemError from numba.
-        if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
-            raise
-        code = 0
-    except (ConfigError, ParameterException, NameValidationException) as exc:
-        text = " ".join(str(exc).split())
-        print(f"[FATAL] {NODE_NAME}: {text}", file=sys.stderr, flush=True)
-        code = 2
-    finally:
-        if node is not None:
-            executor.remove_node(node)
-            node.destroy_node()
-        executor.shutdown(timeout_sec=0.5)
-        rclpy.try_shutdown()
-    return code
+    # Linger a moment at the end so the last messages leave before the process goes.
+    return run_node(lambda: CameraSim(**defaults), args, name=NODE_NAME, linger_s=0.3)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -23,8 +23,8 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import NameValidationException, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -35,7 +35,7 @@ from rclpy.qos import (
 )
 
 from chair_perception.core.config import from_mapping, param_spec
-from chair_perception.errors import ChairPerceptionError, ConfigError
+from chair_perception.errors import BagError, ChairPerceptionError, ConfigError
 
 T = TypeVar("T")
 
@@ -320,31 +320,68 @@ class StampGuard:
 # --------------------------------------------------------------------------- entry point
 
 
-def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+def run_node(
+    factory: Callable[[], Node],
+    args: Sequence[str] | None = None,
+    *,
+    name: str = "",
+    bag_error_code: int = 2,
+    linger_s: float = 0.0,
+) -> int:
     """Run one node the Jazzy way; returns the process exit code.
 
-    A bad parameter while the node starts (our ``ConfigError``, or rclpy's own range and type
-    checks) is printed in one line and exits 2; Ctrl-C and an external shutdown end the node
-    cleanly with 0.
+    The node spins until Ctrl-C, an external shutdown, or — for nodes with a ``finished``
+    attribute (the bag player, the recorder, a simulator with a frame limit) — until it turns
+    true; its ``exit_code`` attribute (default 0) is then the exit code, after ``linger_s`` of
+    spinning so the last messages leave. A node's ``close()``, if it has one, runs before it is
+    destroyed, in every case (a recording is finalised on Ctrl-C too).
+
+    Bad ROS arguments and bad parameters (our ``ConfigError``, or rclpy's own range and type
+    checks) are printed in one line and exit 2; a recording that cannot be read exits
+    ``bag_error_code``. Ctrl-C, also while a compiled kernel runs, is a clean stop with 0.
     """
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    prefix = f"[FATAL] {name}: " if name else "[FATAL] "
+    try:
+        rclpy.init(args=list(args) if args is not None else sys.argv)
+    except Exception as exc:  # rcl's own error for unparsable --ros-args
+        text = " ".join(str(exc).split())
+        print(f"{prefix}bad ROS arguments: {text}", file=sys.stderr, flush=True)
+        return 2
     node: Node | None = None
     code = 0
+    executor = SingleThreadedExecutor()
     try:
         node = factory()
-        rclpy.spin(node)
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, "finished", False):
+            executor.spin_once(timeout_sec=0.1)
+        if getattr(node, "finished", False):
+            end = time.monotonic() + linger_s
+            while rclpy.ok() and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+        code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        code = 0
     except SystemError as exc:
         # Ctrl-C while a compiled (numba) kernel runs surfaces as a SystemError whose cause
         # is the KeyboardInterrupt: still a clean stop.
         if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
             raise
-    except (ChairPerceptionError, ParameterException) as exc:
-        print(f"[FATAL] {exc}", file=sys.stderr, flush=True)
+        code = 0
+    except BagError as exc:
+        print(f"{prefix}{exc}", file=sys.stderr, flush=True)
+        code = bag_error_code
+    except (ChairPerceptionError, ParameterException, NameValidationException) as exc:
+        text = " ".join(str(exc).split())
+        print(f"{prefix}{text}", file=sys.stderr, flush=True)
         code = 2
     finally:
         if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            executor.remove_node(node)
             node.destroy_node()
+        executor.shutdown(timeout_sec=0.5)
         rclpy.try_shutdown()
     return code

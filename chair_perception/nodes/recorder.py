@@ -18,17 +18,14 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import NameValidationException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from chair_perception.core.config import param, validate
 from chair_perception.errors import BagError, ConfigError
 from chair_perception.io.bags import BagWriter, QosDict, message_class
-from chair_perception.nodes.common import Diagnostics, declare_config
+from chair_perception.nodes.common import Diagnostics, declare_config, run_node
 
 NODE_NAME = "recorder"
 
@@ -201,34 +198,7 @@ def run_recorder(args: Sequence[str] | None = None, **defaults: Any) -> int:
 
     Returns 0, or 2 (one line on stderr) for a bad parameter or an output that cannot be made.
     """
-    try:
-        rclpy.init(args=list(args) if args is not None else sys.argv)
-    except Exception as exc:  # rcl's own error for unparsable --ros-args
-        text = " ".join(str(exc).split())
-        print(f"[FATAL] {NODE_NAME}: bad ROS arguments: {text}", file=sys.stderr, flush=True)
-        return 2
-    node: Recorder | None = None
-    code = 0
-    executor = SingleThreadedExecutor()
-    try:
-        node = Recorder(**defaults)
-        executor.add_node(node)
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
-    except (ConfigError, BagError, ParameterException, NameValidationException) as exc:
-        text = " ".join(str(exc).split())
-        print(f"[FATAL] {NODE_NAME}: {text}", file=sys.stderr, flush=True)
-        code = 2
-    finally:
-        if node is not None:
-            node.close()
-            executor.remove_node(node)
-            node.destroy_node()
-        executor.shutdown(timeout_sec=0.5)
-        rclpy.try_shutdown()
-    return code
+    return run_node(lambda: Recorder(**defaults), args, name=NODE_NAME)
 
 
 def main(args: Sequence[str] | None = None) -> int:
