@@ -21,6 +21,7 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py
 venv: $(STAMP)
 
 demo: $(STAMP)
+	rm -rf $(DEMO_OUT)
 	$(VENV)/bin/chair-perception launch --scene cafeteria --duration $(DEMO_DURATION) \
 		--record $(DEMO_OUT)
 

@@ -221,6 +221,26 @@ def _qos_v9(profiles: Sequence[QosDict]) -> list[dict[str, Any]]:
 # --------------------------------------------------------------------------- writing
 
 
+@functools.cache
+def _jazzy_typestore() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def canonical_cdr(msg: object, type_name: str | None = None) -> bytes:
+    """CDR bytes of an rclpy message with zeroed alignment padding.
+
+    rclpy's serializer leaves the padding between fields as whatever its buffer held, so equal
+    messages can give different bytes; a round trip through rosbags' CDR codec (the same wire
+    format) writes zeros there, which makes recordings byte-for-byte reproducible.
+    """
+    name = type_name or type_name_of(msg)
+    store = _jazzy_typestore()
+    raw = serialize_message(msg)
+    return bytes(store.serialize_cdr(store.deserialize_cdr(raw, name), name))
+
+
 class BagWriter:
     """Write a rosbag2 folder: ``<path>/metadata.yaml`` + ``<path>/<name>_0.mcap``.
 
@@ -332,8 +352,10 @@ class BagWriter:
         return channel_id
 
     def write(self, topic: str, msg: object, stamp_ns: int) -> None:
-        """Serialize and write an rclpy message with log time ``stamp_ns`` (ns since epoch)."""
-        self.write_raw(topic, type_name_of(msg), serialize_message(msg), stamp_ns)
+        """Serialize (with zeroed padding, :func:`canonical_cdr`) and write an rclpy message with
+        log time ``stamp_ns`` (ns since epoch)."""
+        name = type_name_of(msg)
+        self.write_raw(topic, name, canonical_cdr(msg, name), stamp_ns)
 
     def write_raw(
         self,

@@ -55,40 +55,9 @@ STEADY_FRAMES = 5       # "four legs estimated": the MAP count holds 5 frames in
 
 def write_simulator(sim: Any, out: Path, extra: dict[str, Any] | None = None) -> None:
     """Write ``sim``'s frames as a recording (what ``simulate`` writes) with ground truth."""
-    from chair_perception.core.camera import warmup
-    from chair_perception.io.bags import BagWriter
-    from chair_perception.nodes.camera_sim import clock_message, cloud_message, odometry_message
-    from chair_perception.tools.simulate import (
-        CLOCK_QOS_DICT,
-        ODOM_QOS_DICT,
-        SENSOR_QOS_DICT,
-        _CanonicalCdr,
-    )
+    from chair_perception.tools.simulate import write_simulator as write
 
-    warmup()
-    truth_path = out / "ground_truth.json"
-    if truth_path.is_file():
-        truth_path.unlink()
-    cdr = _CanonicalCdr()
-    clock_t, odom_t, cloud_t = ("rosgraph_msgs/msg/Clock", "nav_msgs/msg/Odometry",
-                                "sensor_msgs/msg/PointCloud2")
-    truths = []
-    with BagWriter(out, overwrite=True) as bag:
-        bag.add_topic("/clock", clock_t, offered_qos=[CLOCK_QOS_DICT])
-        bag.add_topic("/odom", odom_t, offered_qos=[ODOM_QOS_DICT])
-        bag.add_topic("/camera/points", cloud_t, offered_qos=[SENSOR_QOS_DICT])
-        for k in range(sim.frame_count):
-            for sample in sim.odometry_for_frame(k):
-                ns = round(sample.stamp_s * 1e9)
-                bag.write_raw("/clock", clock_t, cdr(clock_message(sample.stamp_s), clock_t), ns)
-                bag.write_raw("/odom", odom_t,
-                              cdr(odometry_message(sample, "odom", "base_link"), odom_t), ns)
-            frame = sim.frame(k)
-            bag.write_raw("/camera/points", cloud_t,
-                          cdr(cloud_message(frame, "camera_optical_frame"), cloud_t),
-                          sim.frame_stamp_ns(k))
-            truths.append(frame.truth())
-    sim.save_ground_truth(truth_path, truths, extra=extra)
+    write(sim, out, overwrite=True, extra=extra)
 
 
 def make_paper1(out: Path, frames: int = PAPER1_FRAMES) -> Path:

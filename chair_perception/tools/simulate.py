@@ -13,6 +13,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from chair_perception.core.camera import CameraModel, warmup
 from chair_perception.core.robot import RobotConfig
@@ -26,26 +27,6 @@ ODOM_QOS_DICT = {"history": "keep_last", "depth": 50, "reliability": "best_effor
                  "durability": "volatile"}
 CLOCK_QOS_DICT = {"history": "keep_last", "depth": 10, "reliability": "reliable",
                   "durability": "volatile"}
-
-
-class _CanonicalCdr:
-    """CDR bytes with zeroed alignment padding, so that equal messages give equal bytes.
-
-    rclpy's serializer leaves the padding between fields as whatever the buffer held; a
-    round trip through rosbags' CDR codec (same wire format) writes zeros there instead.
-    """
-
-    def __init__(self) -> None:
-        from rosbags.typesys import Stores, get_typestore
-
-        self._store = get_typestore(Stores.ROS2_JAZZY)
-
-    def __call__(self, msg: object, type_name: str) -> bytes:
-        from rclpy.serialization import serialize_message
-
-        raw = serialize_message(msg)
-        data = self._store.serialize_cdr(self._store.deserialize_cdr(raw, type_name), type_name)
-        return bytes(data)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -85,15 +66,8 @@ def write_recording(
     Returns the message count per topic. Raises ``ConfigError`` for bad settings and
     ``BagError`` when the folder cannot be written.
     """
-    # Heavy imports here: rclpy messages and the bag writer.
-    from chair_perception.io.bags import BagWriter
-    from chair_perception.nodes.camera_sim import (
-        CameraSimConfig,
-        clock_message,
-        cloud_message,
-        make_simulator,
-        odometry_message,
-    )
+    # Heavy imports here: rclpy messages.
+    from chair_perception.nodes.camera_sim import CameraSimConfig, make_simulator
 
     if frames < 1:
         raise ConfigError(f"--frames is {frames}; allowed: >= 1")
@@ -103,7 +77,32 @@ def write_recording(
     robot = robot or RobotConfig()
     duration_s = frames / rate_hz + 1e-6
     sim = make_simulator(cfg, camera, robot, duration_s)
-    out = Path(output)
+    return write_simulator(sim, Path(output), frames=frames, overwrite=overwrite,
+                           extra={"designs": designs}, progress=progress,
+                           frame_ids=(cfg.camera_frame, cfg.odom_frame, cfg.base_frame))
+
+
+def write_simulator(
+    sim: Any,
+    out: Path,
+    *,
+    frames: int | None = None,
+    overwrite: bool = False,
+    extra: dict[str, Any] | None = None,
+    progress: bool = False,
+    frame_ids: tuple[str, str, str] = ("camera_optical_frame", "odom", "base_link"),
+) -> dict[str, int]:
+    """Write the first ``frames`` frames of a :class:`Simulator` (all by default) as a
+    recording — /clock, /odom and /camera/points with their offered QoS — and its
+    ``ground_truth.json``. ``frame_ids``: camera, odom and base frame names.
+
+    Returns the message count per topic.
+    """
+    from chair_perception.io.bags import BagWriter, canonical_cdr
+    from chair_perception.nodes.camera_sim import clock_message, cloud_message, odometry_message
+
+    camera_frame, odom_frame, base_frame = frame_ids
+    n_frames = sim.frame_count if frames is None else frames
     truth_path = out / "ground_truth.json"
     if overwrite and truth_path.is_file():
         truth_path.unlink()  # else the bag writer refuses a folder with other files
@@ -111,32 +110,32 @@ def write_recording(
     truths = []
     counts = {"/clock": 0, "/odom": 0, "/camera/points": 0}
     t0 = time.monotonic()
-    cdr = _CanonicalCdr()
     clock_t, odom_t, cloud_t = ("rosgraph_msgs/msg/Clock", "nav_msgs/msg/Odometry",
                                 "sensor_msgs/msg/PointCloud2")
     with BagWriter(out, overwrite=overwrite) as bag:
         bag.add_topic("/clock", clock_t, offered_qos=[CLOCK_QOS_DICT])
         bag.add_topic("/odom", odom_t, offered_qos=[ODOM_QOS_DICT])
         bag.add_topic("/camera/points", cloud_t, offered_qos=[SENSOR_QOS_DICT])
-        for k in range(frames):
+        for k in range(n_frames):
             for sample in sim.odometry_for_frame(k):
                 ns = round(sample.stamp_s * 1e9)
-                bag.write_raw("/clock", clock_t, cdr(clock_message(sample.stamp_s), clock_t), ns)
-                odom = odometry_message(sample, cfg.odom_frame, cfg.base_frame)
-                bag.write_raw("/odom", odom_t, cdr(odom, odom_t), ns)
+                clock = clock_message(sample.stamp_s)
+                bag.write_raw("/clock", clock_t, canonical_cdr(clock, clock_t), ns)
+                odom = odometry_message(sample, odom_frame, base_frame)
+                bag.write_raw("/odom", odom_t, canonical_cdr(odom, odom_t), ns)
                 counts["/clock"] += 1
                 counts["/odom"] += 1
             frame = sim.frame(k)
-            cloud = cloud_message(frame, cfg.camera_frame)
-            bag.write_raw("/camera/points", cloud_t, cdr(cloud, cloud_t),
+            cloud = cloud_message(frame, camera_frame)
+            bag.write_raw("/camera/points", cloud_t, canonical_cdr(cloud, cloud_t),
                           sim.frame_stamp_ns(k))
             counts["/camera/points"] += 1
             truths.append(frame.truth())
             if progress and (k + 1) % 10 == 0:
-                print(f"  {k + 1}/{frames} frames", file=sys.stderr, flush=True)
-    sim.save_ground_truth(truth_path, truths, extra={"designs": designs})
+                print(f"  {k + 1}/{n_frames} frames", file=sys.stderr, flush=True)
+    sim.save_ground_truth(truth_path, truths, extra=extra)
     if progress:
-        print(f"wrote {out} ({frames} frames, {time.monotonic() - t0:.1f} s)", file=sys.stderr)
+        print(f"wrote {out} ({n_frames} frames, {time.monotonic() - t0:.1f} s)", file=sys.stderr)
     return counts
 
 
