@@ -15,6 +15,11 @@
                                         # a shelf has legs and panels: the back AND its
                                         # relation to the seat separate chairs; [""] = none required
     min_matched_types: 2                # distinct part types a chair needs
+    required_min_vote_fraction: 0.2     # a required part must vote >= 0.2 of its peak at the
+                                        #   chair (where the model puts it, not only inside
+                                        #   the box check): a stool's stray "back" over its
+                                        #   seat; verification_harness train: precision
+                                        #   0.940 -> 0.968, recall 0.429 -> 0.414
     min_part_probability: 0.5           # parts below do not vote
     vote_weighting: model               # per type weight from the shape model (learned: 1 +
                                         # P(type|chair) - P(type|distractor); back ~2,

@@ -132,6 +132,18 @@ def test_without_required_back_a_stool_would_pass() -> None:
     assert len(chairs) == 1
 
 
+def test_required_part_must_vote_where_the_model_puts_it() -> None:
+    """A back-like box over a stool's seat (10 cm from its centre, 20 cm up) passes the
+    lenient box check; ``required_min_vote_fraction`` asks the back to be where the model
+    puts it (21 cm behind, 33 cm up), so the stool is rejected and a real chair is not."""
+    stool = chair_parts(0.0, 0.0, 0.0, back=False)
+    stool["back"] = [np.array([-0.10, 0.0, SEAT_H + 0.20])]
+    assert len(verifier().verify(as_estimates([stool]))) == 1
+    assert verifier(required_min_vote_fraction=0.2).verify(as_estimates([stool])) == []
+    chair = as_estimates([chair_parts(2.0, 1.0, 0.5)])
+    assert len(verifier(required_min_vote_fraction=0.2).verify(chair)) == 1
+
+
 def test_two_chairs_and_part_assignment() -> None:
     a = chair_parts(0.0, 0.0, 0.3)
     b = chair_parts(1.2, 0.4, -1.9)

@@ -13,7 +13,9 @@ strongest first, the model's parts are projected back and compared with the esti
 (the box check: position within the model's spread and extents within a factor of the model's);
 the parts that pass belong to that hypothesis and to no other. The hypothesis becomes a chair
 when the votes of its own parts still reach the threshold and every required part type (the
-back, by default) is among them.
+back, by default) is among them — with ``required_min_vote_fraction`` > 0, one part of each
+required type must also vote at least that share of its peak at the chair: the box check is
+lenient (unseen designs), so without it a stray box over a stool's seat passes as its back.
 
 Why a table or a stool is no chair: both have legs and a plate. The shape model's Gaussians
 already keep most of their votes apart (a table's plate is about 0.72 m high, not 0.45 m; its
@@ -127,6 +129,11 @@ class VerifierConfig:
     )
     min_matched_types: int = param(
         2, "minimum number of distinct part types among a chair's parts", low=1, high=16
+    )
+    required_min_vote_fraction: float = param(
+        0.0, "a required part type counts only when one of its matched parts votes at least "
+        "this share of its peak at the chair (it is where the model puts it, not only inside "
+        "the box check); 0 = the box check alone", low=0.0, high=1.0,
     )
     min_part_probability: float = param(
         0.5, "parts with a lower existence probability do not vote", low=0.0, high=1.0
@@ -778,6 +785,12 @@ class StructureVerifier:
             return None, members
         if any(t not in types for t in cfg.required_part_types):
             return None, members
+        if cfg.required_min_vote_fraction > 0.0:
+            for t in cfg.required_part_types:
+                share = max(float(v[int(i)] / max(float(votes.weight[int(i)]), 1e-12))
+                            for i in members if votes.types[int(i)] == t)
+                if share < cfg.required_min_vote_fraction:
+                    return None, members
         if len(types) < cfg.min_matched_types:
             return None, members
         if self._opposed(votes, centre, members):
