@@ -241,6 +241,58 @@ def _krange(lo: float, hi: float, dz: float) -> tuple[int, int]:
     return k0, k1
 
 
+
+# (su, sv, sw, suu, svv, sww, suv, slin, spla) of a box, carried through ``_walk_column``.
+_Sums = tuple[float, float, float, float, float, float, float, float, float]
+
+
+@numba.njit(cache=True, inline="always")
+def _walk_column(out: NDArray[np.float64], b: int, col_start: NDArray[np.int32],
+                 k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int, col: int,
+                 inside: bool, u: float, v: float, k0: int, k1: int, ka0: int, ka1: int,
+                 kb0: int, kb1: int, dz: float, cz: float,
+                 counts: tuple[int, int, int, int], sums: _Sums,
+                 ) -> tuple[bool, tuple[int, int, int, int], _Sums]:
+    """Adds the voxels of column ``col`` at (u, v) in box ``b``'s frame.
+
+    Inside the footprint: occupancy, histograms (into ``out[b]``) and moments of the voxels in
+    the box's layers, counts above and below; outside it (the ring): the side count.
+    ``counts`` is (occ, side, above, below), ``sums`` (su, sv, sw, suu, svv, sww, suv, slin,
+    spla); returns whether a voxel of the column is in the box, and both updated (scalars
+    rather than an array, so that the sums stay in registers once inlined).
+    """
+    occ, side, above, below = counts
+    su, sv, sw, suu, svv, sww, suv, slin, spla = sums
+    hit = False
+    for n in range(col_start[col], col_start[col + 1]):
+        k = k_sorted[n]
+        if inside:
+            if k0 <= k <= k1:
+                occ += 1
+                hit = True
+                out[b, bins[n, 0]] += 1.0
+                out[b, n_bins + bins[n, 1]] += 1.0
+                out[b, 2 * n_bins + bins[n, 2]] += 1.0
+                slin += bins[n, 0] + 0.5
+                spla += bins[n, 1] + 0.5
+                w = (k + 0.5) * dz - cz
+                su += u
+                sv += v
+                sw += w
+                suu += u * u
+                svv += v * v
+                sww += w * w
+                suv += u * v
+            elif ka0 <= k <= ka1:
+                above += 1
+            elif kb0 <= k <= kb1:
+                below += 1
+        elif k0 <= k <= k1:
+            side += 1
+    return (hit, (occ, side, above, below),
+            (su, sv, sw, suu, svv, sww, suv, slin, spla))
+
+
 @numba.njit(cache=True)
 def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.float64], i0: int,
                          j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
@@ -276,19 +328,8 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
         ncol_in = 0
         ncol_shell = 0
         ncol_hit = 0
-        occ = 0
-        side = 0
-        above = 0
-        below = 0
-        su = 0.0
-        sv = 0.0
-        sw = 0.0
-        suu = 0.0
-        svv = 0.0
-        sww = 0.0
-        suv = 0.0
-        slin = 0.0
-        spla = 0.0
+        counts = (0, 0, 0, 0)
+        sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         for i in range(ia, ib + 1):
             x = (i + 0.5) * dx - cx
             for j in range(ja, jb + 1):
@@ -307,34 +348,13 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                 if ii < 0 or ii >= ni or jj < 0 or jj >= nj:
                     continue
                 col = ii * nj + jj
-                hit = False
-                for n in range(col_start[col], col_start[col + 1]):
-                    k = k_sorted[n]
-                    if inside:
-                        if k0 <= k <= k1:
-                            occ += 1
-                            hit = True
-                            out[b, bins[n, 0]] += 1.0
-                            out[b, n_bins + bins[n, 1]] += 1.0
-                            out[b, 2 * n_bins + bins[n, 2]] += 1.0
-                            slin += bins[n, 0] + 0.5
-                            spla += bins[n, 1] + 0.5
-                            w = (k + 0.5) * dz - cz
-                            su += u
-                            sv += v
-                            sw += w
-                            suu += u * u
-                            svv += v * v
-                            sww += w * w
-                            suv += u * v
-                        elif ka0 <= k <= ka1:
-                            above += 1
-                        elif kb0 <= k <= kb1:
-                            below += 1
-                    elif k0 <= k <= k1:
-                        side += 1
+                hit, counts, sums = _walk_column(
+                    out, b, col_start, k_sorted, bins, n_bins, col, inside, u, v,
+                    k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums)
                 if hit:
                     ncol_hit += 1
+        occ, side, above, below = counts
+        su, sv, sw, suu, svv, sww, suv, slin, spla = sums
         ncells = ncol_in * nk
         g = nh
         if ncells > 0:
@@ -410,19 +430,8 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
         ncol_in = 0
         ncol_shell = 0
         ncol_hit = 0
-        occ = 0
-        side = 0
-        above = 0
-        below = 0
-        su = 0.0
-        sv = 0.0
-        sw = 0.0
-        suu = 0.0
-        svv = 0.0
-        sww = 0.0
-        suv = 0.0
-        slin = 0.0
-        spla = 0.0
+        counts = (0, 0, 0, 0)
+        sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         for ring in range(2):
             # The footprint, then the ring, on a grid of about ``step`` in the box's frame
             # (at least one sample a side); each sample reads the column it falls in.
@@ -448,34 +457,13 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                     if ii < 0 or ii >= ni or jj < 0 or jj >= nj:
                         continue
                     col = ii * nj + jj
-                    hit = False
-                    for n in range(col_start[col], col_start[col + 1]):
-                        k = k_sorted[n]
-                        if inside:
-                            if k0 <= k <= k1:
-                                occ += 1
-                                hit = True
-                                out[b, bins[n, 0]] += 1.0
-                                out[b, n_bins + bins[n, 1]] += 1.0
-                                out[b, 2 * n_bins + bins[n, 2]] += 1.0
-                                slin += bins[n, 0] + 0.5
-                                spla += bins[n, 1] + 0.5
-                                w = (k + 0.5) * dz - cz
-                                su += u
-                                sv += v
-                                sw += w
-                                suu += u * u
-                                svv += v * v
-                                sww += w * w
-                                suv += u * v
-                            elif ka0 <= k <= ka1:
-                                above += 1
-                            elif kb0 <= k <= kb1:
-                                below += 1
-                        elif k0 <= k <= k1:
-                            side += 1
+                    hit, counts, sums = _walk_column(
+                        out, b, col_start, k_sorted, bins, n_bins, col, inside, u, v,
+                        k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums)
                     if hit:
                         ncol_hit += 1
+        occ, side, above, below = counts
+        su, sv, sw, suu, svv, sww, suv, slin, spla = sums
         ncells = ncol_in * nk
         g = nh
         if ncells > 0:

@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -35,7 +36,9 @@ from rclpy.qos import (
 )
 
 from chair_perception.core.config import from_mapping, param_spec
-from chair_perception.errors import BagError, ChairPerceptionError, ConfigError
+from chair_perception.core.odometry import OdometryBuffer
+from chair_perception.errors import BagError, ChairPerceptionError, ConfigError, OdometryError
+from chair_perception.io.messages import odometry_to_pose
 
 T = TypeVar("T")
 
@@ -315,6 +318,48 @@ class StampGuard:
 
     def reset(self) -> None:
         self._last = None
+
+
+def take_odometry(
+    msg: Odometry,
+    buffer: OdometryBuffer,
+    guard: StampGuard,
+    diag: Diagnostics,
+    on_jump: Callable[[], None],
+    *,
+    old_key: str,
+    drop_zero_stamp: bool = False,
+) -> bool:
+    """Odometry intake shared by the nodes: ticks ``odom``, orders the stamp, fills ``buffer``.
+
+    A malformed message is counted and warned as ``bad_odometry``; with ``drop_zero_stamp`` a
+    zero stamp as ``zero_stamp``; a stamp older than the previous one is counted as
+    ``old_key``; a jump back calls ``on_jump`` before the pose is added. True when it was.
+    """
+    diag.tick("odom")
+    try:
+        stamp_s, position, quat = odometry_to_pose(msg)
+    except OdometryError as exc:
+        diag.count("bad_odometry")
+        diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
+        return False
+    if drop_zero_stamp and stamp_s <= 0.0:
+        diag.count("zero_stamp")
+        diag.warn("odometry with a zero stamp dropped", key="zero_stamp")
+        return False
+    check = guard.check(stamp_s)
+    if check == "old":
+        diag.count(old_key)
+        return False
+    if check == "jump":
+        on_jump()
+    try:
+        buffer.add(stamp_s, position, quat)
+    except OdometryError as exc:
+        diag.count("bad_odometry")
+        diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
+        return False
+    return True
 
 
 # --------------------------------------------------------------------------- entry point

@@ -55,11 +55,10 @@ from chair_perception.core.verification import (
     VerifierConfig,
     load_shape_model,
 )
-from chair_perception.errors import CloudFormatError, ConfigError, ModelError, OdometryError
+from chair_perception.errors import CloudFormatError, ConfigError, ModelError
 from chair_perception.io.messages import (
     box_marker,
     marker_array,
-    odometry_to_pose,
     pose_array,
     text_marker,
 )
@@ -72,6 +71,7 @@ from chair_perception.nodes.common import (
     declare_config,
     run_node,
     stamp_to_seconds,
+    take_odometry,
     watch_config,
 )
 
@@ -211,24 +211,8 @@ class StructureVerifierNode(Node):
         self._diag.warn(f"{why}: chair map cleared", key="reset")
 
     def _on_odom(self, msg: Odometry) -> None:
-        self._diag.tick("odom")
-        try:
-            stamp_s, position, quat = odometry_to_pose(msg)
-        except OdometryError as exc:
-            self._diag.count("bad_odometry")
-            self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
-            return
-        check = self._odom_guard.check(stamp_s)
-        if check == "old":
-            self._diag.count("old_odometry")
-            return
-        if check == "jump":
-            self._odom.clear()
-        try:
-            self._odom.add(stamp_s, position, quat)
-        except OdometryError as exc:
-            self._diag.count("bad_odometry")
-            self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
+        take_odometry(msg, self._odom, self._odom_guard, self._diag, self._odom.clear,
+                      old_key="old_odometry")
 
     def _on_voxels(self, msg: PointCloud2) -> None:
         self._diag.tick("voxels")

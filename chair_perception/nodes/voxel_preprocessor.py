@@ -28,12 +28,11 @@ from visualization_msgs.msg import MarkerArray
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig, warmup
 from chair_perception.core.voxels import VoxelFrame
-from chair_perception.errors import CloudFormatError, OdometryError
+from chair_perception.errors import CloudFormatError
 from chair_perception.io.messages import (
     cube_list_marker,
     make_header,
     marker_array,
-    odometry_to_pose,
 )
 from chair_perception.io.pointcloud import make_cloud, read_xyz
 from chair_perception.nodes.common import (
@@ -45,6 +44,7 @@ from chair_perception.nodes.common import (
     declare_config,
     run_node,
     stamp_to_seconds,
+    take_odometry,
     watch_config,
 )
 
@@ -115,31 +115,13 @@ class VoxelPreprocessorNode(Node):
         self._diag.warn(f"{why}: odometry and accumulated voxels cleared", key="reset")
 
     def _on_odom(self, msg: Odometry) -> None:
-        self._diag.tick("odom")
-        try:
-            stamp_s, position, quat = odometry_to_pose(msg)
-        except OdometryError as exc:
-            self._diag.count("bad_odometry")
-            self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
-            return
-        if stamp_s <= 0.0:
-            self._diag.count("zero_stamp")
-            self._diag.warn("odometry with a zero stamp dropped", key="zero_stamp")
-            return
-        check = self._odom_guard.check(stamp_s)
-        if check == "old":
-            self._diag.count("old_stamp")
-            return
-        if check == "jump":
-            self._cloud_guard.reset()
-            self._reset("odometry time jumped back")
-        try:
-            self._odom.add(stamp_s, position, quat)
-        except OdometryError as exc:
-            self._diag.count("bad_odometry")
-            self._diag.warn(f"bad odometry dropped: {exc}", key="bad_odometry")
-            return
-        self._drain()
+        if take_odometry(msg, self._odom, self._odom_guard, self._diag, self._on_odom_jump,
+                         old_key="old_stamp", drop_zero_stamp=True):
+            self._drain()
+
+    def _on_odom_jump(self) -> None:
+        self._cloud_guard.reset()
+        self._reset("odometry time jumped back")
 
     def _on_cloud(self, msg: PointCloud2) -> None:
         self._diag.tick("camera/points")
