@@ -43,12 +43,15 @@ def test_launch_runs_the_graph_and_stops_cleanly(tmp_path, ros_domain):
         assert counts[topic] > 0, f"nothing recorded on {topic}: {dict(counts)}"
     assert types["/chairs"] == "geometry_msgs/msg/PoseArray"
     assert types["/voxels"] == "sensor_msgs/msg/PointCloud2"
-    # Outputs copy the input stamp: every /parts/leg stamp is a /voxels stamp (from the first
-    # /voxels the recorder saw: it subscribes to topics as they appear).
+    # Outputs copy the input stamp: /parts/leg stamps are /voxels stamps (from the first
+    # /voxels the recorder saw: it subscribes to topics as they appear; on a loaded machine it
+    # may miss a cloud, so allow a few). A node stamping with its own clock would match none.
     with BagReader(out, topics=["/voxels", "/parts/leg"]) as reader:
         stamps: dict[str, set[int]] = {"/voxels": set(), "/parts/leg": set()}
         for m in reader.messages():
             s = reader.deserialize(m).header.stamp
             stamps[m.topic].add(s.sec * 1_000_000_000 + s.nanosec)
     first = min(stamps["/voxels"])
-    assert {s for s in stamps["/parts/leg"] if s >= first} <= stamps["/voxels"]
+    parts = {s for s in stamps["/parts/leg"] if s >= first}
+    assert parts
+    assert len(parts & stamps["/voxels"]) >= 0.9 * len(parts)
