@@ -133,6 +133,7 @@ class Probe:
         self.executor.add_node(self.node)
         self.diagnostics: dict[str, DiagnosticStatus] = {}
         self.diagnostic_history: list[tuple[float, DiagnosticStatus]] = []
+        self._param_clients: dict[str, AsyncParameterClient] = {}
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
@@ -193,26 +194,35 @@ class Probe:
     # -- parameters
 
     def _client(self, node_name: str) -> AsyncParameterClient:
-        client = AsyncParameterClient(self.node, node_name)
-        if not self.wait_for(client.services_are_ready, 20.0):
-            raise AssertionError(f"parameter services of {node_name} not available")
+        clients = self._param_clients
+        client = clients.get(node_name)
+        if client is None:
+            client = AsyncParameterClient(self.node, node_name)
+            if not self.wait_for(client.services_are_ready, 20.0):
+                raise AssertionError(f"parameter services of {node_name} not available")
+            clients[node_name] = client
         return client
 
-    def _result(self, future: Any, timeout_s: float = 10.0) -> Any:
-        if not self.wait_for(future.done, timeout_s):
-            raise AssertionError("parameter service call timed out")
-        return future.result()
+    def _call(self, start: Callable[[], Any], attempts: int = 3, timeout_s: float = 8.0) -> Any:
+        """A parameter service call, sent again when its answer does not come: with DDS the
+        first request to a just-discovered service can be lost before the reply path is
+        matched. The calls made here are idempotent."""
+        for _ in range(attempts):
+            future = start()
+            if self.wait_for(future.done, timeout_s):
+                return future.result()
+        raise AssertionError("parameter service call timed out")
 
     def set_parameters(self, node_name: str, values: Mapping[str, Any]
                        ) -> list[SetParametersResult]:
         client = self._client(node_name)
         params = [Parameter(k, value=list(v) if isinstance(v, tuple) else v)
                   for k, v in values.items()]
-        return list(self._result(client.set_parameters(params)).results)
+        return list(self._call(lambda: client.set_parameters(params)).results)
 
     def get_parameters(self, node_name: str, names: Sequence[str]) -> dict[str, Any]:
         client = self._client(node_name)
-        values = self._result(client.get_parameters(list(names))).values
+        values = self._call(lambda: client.get_parameters(list(names))).values
         out = {}
         for n, v in zip(names, values, strict=True):
             value = Parameter.from_parameter_msg(_named(n, v)).value
