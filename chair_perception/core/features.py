@@ -293,6 +293,59 @@ def _walk_column(out: NDArray[np.float64], b: int, col_start: NDArray[np.int32],
             (su, sv, sw, suu, svv, sww, suv, slin, spla))
 
 
+@numba.njit(cache=True, inline="always")
+def _write_features(out: NDArray[np.float64], b: int, n_bins: int,
+                    counts: tuple[int, int, int, int], sums: _Sums, ncol_in: int,
+                    ncol_hit: int, ncol_shell: int, nk: int, nka: int, nkb: int,
+                    hx: float, hy: float, hz: float, cz: float) -> None:
+    """Row ``b`` of ``out`` from the counts and moment sums of one box (both kernels)."""
+    nh = 3 * n_bins
+    occ, side, above, below = counts
+    su, sv, sw, suu, svv, sww, suv, slin, spla = sums
+    ncells = ncol_in * nk
+    g = nh
+    if ncells > 0:
+        inv = 1.0 / ncells
+        for h in range(nh):
+            out[b, h] *= inv
+        out[b, g] = occ * inv
+        out[b, g + 1] = ncol_hit / ncol_in
+    if occ > 0:
+        mu, mv, mw = su / occ, sv / occ, sw / occ
+        vu = max(suu / occ - mu * mu, 0.0)
+        vv = max(svv / occ - mv * mv, 0.0)
+        vw = max(sww / occ - mw * mw, 0.0)
+        cuv = suv / occ - mu * mv
+        if hx >= hy:
+            hmaj, hmin, mmaj, mmin, vmaj, vmin = hx, hy, mu, mv, vu, vv
+        else:
+            hmaj, hmin, mmaj, mmin, vmaj, vmin = hy, hx, mv, mu, vv, vu
+        out[b, g + 2] = abs(mmaj) / hmaj
+        out[b, g + 3] = abs(mmin) / hmin
+        out[b, g + 4] = mw / hz
+        out[b, g + 5] = math.sqrt(vmaj) / hmaj
+        out[b, g + 6] = math.sqrt(vmin) / hmin
+        out[b, g + 7] = math.sqrt(vw) / hz
+        tr = 0.5 * (vu + vv)
+        det = math.sqrt(max(0.25 * (vu - vv) ** 2 + cuv * cuv, 0.0))
+        lmax = tr + det
+        lmin = max(tr - det, 0.0)
+        if lmax > 1e-12:
+            out[b, g + 8] = 1.0 - lmin / lmax
+        out[b, g + 16] = slin / (occ * n_bins)
+        out[b, g + 17] = spla / (occ * n_bins)
+    out[b, g + 9] = 2.0 * max(hx, hy)
+    out[b, g + 10] = 2.0 * min(hx, hy)
+    out[b, g + 11] = 2.0 * hz
+    out[b, g + 12] = cz
+    if ncol_shell * nk > 0:
+        out[b, g + 13] = side / (ncol_shell * nk)
+    if ncol_in * nka > 0:
+        out[b, g + 14] = above / (ncol_in * nka)
+    if ncol_in * nkb > 0:
+        out[b, g + 15] = below / (ncol_in * nkb)
+
+
 @numba.njit(cache=True)
 def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.float64], i0: int,
                          j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
@@ -353,50 +406,8 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                     k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums)
                 if hit:
                     ncol_hit += 1
-        occ, side, above, below = counts
-        su, sv, sw, suu, svv, sww, suv, slin, spla = sums
-        ncells = ncol_in * nk
-        g = nh
-        if ncells > 0:
-            inv = 1.0 / ncells
-            for h in range(nh):
-                out[b, h] *= inv
-            out[b, g] = occ * inv
-            out[b, g + 1] = ncol_hit / ncol_in
-        if occ > 0:
-            mu, mv, mw = su / occ, sv / occ, sw / occ
-            vu = max(suu / occ - mu * mu, 0.0)
-            vv = max(svv / occ - mv * mv, 0.0)
-            vw = max(sww / occ - mw * mw, 0.0)
-            cuv = suv / occ - mu * mv
-            if hx >= hy:
-                hmaj, hmin, mmaj, mmin, vmaj, vmin = hx, hy, mu, mv, vu, vv
-            else:
-                hmaj, hmin, mmaj, mmin, vmaj, vmin = hy, hx, mv, mu, vv, vu
-            out[b, g + 2] = abs(mmaj) / hmaj
-            out[b, g + 3] = abs(mmin) / hmin
-            out[b, g + 4] = mw / hz
-            out[b, g + 5] = math.sqrt(vmaj) / hmaj
-            out[b, g + 6] = math.sqrt(vmin) / hmin
-            out[b, g + 7] = math.sqrt(vw) / hz
-            tr = 0.5 * (vu + vv)
-            det = math.sqrt(max(0.25 * (vu - vv) ** 2 + cuv * cuv, 0.0))
-            lmax = tr + det
-            lmin = max(tr - det, 0.0)
-            if lmax > 1e-12:
-                out[b, g + 8] = 1.0 - lmin / lmax
-            out[b, g + 16] = slin / (occ * n_bins)
-            out[b, g + 17] = spla / (occ * n_bins)
-        out[b, g + 9] = 2.0 * max(hx, hy)
-        out[b, g + 10] = 2.0 * min(hx, hy)
-        out[b, g + 11] = 2.0 * hz
-        out[b, g + 12] = cz
-        if ncol_shell * nk > 0:
-            out[b, g + 13] = side / (ncol_shell * nk)
-        if ncol_in * nka > 0:
-            out[b, g + 14] = above / (ncol_in * nka)
-        if ncol_in * nkb > 0:
-            out[b, g + 15] = below / (ncol_in * nkb)
+        _write_features(out, b, n_bins, counts, sums, ncol_in, ncol_hit, ncol_shell, nk, nka,
+                        nkb, hx, hy, hz, cz)
     return out
 
 
@@ -462,50 +473,8 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                         k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums)
                     if hit:
                         ncol_hit += 1
-        occ, side, above, below = counts
-        su, sv, sw, suu, svv, sww, suv, slin, spla = sums
-        ncells = ncol_in * nk
-        g = nh
-        if ncells > 0:
-            inv = 1.0 / ncells
-            for h in range(nh):
-                out[b, h] *= inv
-            out[b, g] = occ * inv
-            out[b, g + 1] = ncol_hit / ncol_in
-        if occ > 0:
-            mu, mv, mw = su / occ, sv / occ, sw / occ
-            vu = max(suu / occ - mu * mu, 0.0)
-            vv = max(svv / occ - mv * mv, 0.0)
-            vw = max(sww / occ - mw * mw, 0.0)
-            cuv = suv / occ - mu * mv
-            if hx >= hy:
-                hmaj, hmin, mmaj, mmin, vmaj, vmin = hx, hy, mu, mv, vu, vv
-            else:
-                hmaj, hmin, mmaj, mmin, vmaj, vmin = hy, hx, mv, mu, vv, vu
-            out[b, g + 2] = abs(mmaj) / hmaj
-            out[b, g + 3] = abs(mmin) / hmin
-            out[b, g + 4] = mw / hz
-            out[b, g + 5] = math.sqrt(vmaj) / hmaj
-            out[b, g + 6] = math.sqrt(vmin) / hmin
-            out[b, g + 7] = math.sqrt(vw) / hz
-            tr = 0.5 * (vu + vv)
-            det = math.sqrt(max(0.25 * (vu - vv) ** 2 + cuv * cuv, 0.0))
-            lmax = tr + det
-            lmin = max(tr - det, 0.0)
-            if lmax > 1e-12:
-                out[b, g + 8] = 1.0 - lmin / lmax
-            out[b, g + 16] = slin / (occ * n_bins)
-            out[b, g + 17] = spla / (occ * n_bins)
-        out[b, g + 9] = 2.0 * max(hx, hy)
-        out[b, g + 10] = 2.0 * min(hx, hy)
-        out[b, g + 11] = 2.0 * hz
-        out[b, g + 12] = cz
-        if ncol_shell * nk > 0:
-            out[b, g + 13] = side / (ncol_shell * nk)
-        if ncol_in * nka > 0:
-            out[b, g + 14] = above / (ncol_in * nka)
-        if ncol_in * nkb > 0:
-            out[b, g + 15] = below / (ncol_in * nkb)
+        _write_features(out, b, n_bins, counts, sums, ncol_in, ncol_hit, ncol_shell, nk, nka,
+                        nkb, hx, hy, hz, cz)
     return out
 
 
