@@ -247,6 +247,21 @@ _Sums = tuple[float, float, float, float, float, float, float, float, float]
 
 
 @numba.njit(cache=True, inline="always")
+def _layers(cz: float, hz: float, dz: float, shell_h: float
+            ) -> tuple[int, int, int, int, int, int]:
+    """Voxel layers (first, last) of a box of centre height ``cz`` and half height ``hz``,
+    of the shell above it and of the shell below it (``shell_h`` high each)."""
+    k0, k1 = _krange(cz - hz, cz + hz, dz)
+    if k1 < k0:
+        # A box thinner than a voxel layer (a seat plate) holds the layer of its centre.
+        k0 = int(math.floor(cz / dz))  # noqa: RUF046
+        k1 = k0
+    ka0, ka1 = _krange(cz + hz, cz + hz + shell_h, dz)
+    kb0, kb1 = _krange(cz - hz - shell_h, cz - hz, dz)
+    return k0, k1, max(ka0, k1 + 1), ka1, kb0, min(kb1, k0 - 1)
+
+
+@numba.njit(cache=True, inline="always")
 def _walk_column(out: NDArray[np.float64], b: int, col_start: NDArray[np.int32],
                  k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int, col: int,
                  inside: bool, u: float, v: float, k0: int, k1: int, ka0: int, ka1: int,
@@ -366,15 +381,7 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
         ib = int(math.floor((cx + rx) / dx - 0.5))  # noqa: RUF046
         ja = int(math.ceil((cy - ry) / dy - 0.5))  # noqa: RUF046
         jb = int(math.floor((cy + ry) / dy - 0.5))  # noqa: RUF046
-        k0, k1 = _krange(cz - hz, cz + hz, dz)
-        if k1 < k0:
-            # A box thinner than a voxel layer (a seat plate) holds the layer of its centre.
-            k0 = int(math.floor(cz / dz))  # noqa: RUF046
-            k1 = k0
-        ka0, ka1 = _krange(cz + hz, cz + hz + shell_h, dz)
-        kb0, kb1 = _krange(cz - hz - shell_h, cz - hz, dz)
-        ka0 = max(ka0, k1 + 1)
-        kb1 = min(kb1, k0 - 1)
+        k0, k1, ka0, ka1, kb0, kb1 = _layers(cz, hz, dz, shell_h)
         nk = max(0, k1 - k0 + 1)
         nka = max(0, ka1 - ka0 + 1)
         nkb = max(0, kb1 - kb0 + 1)
@@ -426,15 +433,7 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
         hx, hy, hz = 0.5 * boxes[b, 3], 0.5 * boxes[b, 4], 0.5 * boxes[b, 5]
         c, s = math.cos(boxes[b, 6]), math.sin(boxes[b, 6])
         ex, ey = hx + margin, hy + margin
-        k0, k1 = _krange(cz - hz, cz + hz, dz)
-        if k1 < k0:
-            # A box thinner than a voxel layer (a seat plate) holds the layer of its centre.
-            k0 = int(math.floor(cz / dz))  # noqa: RUF046
-            k1 = k0
-        ka0, ka1 = _krange(cz + hz, cz + hz + shell_h, dz)
-        kb0, kb1 = _krange(cz - hz - shell_h, cz - hz, dz)
-        ka0 = max(ka0, k1 + 1)
-        kb1 = min(kb1, k0 - 1)
+        k0, k1, ka0, ka1, kb0, kb1 = _layers(cz, hz, dz, shell_h)
         nk = max(0, k1 - k0 + 1)
         nka = max(0, ka1 - ka0 + 1)
         nkb = max(0, kb1 - kb0 + 1)
