@@ -41,14 +41,8 @@ from chair_perception.core.verification import Chair, VerifierConfig
 from chair_perception.errors import (
     BagError,
     ChairPerceptionError,
-    CloudFormatError,
     ConfigError,
-    OdometryError,
 )
-
-CLOUD_TOPIC = "/camera/points"
-ODOM_TOPIC = "/odom"
-
 
 # --------------------------------------------------------------------------- configuration
 
@@ -160,71 +154,20 @@ def detect(
     Returns (clouds processed, problems reading the bag, drops by reason). Raises
     ``BagError`` when the recording cannot be opened or lacks the needed topics.
     """
-    from chair_perception.core.pipeline import CloudRegistrar, Pipeline
-    from chair_perception.io.bags import BagReader
-    from chair_perception.io.messages import odometry_to_pose
-    from chair_perception.io.pointcloud import read_xyz
+    from chair_perception.tools.frames import FrameRunner
 
-    pipeline = Pipeline(config)
-    registrar = CloudRegistrar(config.preprocessor)
+    runner = FrameRunner(bag, config, max_frames=max_frames)
     processed = 0
-    drops: dict[str, int] = {}
     t_start = time.perf_counter()
-    with BagReader(bag, topics=[CLOUD_TOPIC, ODOM_TOPIC]) as reader:
-        topics = reader.topics
-        for needed in (CLOUD_TOPIC, ODOM_TOPIC):
-            if needed not in topics:
-                raise BagError(f"{bag}: no {needed} topic (has {', '.join(sorted(topics))})")
-        last_cloud_s: float | None = None
-        for m in reader.messages():
-            receive_s = m.stamp_ns * 1e-9
-            try:
-                msg: Any = reader.deserialize(m)
-            except BagError:
-                drops["undecodable"] = drops.get("undecodable", 0) + 1
-                continue
-            if m.topic == ODOM_TOPIC:
-                try:
-                    stamp_s, position, quat = odometry_to_pose(msg)
-                    ready = registrar.add_odometry(stamp_s, position, quat, receive_s)
-                except OdometryError:
-                    drops["bad_odometry"] = drops.get("bad_odometry", 0) + 1
-                    continue
-            else:
-                stamp = msg.header.stamp
-                stamp_s = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-                if last_cloud_s is not None and last_cloud_s - stamp_s > 1.0:
-                    # Time jumped back (a looped recording): start again, as the nodes do.
-                    pipeline.reset()
-                    registrar = CloudRegistrar(config.preprocessor)
-                last_cloud_s = stamp_s
-                try:
-                    points = read_xyz(msg)
-                except CloudFormatError:
-                    drops["bad_cloud"] = drops.get("bad_cloud", 0) + 1
-                    continue
-                ready = registrar.add_cloud(stamp_s, points, receive_s)
-            for cloud in ready:
-                try:
-                    result = pipeline.process(cloud.points_optical, cloud.T_odom_base,
-                                              cloud.stamp_s)
-                except (CloudFormatError, ValueError):
-                    drops["bad_cloud"] = drops.get("bad_cloud", 0) + 1
-                    continue
-                out.write(json.dumps(frame_to_json(result)) + "\n")
-                processed += 1
-                if progress is not None and processed % 50 == 0:
-                    rate = processed / max(1e-9, time.perf_counter() - t_start)
-                    progress.write(f"detect: {processed} clouds, {len(result.chairs)} chairs "
-                                   f"known ({rate:.1f} clouds/s)\n")
-                    progress.flush()
-            if max_frames and processed >= max_frames:
-                break
-        registrar.finish()
-        problems = list(reader.problems)
-    for k, v in registrar.dropped.items():
-        drops[k] = drops.get(k, 0) + v
-    return processed, problems, drops
+    for result, _ in runner:
+        out.write(json.dumps(frame_to_json(result)) + "\n")
+        processed += 1
+        if progress is not None and processed % 50 == 0:
+            rate = processed / max(1e-9, time.perf_counter() - t_start)
+            progress.write(f"detect: {processed} clouds, {len(result.chairs)} chairs "
+                           f"known ({rate:.1f} clouds/s)\n")
+            progress.flush()
+    return processed, runner.problems, runner.drops
 
 
 def run(args: argparse.Namespace) -> int:

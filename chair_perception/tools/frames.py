@@ -5,9 +5,8 @@ applies the preprocessor node's odometry rules (:class:`CloudRegistrar`: a cloud
 odometry covering its stamp), runs :class:`Pipeline` on every registered cloud and yields
 ``(FrameResult, FrameExtras)``: what ``detect`` writes a JSON line for, plus what the tools
 need besides (the cloud in the optical frame, the robot pose at its stamp, the time spent
-reading and decoding the recording). It follows ``tools/detect.detect`` message for message
-(same drops, same reset on a backward time jump), so a figure drawn from it describes the
-lines ``detect`` writes.
+reading and decoding the recording). ``detect`` writes its JSON lines from it, so a figure
+drawn from it describes the lines ``detect`` writes.
 """
 
 from __future__ import annotations
