@@ -134,6 +134,16 @@ def _plt() -> Any:
     return plt
 
 
+def _save(fig: Any, out: str | Path) -> Path:
+    """Lay out ``fig``, write it as PNG to ``out`` (folders made as needed), close it."""
+    fig.tight_layout()
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    _plt().close(fig)
+    return path
+
+
 def plot_counts(rec: RunRecord, out: str | Path, *, title: str = "",
                 marks: dict[str, float] | None = None) -> Path:
     """P(R_k = r) over k for each part type, and the maximum vote strength (last row)."""
@@ -170,12 +180,7 @@ def plot_counts(rec: RunRecord, out: str | Path, *, title: str = "",
         axes[0, 0].text(x, 1.0, f" {name}", fontsize=7, va="top", color="grey")
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, out)
 
 
 def _box_corners(center: Any, size: Any, yaw: float) -> NDArray[np.float64]:
@@ -302,12 +307,7 @@ def plot_snapshot(snap: Snapshot, out: str | Path, *, title: str = "",
     fig.suptitle(title or f"frame {snap.index} (t = {snap.stamp_s:.2f} s): voxels r,g,b = "
                  "linear, planar, spherical; + particles by part count; boxes: legs red, "
                  "seat green, back blue; bold = verified chair", fontsize=9)
-    fig.tight_layout()
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, out)
 
 
 # --------------------------------------------------------------------------- ROC
@@ -376,12 +376,7 @@ def plot_roc(curves: dict[str, dict[str, Any]], out: str | Path) -> Path:
                  fontsize=8)
     ax.legend(loc="lower right")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, out)
 
 
 # --------------------------------------------------------------------------- command line
