@@ -3,8 +3,8 @@
   ros__parameters:
     part_type: back
     model_path: models/back.json
-    num_particles: 600
-    max_parts: 4
+    num_particles: 200                 # per tile
+    max_parts: 2                       # per 1 m tile
     transition_stay: 0.7
     transition_up: 0.1
     transition_other: 0.05
@@ -22,7 +22,7 @@
     existence_threshold: 0.5
     existence_gate_xy_m: 0.12
     existence_gate_z_m: 0.2
-    birth_candidates: 128
+    birth_candidates: 48               # per tile
     birth_band_min_m: 0.50
     birth_band_max_m: 1.30
     birth_shape_preference: [0.6, 1.0, 0.3]
@@ -37,3 +37,8 @@
     voxel_size_m: [0.015, 0.015, 0.07]
     frame_id: odom
     max_marker_particles: 600
+    tile_size_m: 1.0                   # see part_leg.yaml
+    tile_margin_m: 0.1
+    tile_min_voxels: 6
+    max_tiles: 16
+    max_parts_total: 8

@@ -3,7 +3,7 @@
   ros__parameters:
     part_type: leg
     model_path: models/leg.json            # relative to the package's config directory
-    num_particles: 1000                    # N
+    num_particles: 300                     # N, per tile (the paper: 1000 over the whole view)
     max_parts: 5                           # M
     transition_stay: 0.7                   # Markov chain of R, rows normalised
     transition_up: 0.1
@@ -22,7 +22,7 @@
     existence_threshold: 0.5
     existence_gate_xy_m: 0.06
     existence_gate_z_m: 0.2
-    birth_candidates: 256
+    birth_candidates: 64                   # per tile
     birth_band_min_m: 0.08                 # voxel centres proposed for births
     birth_band_max_m: 0.60
     birth_shape_preference: [1.0, 0.2, 0.1]   # linear, planar, spherical
@@ -36,3 +36,10 @@
     voxel_size_m: [0.015, 0.015, 0.07]     # must match voxel_preprocessor
     frame_id: odom
     max_marker_particles: 1000
+    # Tiles: the odom plane cut into 1 m squares, each with its own filter of N particles and
+    # M parts (a room holds far more than M = 5 legs); 0 = one filter (the paper's setting).
+    tile_size_m: 1.0
+    tile_margin_m: 0.1
+    tile_min_voxels: 6
+    max_tiles: 16
+    max_parts_total: 20

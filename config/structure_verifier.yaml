@@ -11,10 +11,13 @@
     nms_radius_m: 0.3                   # non-maximum suppression radius
     vote_cutoff_sigma: 3.0              # a vote reaches this many std from its ring
     min_vote_std_m: 0.05                # floor of the model's spreads (unseen chair designs)
-    required_part_types: [back, seat]   # a table or a stool has legs and a plate, no back;
-                                        # a shelf has legs and panels: the back AND its
-                                        # relation to the seat separate chairs; [""] = none required
+    required_part_types: [back]         # a table or a stool has legs and a plate, no back;
+                                        # [""] = none required. The seat filter is the
+                                        # weakest: requiring a seat estimate as well lost
+                                        # most chairs (recall 0.12 on the suite)
+    required_min_width_m: 0.0           # a back estimate is often one post: no width rule
     min_matched_types: 2                # distinct part types a chair needs
+    min_matched_parts: 2                # parts in all (types together)
     required_min_vote_fraction: 0.2     # a required part must vote >= 0.2 of its peak at the
                                         #   chair (where the model puts it, not only inside
                                         #   the box check): a stool's stray "back" over its
@@ -38,6 +41,17 @@
     match_size_ratio: 3.0               # box check: extents at most a factor 3 (0 = off)
     limit_part_counts: true             # at most as many parts of a type as a training chair
     refine_position: true               # least-squares fit of the seat centre to the parts
+    # voxel checks (skipped for a stamp whose /voxels did not arrive): chosen on TRAIN-design
+    # recordings from the measures of every verified hypothesis (true 73 %, false 3 % kept)
+    seat_support_min_share: 0.2         # something to sit on: >= 20 % of the 6 cm cells of a
+    seat_support_half_m: 0.15           #   30 cm square at the seat centre hold a voxel
+    seat_support_dz_m: 0.08             #   within 8 cm of the seat's height
+    seat_support_cell_m: 0.06
+    open_below_back_max_occupancy: 0.35 # under the back, floor to 10 cm under the seat: at most
+    open_below_floor_m: 0.08            #   35 % of the (3 cm x 7 cm) cells occupied (a wall or
+    open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)
+    open_below_cell_m: [0.03, 0.07]
+    open_below_depth_m: 0.06
     # --- chair map (core.chair_map.ChairMapConfig)
     association_distance_m: 0.35
     merge_distance_m: 0.25

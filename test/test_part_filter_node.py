@@ -107,7 +107,8 @@ def test_node_publishes_parts_with_input_stamp_and_exits_cleanly(ros_domain, tmp
         table = read_table(parts[-1], PART_FIELDS)
         assert set(table) == set(PART_FIELDS)
         p = np.asarray(counts[-1].data)
-        assert p.shape == (6,) and abs(p.sum() - 1.0) < 1e-4
+        # Tiled (config/part_leg.yaml): the distribution of the sum over the tiles.
+        assert p.shape == (21,) and abs(p.sum() - 1.0) < 1e-4
         assert np.all(table["probability"] > 0.5)
     finally:
         rclpy.try_shutdown(context=context)

@@ -106,7 +106,10 @@ def test_package_config_loads() -> None:
     cfg = load_pipeline_config([], REPO_CONFIG)
     assert cfg.part_types == ("leg", "seat", "back")
     assert len({f.seed for f in cfg.part_filters}) == 3  # each filter its own stream
-    assert cfg.verifier.required_part_types == ("back", "seat")
+    assert cfg.verifier.required_part_types == ("back",)
+    assert cfg.verifier.seat_support_min_share > 0 and \
+        cfg.verifier.open_below_back_max_occupancy < 1  # the voxel checks are on
+    assert all(f.tile_size_m > 0 for f in cfg.part_filters)
 
 
 def cloud(shift: float = 0.0) -> np.ndarray:

@@ -325,3 +325,59 @@ def test_stool_table_and_shelf_still_rejected_with_weights() -> None:
     shelf["back"] = estimates("back", board + np.array([0, 0.24, 0.3]), (0.40, 0.03, 0.45),
                               [0.5 * math.pi])
     assert v.verify(shelf) == []
+
+
+def _grid(x: tuple[float, float], y: tuple[float, float], z: tuple[float, float],
+          step: float = 0.015) -> np.ndarray:
+    """Voxel centres filling a box (a solid surface seen by the camera)."""
+    g = np.mgrid[x[0]:x[1]:step, y[0]:y[1]:step, z[0]:z[1]:0.07]
+    return g.reshape(3, -1).T
+
+
+def _chair_voxels() -> np.ndarray:
+    """A chair at the origin facing +x: four leg columns and a seat plate (nothing else)."""
+    legs = [_grid((sx * 0.19 - 0.01, sx * 0.19 + 0.01), (sy * 0.19 - 0.01, sy * 0.19 + 0.01),
+                  (0.0, 0.44)) for sx in (-1, 1) for sy in (-1, 1)]
+    seat = _grid((-0.2, 0.2), (-0.2, 0.2), (0.44, 0.46))
+    back = _grid((-0.22, -0.20), (-0.2, 0.2), (0.55, 0.95))
+    return np.concatenate([*legs, seat, back])
+
+
+CHECKS = {"open_below_back_max_occupancy": 0.35, "seat_support_min_share": 0.2}
+
+
+def test_voxel_checks_seat_support_and_open_below_the_back() -> None:
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    chair = _chair_voxels()
+    assert len(verifier(**CHECKS).verify(parts, chair)) == 1
+    assert len(verifier(**CHECKS).verify(parts)) == 1  # no voxels: no check
+    # A cabinet front: the "back" continues down to the floor as a solid face.
+    wall = np.concatenate([chair, _grid((-0.23, -0.19), (-0.25, 0.25), (0.0, 0.5))])
+    assert verifier(**CHECKS).verify(parts, wall) == []
+    assert len(verifier().verify(parts, wall)) == 1  # checks off (the defaults)
+    # Legs and a back around empty space: nothing to sit on.
+    no_seat = chair[np.abs(chair[:, 2] - SEAT_H) > 0.1]
+    assert verifier(**CHECKS).verify(parts, no_seat) == []
+    assert len(verifier(open_below_back_max_occupancy=0.35).verify(parts, no_seat)) == 1
+    # Non-finite rows are ignored.
+    bad = np.concatenate([chair, [[np.nan, 0.0, 0.0]]])
+    assert len(verifier(**CHECKS).verify(parts, bad)) == 1
+
+
+def test_a_back_needs_more_than_one_other_part() -> None:
+    one_leg = chair_parts(0.0, 0.0, 0.0)
+    one_leg["leg"] = one_leg["leg"][:1]
+    one_leg["seat"] = []
+    parts = as_estimates([one_leg])
+    loose = {"required_part_types": ("back",), "vote_threshold": 1.5}
+    assert len(verifier(**loose).verify(parts)) == 1
+    assert verifier(**loose, min_matched_parts=3).verify(parts) == []
+    two = chair_parts(0.0, 0.0, 0.0)
+    two["leg"], two["seat"] = two["leg"][:2], []
+    assert len(verifier(**loose, min_matched_parts=3).verify(as_estimates([two]))) == 1
+
+
+def test_required_part_width() -> None:
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])  # backs 40 cm wide
+    assert len(verifier(required_min_width_m=0.3).verify(parts)) == 1
+    assert verifier(required_min_width_m=0.45).verify(parts) == []

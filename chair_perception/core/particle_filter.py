@@ -166,6 +166,19 @@ class PartFilterConfig:
     frame_id: str = param("odom", "frame of the voxels and of the published parts")
     max_marker_particles: int = param(1000, "particles drawn in the markers", low=0,
                                       high=200000)
+    tile_size_m: float = param(
+        0.0, "side of the square odom tiles that each run their own filter of num_particles "
+        "particles and max_parts parts (0: one filter for the whole view, as the paper)",
+        low=0.0, high=100.0, read_only=True)
+    tile_margin_m: float = param(0.1, "a tile's part centres may lie this far outside it, m",
+                                 low=0.0, high=10.0)
+    tile_min_voxels: int = param(6, "a tile runs while the frame has this many in-band voxels "
+                                 "in it", low=1, high=1000000)
+    max_tiles: int = param(16, "tiles run at most in one frame (those holding parts first, "
+                           "then by their birth-proposal mass)", low=1, high=1024)
+    max_parts_total: int = param(20, "length - 1 of the published count distribution of a "
+                                 "tiled filter (higher counts are lumped into the last bin)",
+                                 low=1, high=1000)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -398,11 +411,18 @@ class BirthProposal:
 
 
 def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
-                   config: PartFilterConfig, rng: np.random.Generator) -> BirthProposal | None:
-    """Draw and score birth candidates at occupied in-band voxels (None if there are none)."""
+                   config: PartFilterConfig, rng: np.random.Generator,
+                   region: tuple[float, float, float, float] | None = None
+                   ) -> BirthProposal | None:
+    """Draw and score birth candidates at occupied in-band voxels (None if there are none);
+    with ``region`` (x_min, x_max, y_min, y_max) only at voxels inside it."""
     centers = frame.centers_m
     z = centers[:, 2]
-    band = np.flatnonzero((z >= config.birth_band_min_m) & (z <= config.birth_band_max_m))
+    inside = (z >= config.birth_band_min_m) & (z <= config.birth_band_max_m)
+    if region is not None:
+        x, y = centers[:, 0], centers[:, 1]
+        inside &= (x >= region[0]) & (x < region[1]) & (y >= region[2]) & (y < region[3])
+    band = np.flatnonzero(inside)
     if band.size == 0:
         return None
     pref = np.asarray(config.birth_shape_preference, dtype=np.float64)
@@ -629,6 +649,16 @@ def estimate_parts(state: ParticleState, weights: NDArray[np.float64],
 # --------------------------------------------------------------------------- the filter
 
 
+def _clip_to_region(state: ParticleState, region: tuple[float, float, float, float],
+                    margin: float) -> None:
+    """In place: part centres into ``region`` grown by ``margin`` (unused slots stay 0)."""
+    valid = state.valid()
+    for axis, lo, hi in ((0, region[0] - margin, region[1] + margin),
+                         (1, region[2] - margin, region[3] + margin)):
+        v = state.boxes[..., axis]
+        v[valid] = np.clip(v[valid], lo, hi)
+
+
 class PartFilter:
     """SIR filter over particles [R; box_1 … box_R] for one part type.
 
@@ -638,8 +668,12 @@ class PartFilter:
     """
 
     def __init__(self, config: PartFilterConfig, classifier: Any,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator,
+                 region: tuple[float, float, float, float] | None = None) -> None:
         self.config = config
+        #: (x_min, x_max, y_min, y_max) in odom: births only from voxels inside, part
+        #: centres kept within ``tile_margin_m`` of it (None: anywhere).
+        self.region = region
         self._classifier = classifier
         self._score = classifier_score_fn(classifier)
         spec = getattr(classifier, "feature_spec", None)
@@ -681,11 +715,20 @@ class PartFilter:
                 f"frame voxel size {frame.voxel_size_m.tolist()} differs from parameter "
                 f"'voxel_size_m' {list(self.config.voxel_size_m)}"
             )
-        index = VoxelIndex.from_frame(frame, self._spec)
-        proposal = birth_proposal(frame, index, self._score, self.config, self._rng) \
-            if len(frame) else None
+        return self.step_indexed(frame, VoxelIndex.from_frame(frame, self._spec))
+
+    @property
+    def feature_spec(self) -> FeatureSpec:
+        return self._spec
+
+    def step_indexed(self, frame: VoxelFrame, index: VoxelIndex) -> PartEstimates:
+        """:meth:`step` with the frame's :class:`VoxelIndex` already built (tiles share it)."""
+        proposal = birth_proposal(frame, index, self._score, self.config, self._rng,
+                                  self.region) if len(frame) else None
         self._state = predict_parts(self._state, self._transition, proposal, self.config,
                                     self._rng)
+        if self.region is not None:
+            _clip_to_region(self._state, self.region, self.config.tile_margin_m)
         a = part_probabilities(self._state, index, self._score)
         self._engine.update(part_log_likelihood(a, self._state.counts, self.config.likelihood_b,
                                                 self.config.likelihood_c))

@@ -180,7 +180,7 @@ class Pipeline:
         shape_model: ShapeModel | None = None,
     ) -> None:
         from chair_perception.core.classifier import PartClassifier
-        from chair_perception.core.particle_filter import PartFilter
+        from chair_perception.core.tiled_filter import make_part_filter
 
         self.config = config
         self.preprocessor = Preprocessor(config.preprocessor)
@@ -194,7 +194,7 @@ class Pipeline:
                     resolve_model_path(fcfg.model_path, config.config_dir), part_type=t
                 )
             seed: Any = fcfg.seed if rng_seed is None else [int(rng_seed), i]
-            self.filters[t] = PartFilter(fcfg, clf, np.random.default_rng(seed))
+            self.filters[t] = make_part_filter(fcfg, clf, np.random.default_rng(seed))
         model = shape_model if shape_model is not None else load_shape_model(config.verifier)
         self.verifier = StructureVerifier(config.verifier, model)
         self.chair_map = ChairMap(config.chair_map)
@@ -233,10 +233,11 @@ class Pipeline:
             timings[f"part_filter_{t}"] = 1e3 * (time.perf_counter() - t0)
             parts[t] = est.to_float32_roundtrip()
         t0 = time.perf_counter()
-        verified = self.verifier.verify(parts)
-        t1 = time.perf_counter()
-        # The verifier node reads the x, y, z (float32) of /voxels for the occlusion test.
+        # The verifier node reads the x, y, z (float32) of /voxels for the open-below-back
+        # check and the occlusion test.
         occupied = voxels.centers_m.astype(np.float32).astype(np.float64)
+        verified = self.verifier.verify(parts, occupied)
+        t1 = time.perf_counter()
         chairs = self.chair_map.update_from_base(verified, stamp_s, T_odom_base, occupied)
         t2 = time.perf_counter()
         timings["verification"] = 1e3 * (t1 - t0)

@@ -656,7 +656,8 @@ def chair_armchair(rng: np.random.Generator) -> Assembly:
 
 def chair_high_back(rng: np.random.Generator) -> Assembly:
     """Dining chair with a high (0.6–0.85 m above the seat) upholstered back."""
-    return _four_leg_chair(rng, "high_back", "high", stretchers=0.2, tilt=(0.05, 0.22))
+    return _four_leg_chair(rng, "high_back", "high", stretchers=0.2, high=True,
+                           tilt=(0.05, 0.22))
 
 
 def chair_round_seat_post(rng: np.random.Generator) -> Assembly:

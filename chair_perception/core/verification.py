@@ -21,6 +21,14 @@ Why a table or a stool is no chair: both have legs and a plate. The shape model'
 already keep most of their votes apart (a table's plate is about 0.72 m high, not 0.45 m; its
 legs stand on a wider ring), but a stool has the legs and seat of a chair. What no stool or table
 has is a back at the right place above and beside the seat, so the back is a required part type.
+A table's leg under its edge can still look like a post with a "back" above it, a wall or a
+cabinet front like a back with legs, and two neighbouring chairs' parts like a third chair.
+Given the frame's occupied voxels, two checks of the space itself reject them
+(:func:`seat_support_share`, :func:`below_back_share`): a chair has something to sit on at its
+seat centre, and its back stands on posts, not on a solid face down to the floor. Both measure
+occupancy in cells, not a design's shape, and were set on training-design recordings from the
+measures of every verified hypothesis.
+
 The chair's pose: the seat centre, refined by a weighted least-squares fit of the model to its
 matched parts; the heading from the back (the sitter faces away from it) or, without a back,
 from the layout of the legs (then ambiguous by a quarter turn).
@@ -36,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, optimize
 
 from chair_perception.core.config import param, validate
@@ -130,10 +138,21 @@ class VerifierConfig:
     min_matched_types: int = param(
         2, "minimum number of distinct part types among a chair's parts", low=1, high=16
     )
+    min_matched_parts: int = param(
+        1, "minimum number of parts a chair matches (all types together): a back and one "
+        "leg may be a table's leg under its edge; a back and two more parts are a chair's "
+        "structure", low=1, high=64
+    )
     required_min_vote_fraction: float = param(
         0.0, "a required part type counts only when one of its matched parts votes at least "
         "this share of its peak at the chair (it is where the model puts it, not only inside "
         "the box check); 0 = the box check alone", low=0.0, high=1.0,
+    )
+    required_min_width_m: float = param(
+        0.0, "a required part counts only when its box's longer horizontal side is at least "
+        "this long (m): a chair's back is about as wide as a sitter's back (28 cm and more in "
+        "every design known), a table leg or a stool's post is not; 0 = any width",
+        low=0.0, high=2.0,
     )
     min_part_probability: float = param(
         0.5, "parts with a lower existence probability do not vote", low=0.0, high=1.0
@@ -197,6 +216,45 @@ class VerifierConfig:
     )
     refine_position: bool = param(
         True, "refine the seat centre by a least-squares fit of the model to the matched parts"
+    )
+    open_below_back_max_occupancy: float = param(
+        1.0, "a chair's back stands on legs: below it, between open_below_floor_m and "
+        "open_below_seat_gap_m under the seat, at most this share of the cells across the "
+        "back's width may be occupied (a wall or a cabinet front is solid down to the floor); "
+        "1 = no check. Needs the occupied voxels (verify(..., occupied))", low=0.0, high=1.0,
+    )
+    open_below_floor_m: float = param(
+        0.08, "bottom of the region checked below the back, above the floor (m)", low=0.0,
+        high=2.0,
+    )
+    open_below_seat_gap_m: float = param(
+        0.1, "top of the region checked below the back: this far below the seat centre (m)",
+        low=0.0, high=2.0,
+    )
+    open_below_cell_m: tuple[float, ...] = param(
+        (0.03, 0.07), "cells of that region: across the back's width, and vertically (m)",
+        low=0.005, high=1.0, length=2,
+    )
+    open_below_depth_m: float = param(
+        0.06, "half depth of that region in front of and behind the back's plane (m)",
+        low=0.0, high=1.0,
+    )
+    seat_support_min_share: float = param(
+        0.0, "a chair has a seat to sit on: at least this share of the cells of a square of "
+        "2 seat_support_half_m around the seat centre must hold a voxel within "
+        "seat_support_dz_m of the seat's height (a back and legs around empty space are a "
+        "table's legs beside a wall, a stool's legs, two chairs' parts); 0 = no check. Needs "
+        "the occupied voxels", low=0.0, high=1.0,
+    )
+    seat_support_half_m: float = param(
+        0.15, "half side of the square of the seat check (m)", low=0.01, high=1.0,
+    )
+    seat_support_dz_m: float = param(
+        0.08, "height tolerance of the seat check around the seat centre (m)", low=0.0,
+        high=1.0,
+    )
+    seat_support_cell_m: float = param(
+        0.06, "cell of the seat check's square (m)", low=0.005, high=1.0,
     )
 
     def __post_init__(self) -> None:
@@ -322,21 +380,29 @@ class StructureVerifier:
 
     # ------------------------------------------------------------------ public
 
-    def verify(self, parts: Mapping[str, Any]) -> list[Chair]:
+    def verify(self, parts: Mapping[str, Any],
+               occupied: ArrayLike | None = None) -> list[Chair]:
         """Chairs among the estimated parts.
 
         ``parts`` maps a part type to its ``PartEstimates`` (odom frame; any object with
         ``centers_m`` (K, 3), ``sizes_m`` (K, 3), ``yaws_rad`` (K,), ``probabilities`` (K,),
         ``position_std_m`` (K, 3)). Types not configured are ignored; configured types that
-        are missing simply cast no votes. Returns chairs sorted by score, strongest first.
+        are missing simply cast no votes. ``occupied`` (V, 3): the frame's occupied voxel
+        centres (odom), for the seat-support and open-below-the-back checks (skipped
+        without them). Returns chairs sorted by score, strongest first.
         """
         votes = self._collect(parts)
         if len(votes) == 0:
             return []
+        occ = None
+        if occupied is not None and (self._config.open_below_back_max_occupancy < 1.0
+                                     or self._config.seat_support_min_share > 0.0):
+            occ = np.asarray(occupied, dtype=np.float64).reshape(-1, 3)
+            occ = occ[np.isfinite(occ).all(axis=1)]
         taken = np.zeros(len(votes), dtype=bool)
         chairs: list[Chair] = []
         for _, centre in self._hypotheses(votes):
-            chair, members = self._verify_hypothesis(votes, centre, taken)
+            chair, members = self._verify_hypothesis(votes, centre, taken, occ)
             if chair is not None:
                 taken[members] = True
                 chairs.append(chair)
@@ -765,8 +831,24 @@ class StructureVerifier:
         )
         return float(math.remainder(float(theta[int(np.argmax(score))]), 2.0 * math.pi))
 
+    def _free_space_ok(self, votes: _Votes, members: NDArray[np.int64],
+                       centre: NDArray[np.float64], occupied: NDArray[np.float64]) -> bool:
+        """The voxel checks of a hypothesis: something to sit on at the seat centre
+        (:func:`seat_support_share`), open space under its back (:func:`below_back_share`)."""
+        cfg = self._config
+        if cfg.seat_support_min_share > 0.0 and \
+                seat_support_share(centre, occupied, cfg) < cfg.seat_support_min_share:
+            return False
+        backs = [int(i) for i in members if votes.types[int(i)] == "back"]
+        if not backs or cfg.open_below_back_max_occupancy >= 1.0:
+            return True
+        return min(below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
+                                    centre, occupied, cfg)
+                   for i in backs) <= cfg.open_below_back_max_occupancy
+
     def _verify_hypothesis(
-        self, votes: _Votes, centre: NDArray[np.float64], taken: NDArray[np.bool_]
+        self, votes: _Votes, centre: NDArray[np.float64], taken: NDArray[np.bool_],
+        occupied: NDArray[np.float64] | None = None,
     ) -> tuple[Chair | None, NDArray[np.int64]]:
         cfg = self._config
         free = ~taken
@@ -785,15 +867,24 @@ class StructureVerifier:
             return None, members
         if any(t not in types for t in cfg.required_part_types):
             return None, members
+        if cfg.required_min_width_m > 0.0:
+            for t in cfg.required_part_types:
+                widest = max(float(np.max(votes.sizes[int(i), 0:2]))
+                             for i in members if votes.types[int(i)] == t)
+                if widest < cfg.required_min_width_m:
+                    return None, members
         if cfg.required_min_vote_fraction > 0.0:
             for t in cfg.required_part_types:
                 share = max(float(v[int(i)] / max(float(votes.weight[int(i)]), 1e-12))
                             for i in members if votes.types[int(i)] == t)
                 if share < cfg.required_min_vote_fraction:
                     return None, members
-        if len(types) < cfg.min_matched_types:
+        if len(types) < cfg.min_matched_types or members.size < cfg.min_matched_parts:
             return None, members
         if self._opposed(votes, centre, members):
+            return None, members
+        if occupied is not None and len(occupied) and not self._free_space_ok(
+                votes, members, centre, occupied):
             return None, members
         yaw = self._yaw(votes, members, centre, v)
         parts = tuple(
@@ -807,6 +898,63 @@ class StructureVerifier:
             for i in members
         )
         return Chair(position_m=centre.copy(), yaw_rad=yaw, score=score, parts=parts), members
+
+
+def below_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
+                     back_yaw: float, centre: NDArray[np.float64],
+                     occupied: NDArray[np.float64], cfg: VerifierConfig) -> float:
+    """Share of the (u, z) cells occupied under a back (odom, metres): u along the back's
+    longer horizontal side, |v| across it within half its depth + ``open_below_depth_m``, z
+    from ``open_below_floor_m`` to ``open_below_seat_gap_m`` under the seat centre
+    ``centre``. A chair's back stands on two posts; a wall or a cabinet front is solid."""
+    width, depth = float(max(back_size[0], back_size[1])), float(min(back_size[0],
+                                                                    back_size[1]))
+    axis = back_yaw + (0.5 * math.pi if back_size[1] > back_size[0] else 0.0)
+    cu, su = math.cos(axis), math.sin(axis)
+    d = occupied[:, 0:2] - back_center[None, 0:2]
+    u = d[:, 0] * cu + d[:, 1] * su
+    v = -d[:, 0] * su + d[:, 1] * cu
+    cell_u, cell_z = cfg.open_below_cell_m
+    half_v = 0.5 * depth + cfg.open_below_depth_m
+    cells = _slab_cells(u, v, occupied[:, 2], 0.5 * width, (-half_v, half_v),
+                        (cfg.open_below_floor_m, float(centre[2]) - cfg.open_below_seat_gap_m),
+                        cell_u, cell_z)
+    return float(cells.mean()) if cells.size else 0.0
+
+
+def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
+                       cfg: VerifierConfig) -> float:
+    """Share of the cells of the square around the seat centre (``seat_support_half_m``,
+    cells of ``seat_support_cell_m``, axis aligned) that hold a voxel within
+    ``seat_support_dz_m`` of the seat's height."""
+    h, cell = cfg.seat_support_half_m, cfg.seat_support_cell_m
+    n = max(1, round(2.0 * h / cell))
+    d = occupied[:, 0:2] - centre[None, 0:2]
+    sel = (np.abs(d[:, 0]) < h) & (np.abs(d[:, 1]) < h) & (
+        np.abs(occupied[:, 2] - centre[2]) <= cfg.seat_support_dz_m)
+    if not sel.any():
+        return 0.0
+    ij = np.minimum(((d[sel] + h) / (2.0 * h / n)).astype(np.int64), n - 1)
+    return float(np.unique(ij[:, 0] * n + ij[:, 1]).size / (n * n))
+
+
+def _slab_cells(u: NDArray[np.float64], v: NDArray[np.float64], z: NDArray[np.float64],
+                half_width: float, v_range: tuple[float, ...], z_range: tuple[float, float],
+                cell_u: float, cell_z: float) -> NDArray[np.bool_]:
+    """(nu, nz) occupancy of the cells of the slab |u| < half_width, v and z in range
+    (empty (0, 0) when the slab is thinner than one cell)."""
+    nu = max(1, math.ceil(2.0 * half_width / cell_u))
+    nz = math.floor((z_range[1] - z_range[0]) / cell_z)
+    if nz < 1:
+        return np.zeros((0, 0), dtype=bool)
+    grid = np.zeros((nu, nz), dtype=bool)
+    inside = (np.abs(u) < half_width) & (v >= v_range[0]) & (v <= v_range[1]) & \
+        (z >= z_range[0]) & (z < z_range[0] + nz * cell_z)
+    if inside.any():
+        iu = np.minimum(((u[inside] + half_width) / cell_u).astype(np.int64), nu - 1)
+        iz = np.minimum(((z[inside] - z_range[0]) / cell_z).astype(np.int64), nz - 1)
+        grid[iu, iz] = True
+    return grid
 
 
 def chair_parts_by_type(chair: Chair) -> dict[str, list[ChairPart]]:

@@ -27,8 +27,9 @@ from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from chair_perception.core.classifier import PartClassifier
-from chair_perception.core.particle_filter import PartFilter, PartFilterConfig, warmup
+from chair_perception.core.particle_filter import PartFilterConfig, warmup
 from chair_perception.core.parts import PartEstimates
+from chair_perception.core.tiled_filter import make_part_filter
 from chair_perception.core.voxels import VoxelFrame
 from chair_perception.errors import CloudFormatError, ConfigError, ModelError
 from chair_perception.io.messages import (
@@ -127,7 +128,7 @@ class PartFilterNode(Node):
         cfg = self._config
         self._classifier = load_classifier(cfg)
         warmup()
-        self._filter = PartFilter(cfg, self._classifier, np.random.default_rng(cfg.seed))
+        self._filter = make_part_filter(cfg, self._classifier, np.random.default_rng(cfg.seed))
         self._guard = StampGuard()
         self._diag = Diagnostics(self)
         t = cfg.part_type
@@ -144,7 +145,7 @@ class PartFilterNode(Node):
 
     def _set_config(self, cfg: PartFilterConfig) -> None:
         self._config = cfg
-        self._filter = PartFilter(cfg, self._classifier, np.random.default_rng(cfg.seed))
+        self._filter = make_part_filter(cfg, self._classifier, np.random.default_rng(cfg.seed))
         self.get_logger().info("parameters changed; filter reset")
 
     def _on_voxels(self, msg: PointCloud2) -> None:

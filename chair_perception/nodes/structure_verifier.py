@@ -168,8 +168,8 @@ class StructureVerifierNode(Node):
             )
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         self._voxels: dict[int, np.ndarray] = {}
-        if self._mcfg.occlusion_check:
-            self.create_subscription(PointCloud2, "voxels", self._on_voxels, OUTPUT_QOS)
+        # /voxels: the map's occlusion test and the verifier's open-below-the-back check.
+        self.create_subscription(PointCloud2, "voxels", self._on_voxels, OUTPUT_QOS)
         self.create_timer(0.05, self._flush)
         watch_config(self, lambda: self._vcfg, self._set_verifier_config)
         watch_config(self, lambda: self._mcfg, self._set_map_config)
@@ -298,17 +298,17 @@ class StructureVerifierNode(Node):
     def _process(self, key: int, entry: _Stamp) -> None:
         t0 = time.perf_counter()
         self._last_done_ns = key
-        verified = self._verifier.verify(entry.parts)
+        occupied = self._voxels.get(key)
+        for k in [k for k in self._voxels if k <= key]:
+            del self._voxels[k]
+        if occupied is None:
+            self._diag.count("no_voxels")
+        verified = self._verifier.verify(entry.parts, occupied)
         pose = self._odom.pose_at(entry.stamp_s)
         if pose is None:
             self._diag.warn("no odometry at the parts' stamp; in-view test skipped",
                             key="no_odometry")
             self._diag.count("no_odometry")
-        occupied = self._voxels.get(key)
-        for k in [k for k in self._voxels if k <= key]:
-            del self._voxels[k]
-        if occupied is None and self._mcfg.occlusion_check:
-            self._diag.count("no_voxels")
         chairs = self._map.update_from_base(verified, entry.stamp_s, pose, occupied)
         self._publish(verified, chairs, entry.stamp)
         self._diag.timing(1e3 * (time.perf_counter() - t0))

@@ -48,15 +48,19 @@ TARGET_RATIO = 3.0
 #: The paper's parameters (first paper, section V).
 PAPER_PARTICLES = 1000
 PAPER_MAX_PARTS = 5
+PAPER_BIRTH_CANDIDATES = 256
 PAPER_WINDOW = (21, 21, 15)
 PIPELINE_STAGES = ("registration", "voxels", "shape_factors")
 BASELINE_STAGES = ("registration", "clustering")
 
 
 def paper_parameters(config: PipelineConfig) -> PipelineConfig:
-    """``config`` with N = 1000, M = 5 for every part filter and the 21×21×15 window."""
+    """``config`` with one filter for the whole view (no tiles), N = 1000, M = 5 and 256
+    birth candidates for every part type, and the 21×21×15 window."""
     filters = tuple(dataclasses.replace(f, num_particles=PAPER_PARTICLES,
-                                        max_parts=PAPER_MAX_PARTS) for f in config.part_filters)
+                                        max_parts=PAPER_MAX_PARTS, tile_size_m=0.0,
+                                        birth_candidates=PAPER_BIRTH_CANDIDATES)
+                    for f in config.part_filters)
     pre = dataclasses.replace(config.preprocessor, window_voxels=PAPER_WINDOW)
     return dataclasses.replace(config, preprocessor=pre, part_filters=filters)
 
@@ -261,6 +265,7 @@ def run_bench(targets: list[tuple[str, Path]], config: PipelineConfig, *, max_fr
 
 def _config_line(config: PipelineConfig) -> str:
     f = ", ".join(f"{c.part_type} N={c.num_particles} M={c.max_parts}"
+                  + (f" per {c.tile_size_m:g} m tile" if c.tile_size_m > 0 else "")
                   for c in config.part_filters)
     w = "×".join(str(v) for v in config.preprocessor.window_voxels)
     return f"{f}; window {w}; K={config.preprocessor.accumulate_clouds}"

@@ -51,8 +51,9 @@ def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = N
                  ) -> dict[str, float]:
     """Median / p95 step time (ms) of the ``part_type`` filter over ``frames`` (× repeat)."""
     from chair_perception.core.classifier import PartClassifier
-    from chair_perception.core.particle_filter import PartFilter, warmup
+    from chair_perception.core.particle_filter import warmup
     from chair_perception.core.pipeline import resolve_model_path
+    from chair_perception.core.tiled_filter import make_part_filter
     from chair_perception.tools.train import _config_dir, load_filter_config
 
     cfg = load_filter_config(part_type, _config_dir())
@@ -67,7 +68,7 @@ def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = N
     cpu = []
     r_hat = []
     for r in range(repeat):
-        pf = PartFilter(cfg, clf, np.random.default_rng([seed, r]))
+        pf = make_part_filter(cfg, clf, np.random.default_rng([seed, r]))
         for frame in frames:
             t0 = time.perf_counter()
             c0 = time.process_time()

@@ -41,6 +41,11 @@ PART_TOLERANCE: dict[str, tuple[float, bool]] = {
     "leg": (0.08, True), "seat": (0.10, False), "back": (0.15, False),
 }
 _DEFAULT_PART_TOLERANCE = (0.15, False)
+#: Range bins of the in-view recall (robot to seat centre, metres): a chair at 6 m is a few
+#: pixels wide on a 176 × 144 camera.
+RANGE_BINS_M: tuple[tuple[str, float, float], ...] = (
+    ("0-3 m", 0.0, 3.0), ("3-5 m", 3.0, 5.0), ("over 5 m", 5.0, math.inf),
+)
 
 
 @dataclass
@@ -66,6 +71,8 @@ class SceneScore:
     parts_true: dict[str, int] = field(default_factory=dict)
     parts_found: dict[str, int] = field(default_factory=dict)
     unmatched_lines: int = 0
+    range_expected: dict[str, int] = field(default_factory=dict)
+    range_recalled: dict[str, int] = field(default_factory=dict)
 
     def merge(self, other: SceneScore) -> None:
         for name in ("frames", "expected", "recalled", "reported", "true_positive",
@@ -75,7 +82,7 @@ class SceneScore:
         for name in ("centre_errors_m", "yaw_errors_deg", "frames_to_first"):
             getattr(self, name).extend(getattr(other, name))
         for name in ("false_near", "parts_reported", "parts_matched", "parts_true",
-                     "parts_found"):
+                     "parts_found", "range_expected", "range_recalled"):
             mine = getattr(self, name)
             for k, v in getattr(other, name).items():
                 mine[k] = mine.get(k, 0) + v
@@ -99,6 +106,11 @@ class SceneScore:
             "scene": self.name,
             "frames": self.frames,
             "in_view_recall": ratio(self.recalled, self.expected),
+            "in_view_recall_by_range": {
+                label: {"recall": ratio(self.range_recalled.get(label, 0),
+                                        self.range_expected.get(label, 0)),
+                        "expected": self.range_expected.get(label, 0)}
+                for label, _, _ in RANGE_BINS_M},
             "precision": ratio(self.true_positive, self.reported),
             "false_chairs_per_frame": ratio(self.false_positive, self.frames),
             "false_chairs_near": dict(sorted(self.false_near.items())),
@@ -229,8 +241,13 @@ def evaluate_scene(
         for j, cid in enumerate(chair_ids):
             if cid in in_view and view_counts[k, j] >= min_view_frames:
                 score.expected += 1
-                if j in paired_truth:
-                    score.recalled += 1
+                hit = j in paired_truth
+                score.recalled += hit
+                w = chairs[j].position_m
+                rng = math.hypot(w[0] - f.true_pose[0], w[1] - f.true_pose[1])
+                label = next(lb for lb, lo, hi in RANGE_BINS_M if lo <= rng < hi)
+                score.range_expected[label] = score.range_expected.get(label, 0) + 1
+                score.range_recalled[label] = score.range_recalled.get(label, 0) + hit
         for r, c, dist in pairs:
             score.centre_errors_m.append(dist)
             yaw = float(reported[r].get("yaw", 0.0))
@@ -339,6 +356,10 @@ def run(args: argparse.Namespace) -> int:
     summaries = [s.summary() for s in scores]
     overall = total.summary()
     print(table([*summaries, overall] if len(summaries) > 1 else summaries))
+    by_range = overall["in_view_recall_by_range"]
+    print("in-view recall by range: " + ", ".join(
+        f"{label} {_fmt(v['recall'], '.3f')} ({v['expected']} chair-frames)"
+        for label, v in by_range.items()))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"scenes": summaries, "overall": overall,

@@ -194,7 +194,7 @@ def _observed(voxels: Any, box: NDArray[np.float64], min_voxels: int = 3) -> boo
 def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Mapping[str, Any],
                      classifiers: Mapping[str, Any], settle: int = 8) -> dict[str, Any]:
     """Run one filter a part type over every loaded recording; the metrics per type."""
-    from chair_perception.core.particle_filter import PartFilter
+    from chair_perception.core.tiled_filter import make_part_filter
 
     out: dict[str, Any] = {}
     for t, cfg in filter_configs.items():
@@ -203,7 +203,7 @@ def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Ma
         tp_obs = n_obs = 0
         count_ok = count_map = count_frames = 0
         for frames in recordings:
-            pf = PartFilter(cfg, classifiers[t], np.random.default_rng(cfg.seed))
+            pf = make_part_filter(cfg, classifiers[t], np.random.default_rng(cfg.seed))
             streak: dict[tuple[int, int], int] = {}
             for k, fr in enumerate(frames):
                 est = pf.step(fr.voxels)
@@ -229,7 +229,7 @@ def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Ma
                     n_prec += len(est)
                     tp_prec += len(matches)
                     tp_chair += sum(1 for js in matches.values() if truth[js[0]].is_chair)
-                n = min(len(established), cfg.max_parts)
+                n = min(len(established), len(est.count_probabilities) - 1)
                 if n >= 1:
                     count_frames += 1
                     count_ok += bool(est.count_probabilities[n] > 0.5)

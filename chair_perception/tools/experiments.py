@@ -245,6 +245,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from chair_perception.core.ground_truth import load_ground_truth
     from chair_perception.errors import ChairPerceptionError
+    from chair_perception.tools.bench import paper_parameters
     from chair_perception.tools.detect import load_pipeline_config
     from chair_perception.tools.evaluate import evaluate_scene, table
     from chair_perception.tools.plot import collect_run, plot_counts, plot_snapshot
@@ -277,7 +278,10 @@ def run(args: argparse.Namespace) -> int:
         truth = load_ground_truth(gt)
         t0 = time.perf_counter()
         snap = (min(20, frames - 1),) if name == "paper1" else ()
-        rec = collect_run(folder, config, snapshot_frames=snap)
+        # The first paper's figures show P(R_k = r) of one filter over the view: its
+        # parameters (no tiles, N = 1000, M = 5); the second paper's, the shipped graph.
+        cfg = paper_parameters(config) if name == "paper1" else config
+        rec = collect_run(folder, cfg, snapshot_frames=snap)
         log(f"experiments: {name}: {len(rec.stamps_s)} frames through the pipeline in "
             f"{time.perf_counter() - t0:.0f} s")
         if name == "paper2":

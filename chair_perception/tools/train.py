@@ -64,7 +64,7 @@ PART_TYPES = ("leg", "seat", "back")
 #: and read exactly.
 FEATURE_SPECS: dict[str, FeatureSpec] = {
     "leg": FeatureSpec(),
-    "seat": FeatureSpec(sample_step_m=0.03),
+    "seat": FeatureSpec(shell_margin_m=0.12, sample_step_m=0.03),
     "back": FeatureSpec(),
 }
 
@@ -88,6 +88,7 @@ class LabelRule:
     yaw_gate_rad: float | None  # positives must be this close in yaw; None: any
     yaw_period_rad: float = math.pi  # yaw compared modulo this (π/2: near-square plates)
     yaw_neg_rad: float | None = None  # a box turned this far off a part is a negative
+    near_misses: int = 4  # boxes per part moved just past the negative gate
 
 
 #: Seats and backs must be localised to ~10 cm and ~20° (what the structure verifier and
@@ -95,10 +96,14 @@ class LabelRule:
 #: 0.5 rad off it, are negatives, not ignored, so the classifier learns where the part is and
 #: how it is turned, not only that a plate is near. A seat's yaw is compared modulo a quarter
 #: turn (seat plates are close to square), a back's by the direction of its longer side.
+#: A part is often seen in part (the front half of a seat, one side of a back), so the voxels
+#: of a true box lie off its centre; with few boxes moved just past the gate as negatives a
+#: linear model learns "off-centre voxels mean a part" and pulls the filter's boxes off the
+#: part. Seats and backs therefore get many near misses (``near_misses`` a part and frame).
 RULES: dict[str, LabelRule] = {
     "leg": LabelRule(0.02, 0.10, 0.05, 0.30, (0.008, 0.008, 0.04), 0.15, 0.0, None),
     "seat": LabelRule(0.05, 0.05, 0.12, 0.10, (0.02, 0.02, 0.015), 0.1, 0.12, 0.3,
-                      0.5 * math.pi, 0.5),
+                      0.5 * math.pi, 0.5, near_misses=16),
     "back": LabelRule(0.05, 0.10, 0.10, 0.25, (0.02, 0.015, 0.04), 0.12, 0.1, 0.3,
                       math.pi, 0.5),
 }
@@ -230,11 +235,13 @@ class _ConstantScore:
 
 
 def frame_samples(frame: VoxelFrame, objects: Any, cfg: PartFilterConfig, spec: FeatureSpec,
-                  rng: np.random.Generator, *, n_jitter: int = 8, n_near: int = 4,
+                  rng: np.random.Generator, *, n_jitter: int = 8, n_near: int | None = None,
                   n_proposal: int = 48, n_random: int = 24, n_empty: int = 6,
                   min_part_voxels: int = 3) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Features (B, F) and labels (B,) in {0, 1} of labelled boxes of one frame."""
     rule = RULES.get(cfg.part_type, RULES["leg"])
+    if n_near is None:
+        n_near = rule.near_misses
     chair, other = true_part_boxes(objects, cfg.part_type)
     centers = frame.centers_m
     visible = np.array([points_in_box(centers, p).sum() >= min_part_voxels for p in chair],
@@ -371,9 +378,9 @@ def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
     negatives) gives its features and those of ``n_jitter`` slightly moved
     copies. Returns, per part type, one (B, F) array a run.
     """
-    from chair_perception.core.particle_filter import PartFilter
     from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig
     from chair_perception.core.simulation import SimConfig, Simulator
+    from chair_perception.core.tiled_filter import make_part_filter
 
     out: dict[str, list[NDArray[np.float64]]] = {t: [] for t in cfgs}
     for r, run in enumerate(runs):
@@ -382,7 +389,7 @@ def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
                                   config=SimConfig(duration_s=frames / 15.0 + 1.0))
         pre = Preprocessor(PreprocessorConfig())
         rng = np.random.default_rng([seed, run.seed, 3])
-        filters = {t: PartFilter(cfg, models[t], np.random.default_rng([seed, run.seed, i]))
+        filters = {t: make_part_filter(cfg, models[t], np.random.default_rng([seed, run.seed, i]))
                    for i, (t, cfg) in enumerate(cfgs.items())}
         feats: dict[str, list[NDArray[np.float64]]] = {t: [] for t in cfgs}
         for k in range(min(frames, sim.frame_count)):

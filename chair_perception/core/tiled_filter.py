@@ -1,0 +1,212 @@
+"""A bank of part filters, one per square tile of the odom plane.
+
+The paper's filter holds at most M parts in every particle (M = 5 for legs). That is enough for
+one chair; a room seen by a moving robot holds several chairs and tables, twenty legs in view
+at once, and a single joint state of twenty boxes is beyond any particle count: the filter
+keeps the five best-scored legs and never represents the rest. Parts of different pieces of
+furniture are independent, so the joint state factorises over space: the odom plane is cut
+into square tiles of ``tile_size_m`` (about one chair's footprint or two), and each tile that
+holds in-band voxels runs its own :class:`~chair_perception.core.particle_filter.PartFilter`
+with the paper's state, transition, births and weight, its births drawn only from voxels in
+the tile and its part centres kept within ``tile_margin_m`` of it. Every tile's particles are
+the paper's particles; only their support is local.
+
+- Tiles are fixed in odom, so a tile's particles stay with the furniture as the robot moves.
+- A tile runs while the frame has at least ``tile_min_voxels`` in-band voxels in it; a tile
+  without them is dropped with its particles (nothing can be born there, and its parts would
+  only die). At most ``max_tiles`` run in a frame: tiles that hold parts first, then those
+  with the largest birth-proposal mass (shape factors · ``birth_shape_preference``).
+- Each tile draws its randomness from its own generator, seeded from the bank's generator
+  and the tile's index, so the output depends on the frames and the seed only.
+- The estimate joins the tiles' estimates; a part that two neighbouring tiles both hold near
+  their common border is kept once (the more probable; closer than ``min_separation_m``
+  horizontally and ``min_separation_z_m`` vertically means the same part, the rule the filter
+  itself applies inside a particle). P(R_k = r) is the distribution of the sum of the tiles'
+  independent counts (their convolution), ``max_parts_total`` + 1 long, higher counts lumped
+  into the last bin.
+
+``tile_size_m`` = 0 gives the plain filter (:func:`make_part_filter`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from chair_perception.core.features import VoxelIndex
+from chair_perception.core.particle_filter import PartFilter, PartFilterConfig
+from chair_perception.core.parts import PartEstimates
+from chair_perception.core.voxels import VoxelFrame
+
+Tile = tuple[int, int]
+
+
+def make_part_filter(config: PartFilterConfig, classifier: Any,
+                     rng: np.random.Generator) -> PartFilter | TiledPartFilter:
+    """The filter ``config`` asks for: tiled when ``tile_size_m`` > 0, else the paper's."""
+    if config.tile_size_m > 0:
+        return TiledPartFilter(config, classifier, rng)
+    return PartFilter(config, classifier, rng)
+
+
+def convolve_counts(distributions: list[NDArray[np.float64]], length: int
+                    ) -> NDArray[np.float64]:
+    """Distribution (length,) of the sum of independent counts; the tail lumped at the end."""
+    out = np.zeros(length)
+    out[0] = 1.0
+    for d in distributions:
+        full = np.convolve(out, np.asarray(d, dtype=np.float64))
+        out = full[:length].copy()
+        out[-1] += full[length:].sum()
+    total = out.sum()
+    return out / total if total > 0 else out
+
+
+def deduplicate(est: PartEstimates, separation_xy_m: float, separation_z_m: float
+                ) -> NDArray[np.int64]:
+    """Indices of the estimates to keep: greedily by probability, none closer than the
+    separation to one kept before (horizontally, while also within ``separation_z_m``)."""
+    order = np.argsort(-est.probabilities, kind="stable")
+    kept: list[int] = []
+    c = est.centers_m
+    for i in order:
+        clash = False
+        for j in kept:
+            if (math.hypot(c[i, 0] - c[j, 0], c[i, 1] - c[j, 1]) < separation_xy_m
+                    and abs(c[i, 2] - c[j, 2]) < separation_z_m):
+                clash = True
+                break
+        if not clash:
+            kept.append(int(i))
+    return np.asarray(sorted(kept), dtype=np.int64)
+
+
+class TiledPartFilter:
+    """Part filters on odom tiles (see the module docstring); the interface of PartFilter."""
+
+    def __init__(self, config: PartFilterConfig, classifier: Any,
+                 rng: np.random.Generator) -> None:
+        if config.tile_size_m <= 0:
+            raise ValueError("TiledPartFilter needs tile_size_m > 0")
+        self.config = config
+        self._classifier = classifier
+        self._tiles: dict[Tile, PartFilter] = {}
+        self._last: PartEstimates | None = None
+        self.reset(rng)
+
+    # -- PartFilter's interface
+    @property
+    def transition(self) -> NDArray[np.float64]:
+        return self.config.transition()
+
+    @property
+    def last_estimate(self) -> PartEstimates | None:
+        return self._last
+
+    @property
+    def tiles(self) -> tuple[Tile, ...]:
+        """The tiles (ix, iy) that ran in the last frame."""
+        return tuple(sorted(self._tiles))
+
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """Forget every tile (optionally with a new generator for the tiles' seeds)."""
+        if rng is not None:
+            self._seed = int(rng.integers(0, 2**62))
+        self._tiles = {}
+        self._last = None
+
+    def particles(self) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+        """Every running tile's particles, stacked; each tile's weights sum to 1/#tiles."""
+        m = self.config.max_parts
+        if not self._tiles:
+            return np.zeros((0, m, 7)), np.zeros(0, dtype=np.int64), np.zeros(0)
+        parts = [self._tiles[k].particles() for k in sorted(self._tiles)]
+        n = len(parts)
+        return (np.concatenate([p[0] for p in parts]),
+                np.concatenate([p[1] for p in parts]),
+                np.concatenate([p[2] / n for p in parts]))
+
+    def step(self, frame: VoxelFrame) -> PartEstimates:
+        cfg = self.config
+        if not np.allclose(frame.voxel_size_m, cfg.voxel_size_m, rtol=1e-6, atol=1e-9):
+            raise ValueError(
+                f"frame voxel size {frame.voxel_size_m.tolist()} differs from parameter "
+                f"'voxel_size_m' {list(cfg.voxel_size_m)}"
+            )
+        active = self._select_tiles(frame)
+        self._tiles = {k: self._tiles.get(k) or self._new_tile(k) for k in active}
+        estimates: list[PartEstimates] = []
+        if self._tiles:
+            spec = next(iter(self._tiles.values())).feature_spec
+            index = VoxelIndex.from_frame(frame, spec)
+            for k in sorted(self._tiles):
+                estimates.append(self._tiles[k].step_indexed(frame, index))
+        est = self._join(estimates, frame.stamp_s)
+        self._last = est
+        return est
+
+    # -- tiles
+    def _tile_of(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
+        return np.floor(xy / self.config.tile_size_m).astype(np.int64)
+
+    def _new_tile(self, key: Tile) -> PartFilter:
+        s = self.config.tile_size_m
+        region = (key[0] * s, (key[0] + 1) * s, key[1] * s, (key[1] + 1) * s)
+        rng = np.random.default_rng([self._seed, key[0] + 2**31, key[1] + 2**31])
+        return PartFilter(self.config, self._classifier, rng, region=region)
+
+    def _select_tiles(self, frame: VoxelFrame) -> list[Tile]:
+        cfg = self.config
+        if len(frame) == 0:
+            return []
+        c = frame.centers_m
+        band = (c[:, 2] >= cfg.birth_band_min_m) & (c[:, 2] <= cfg.birth_band_max_m)
+        if not band.any():
+            return []
+        keys = self._tile_of(c[band, 0:2])
+        mass = cfg.birth_uniform_weight + frame.shape_factors[band].astype(np.float64) @ \
+            np.asarray(cfg.birth_shape_preference, dtype=np.float64)
+        uniq, inverse, n = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
+        tile_mass = np.bincount(inverse, weights=mass, minlength=len(uniq))
+        ok = n >= cfg.tile_min_voxels
+        candidates = [(tuple(int(v) for v in uniq[i]), float(tile_mass[i]))
+                      for i in np.flatnonzero(ok)]
+        if len(candidates) <= cfg.max_tiles:
+            return [k for k, _ in candidates]
+
+        def holds_parts(key: Tile) -> bool:
+            f = self._tiles.get(key)
+            return f is not None and f.last_estimate is not None and len(f.last_estimate) > 0
+
+        candidates.sort(key=lambda km: (not holds_parts(km[0]), -km[1], km[0]))
+        return [k for k, _ in candidates[: cfg.max_tiles]]
+
+    def _join(self, estimates: list[PartEstimates], stamp_s: float) -> PartEstimates:
+        cfg = self.config
+        length = cfg.max_parts_total + 1
+        counts = convolve_counts([e.count_probabilities for e in estimates], length)
+        if not estimates:
+            empty = PartEstimates.empty(cfg.part_type, stamp_s, cfg.max_parts)
+            return PartEstimates(empty.part_type, empty.stamp_s, empty.centers_m,
+                                 empty.sizes_m, empty.yaws_rad, empty.probabilities,
+                                 empty.position_std_m, counts)
+        joined = PartEstimates(
+            part_type=cfg.part_type,
+            stamp_s=float(stamp_s),
+            centers_m=np.concatenate([e.centers_m for e in estimates]).reshape(-1, 3),
+            sizes_m=np.concatenate([e.sizes_m for e in estimates]).reshape(-1, 3),
+            yaws_rad=np.concatenate([e.yaws_rad for e in estimates]),
+            probabilities=np.concatenate([e.probabilities for e in estimates]),
+            position_std_m=np.concatenate([e.position_std_m for e in estimates]).reshape(-1, 3),
+            count_probabilities=counts,
+        )
+        keep = deduplicate(joined, cfg.min_separation_m, cfg.min_separation_z_m)
+        return PartEstimates(
+            part_type=joined.part_type, stamp_s=joined.stamp_s,
+            centers_m=joined.centers_m[keep], sizes_m=joined.sizes_m[keep],
+            yaws_rad=joined.yaws_rad[keep], probabilities=joined.probabilities[keep],
+            position_std_m=joined.position_std_m[keep], count_probabilities=counts)

@@ -1,0 +1,122 @@
+"""The tiled part filter: many parts over a room, one paper filter per odom tile."""
+
+import numpy as np
+import pytest
+from test_particle_filter import SIZE, StickScorer, _centres_of, stick_frame
+
+from chair_perception.core.particle_filter import PartFilter, PartFilterConfig
+from chair_perception.core.parts import PartEstimates
+from chair_perception.core.tiled_filter import (
+    TiledPartFilter,
+    convolve_counts,
+    deduplicate,
+    make_part_filter,
+)
+from chair_perception.core.voxels import VoxelFrame
+
+#: Four chairs' worth of legs (16 sticks) over a 3 m × 1.5 m area: three times M = 5.
+ROOM = np.array([[x0 + dx, y0 + dy] for x0, y0 in ((0.3, 0.3), (1.3, 0.3), (2.3, 0.3),
+                                                     (0.3, 1.2))
+                 for dx in (0.0, 0.4) for dy in (0.0, 0.4)])
+TILED = PartFilterConfig(tile_size_m=1.0, num_particles=300, tile_min_voxels=3)
+
+
+def _room_frame(rng, stamp, sticks=ROOM):
+    return stick_frame(rng, stamp, sticks, floor=0)
+
+
+def _run(cfg, sticks, steps, seed=3):
+    frames_rng = np.random.default_rng(100)
+    pf = make_part_filter(cfg, StickScorer(sticks), np.random.default_rng(seed))
+    ests = [pf.step(_room_frame(frames_rng, 0.5 * k, sticks)) for k in range(steps)]
+    return pf, ests
+
+
+def _recall(est, sticks, gate=0.05):
+    truth = _centres_of(sticks)
+    d = np.hypot(est.centers_m[:, None, 0] - truth[None, :, 0],
+                 est.centers_m[:, None, 1] - truth[None, :, 1])
+    return float((d.min(axis=0) < gate).mean()) if len(est) else 0.0
+
+
+def test_factory_picks_the_filter():
+    scorer = StickScorer(ROOM)
+    assert isinstance(make_part_filter(PartFilterConfig(), scorer, np.random.default_rng(0)),
+                      PartFilter)
+    assert isinstance(make_part_filter(TILED, scorer, np.random.default_rng(0)),
+                      TiledPartFilter)
+    with pytest.raises(ValueError, match="tile_size_m"):
+        TiledPartFilter(PartFilterConfig(), scorer, np.random.default_rng(0))
+
+
+def test_tiles_find_more_parts_than_one_filter_can_hold():
+    _, plain = _run(PartFilterConfig(), ROOM, 25)
+    assert len(plain[-1]) <= 5  # M = 5: the paper's filter cannot hold sixteen legs
+    pf, tiled = _run(TILED, ROOM, 25)
+    est = tiled[-1]
+    assert _recall(est, ROOM) >= 0.9
+    truth = _centres_of(ROOM)
+    d = np.hypot(est.centers_m[:, None, 0] - truth[None, :, 0],
+                 est.centers_m[:, None, 1] - truth[None, :, 1])
+    assert np.all(d.min(axis=1) < 0.05)  # no false part
+    assert len(set(d.argmin(axis=1))) == len(est)  # and none counted twice
+    # Four tiles run (the sticks' tiles), the count distribution is the sum's.
+    assert pf.tiles == ((0, 0), (0, 1), (1, 0), (2, 0))
+    assert est.count_probabilities.shape == (TILED.max_parts_total + 1,)
+    assert est.count_probabilities.sum() == pytest.approx(1.0)
+    assert int(np.argmax(est.count_probabilities)) in range(14, 17)
+    boxes, counts, weights = pf.particles()
+    assert boxes.shape == (4 * 300, 5, 7) and counts.shape == (1200,)
+    assert weights.sum() == pytest.approx(1.0)
+
+
+def test_tile_parts_stay_near_their_tile():
+    pf, _ = _run(TILED, ROOM, 10)
+    for (ix, iy), f in zip(pf.tiles, [pf._tiles[k] for k in pf.tiles], strict=True):
+        boxes, counts, _ = f.particles()
+        valid = np.arange(boxes.shape[1])[None, :] < counts[:, None]
+        c = boxes[valid][:, 0:2]
+        m = TILED.tile_margin_m + 1e-9
+        assert np.all((c[:, 0] >= ix - m) & (c[:, 0] <= ix + 1 + m))
+        assert np.all((c[:, 1] >= iy - m) & (c[:, 1] <= iy + 1 + m))
+
+
+def test_seeded_and_reset():
+    _, a = _run(TILED, ROOM, 6, seed=7)
+    _, b = _run(TILED, ROOM, 6, seed=7)
+    _, c = _run(TILED, ROOM, 6, seed=8)
+    for ea, eb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(ea.centers_m, eb.centers_m)
+        np.testing.assert_array_equal(ea.count_probabilities, eb.count_probabilities)
+    assert not np.array_equal(a[-1].count_probabilities, c[-1].count_probabilities)
+    pf = make_part_filter(TILED, StickScorer(ROOM), np.random.default_rng(0))
+    pf.step(_room_frame(np.random.default_rng(1), 0.0))
+    assert pf.tiles
+    pf.reset()
+    assert pf.tiles == () and pf.last_estimate is None
+
+
+def test_empty_frames_and_max_tiles():
+    pf = make_part_filter(TILED, StickScorer(ROOM), np.random.default_rng(0))
+    est = pf.step(VoxelFrame.empty(0.0, SIZE))
+    assert len(est) == 0 and est.count_probabilities[0] == pytest.approx(1.0)
+    two = PartFilterConfig(tile_size_m=1.0, num_particles=100, tile_min_voxels=3, max_tiles=2)
+    pf = make_part_filter(two, StickScorer(ROOM), np.random.default_rng(0))
+    pf.step(_room_frame(np.random.default_rng(1), 0.0))
+    assert len(pf.tiles) == 2
+    with pytest.raises(ValueError, match="voxel_size_m"):
+        pf.step(VoxelFrame.empty(1.0, (0.02, 0.02, 0.07)))
+
+
+def test_convolve_counts():
+    a, b = np.array([0.5, 0.5]), np.array([0.2, 0.3, 0.5])
+    np.testing.assert_allclose(convolve_counts([a, b], 5), [0.1, 0.25, 0.4, 0.25, 0.0])
+    np.testing.assert_allclose(convolve_counts([a, b], 3), [0.1, 0.25, 0.65])
+    np.testing.assert_allclose(convolve_counts([], 3), [1.0, 0.0, 0.0])
+
+
+def test_deduplicate_keeps_the_more_probable():
+    c = np.array([[0.0, 0.0, 0.2], [0.05, 0.0, 0.2], [0.5, 0.0, 0.2], [0.05, 0.0, 0.9]])
+    est = PartEstimates("leg", 0.0, c, np.full((4, 3), 0.03), np.zeros(4),
+                        np.array([0.6, 0.9, 0.7, 0.8]), np.zeros((4, 3)), np.ones(1))
+    np.testing.assert_array_equal(deduplicate(est, 0.12, 0.3), [1, 2, 3])
