@@ -173,8 +173,8 @@ class TiledPartFilter:
         inverse = inverse.reshape(-1)
         tile_mass = np.bincount(inverse, weights=mass, minlength=len(uniq))
         ok = n >= cfg.tile_min_voxels
-        candidates = [(tuple(int(v) for v in uniq[i]), float(tile_mass[i]))
-                      for i in np.flatnonzero(ok)]
+        candidates: list[tuple[Tile, float]] = [
+            ((int(uniq[i, 0]), int(uniq[i, 1])), float(tile_mass[i])) for i in np.flatnonzero(ok)]
         if len(candidates) <= cfg.max_tiles:
             return [k for k, _ in candidates]
 
