@@ -42,11 +42,14 @@
     limit_part_counts: true             # at most as many parts of a type as a training chair
     refine_position: true               # least-squares fit of the seat centre to the parts
     # voxel checks (skipped for a stamp whose /voxels did not arrive): chosen on TRAIN-design
-    # recordings from the measures of every verified hypothesis (true 73 %, false 3 % kept)
+    # recordings from the measures of every verified hypothesis (of 523 true and 240 false
+    # verifications, 80 % of the true and 0.8 % of the false ones pass all three)
     seat_support_min_share: 0.2         # something to sit on: >= 20 % of the 6 cm cells of a
     seat_support_half_m: 0.15           #   30 cm square at the seat centre hold a voxel
     seat_support_dz_m: 0.08             #   within 8 cm of the seat's height
     seat_support_cell_m: 0.06
+    seat_clearance_max_share: 0.6       # room to sit: at most 60 % of that square's cells
+    seat_clearance_m: [0.15, 0.45]      #   occupied 15-45 cm above the seat (a table's top)
     open_below_back_max_occupancy: 0.35 # under the back, floor to 10 cm under the seat: at most
     open_below_floor_m: 0.08            #   35 % of the (3 cm x 7 cm) cells occupied (a wall or
     open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)

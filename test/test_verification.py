@@ -343,7 +343,8 @@ def _chair_voxels() -> np.ndarray:
     return np.concatenate([*legs, seat, back])
 
 
-CHECKS = {"open_below_back_max_occupancy": 0.35, "seat_support_min_share": 0.2}
+CHECKS = {"open_below_back_max_occupancy": 0.35, "seat_support_min_share": 0.2,
+          "seat_clearance_max_share": 0.5}
 
 
 def test_voxel_checks_seat_support_and_open_below_the_back() -> None:
@@ -359,6 +360,9 @@ def test_voxel_checks_seat_support_and_open_below_the_back() -> None:
     no_seat = chair[np.abs(chair[:, 2] - SEAT_H) > 0.1]
     assert verifier(**CHECKS).verify(parts, no_seat) == []
     assert len(verifier(open_below_back_max_occupancy=0.35).verify(parts, no_seat)) == 1
+    # A table's top 28 cm over the "seat": its legs and an edge are no chair.
+    under_top = np.concatenate([chair, _grid((-0.4, 0.4), (-0.4, 0.4), (0.72, 0.75), 0.02)])
+    assert verifier(**CHECKS).verify(parts, under_top) == []
     # Non-finite rows are ignored.
     bad = np.concatenate([chair, [[np.nan, 0.0, 0.0]]])
     assert len(verifier(**CHECKS).verify(parts, bad)) == 1

@@ -256,6 +256,16 @@ class VerifierConfig:
     seat_support_cell_m: float = param(
         0.06, "cell of the seat check's square (m)", low=0.005, high=1.0,
     )
+    seat_clearance_max_share: float = param(
+        1.0, "a chair's seat has room to sit above it: at most this share of the cells of the "
+        "same square may hold a voxel between seat_clearance_m above the seat (a table's "
+        "legs under its top are no chair); 1 = no check. Needs the occupied voxels",
+        low=0.0, high=1.0,
+    )
+    seat_clearance_m: tuple[float, ...] = param(
+        (0.15, 0.45), "heights above the seat centre of the clearance check (m)", low=0.0,
+        high=3.0, length=2,
+    )
 
     def __post_init__(self) -> None:
         # A ROS parameter file cannot hold an empty array: [""] stands for "none".
@@ -396,7 +406,8 @@ class StructureVerifier:
             return []
         occ = None
         if occupied is not None and (self._config.open_below_back_max_occupancy < 1.0
-                                     or self._config.seat_support_min_share > 0.0):
+                                     or self._config.seat_support_min_share > 0.0
+                                     or self._config.seat_clearance_max_share < 1.0):
             occ = np.asarray(occupied, dtype=np.float64).reshape(-1, 3)
             occ = occ[np.isfinite(occ).all(axis=1)]
         taken = np.zeros(len(votes), dtype=bool)
@@ -839,6 +850,9 @@ class StructureVerifier:
         if cfg.seat_support_min_share > 0.0 and \
                 seat_support_share(centre, occupied, cfg) < cfg.seat_support_min_share:
             return False
+        if cfg.seat_clearance_max_share < 1.0 and \
+                seat_clearance_share(centre, occupied, cfg) > cfg.seat_clearance_max_share:
+            return False
         backs = [int(i) for i in members if votes.types[int(i)] == "back"]
         if not backs or cfg.open_below_back_max_occupancy >= 1.0:
             return True
@@ -927,11 +941,27 @@ def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64
     """Share of the cells of the square around the seat centre (``seat_support_half_m``,
     cells of ``seat_support_cell_m``, axis aligned) that hold a voxel within
     ``seat_support_dz_m`` of the seat's height."""
+    z = float(centre[2])
+    return _square_share(centre, occupied, cfg, z - cfg.seat_support_dz_m,
+                         z + cfg.seat_support_dz_m)
+
+
+def seat_clearance_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
+                         cfg: VerifierConfig) -> float:
+    """Share of the cells of the same square that hold a voxel ``seat_clearance_m`` above
+    the seat (where a sitter's thighs and body go; a table's top is there)."""
+    z = float(centre[2])
+    lo, hi = cfg.seat_clearance_m
+    return _square_share(centre, occupied, cfg, z + lo, z + hi)
+
+
+def _square_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
+                  cfg: VerifierConfig, z_lo: float, z_hi: float) -> float:
     h, cell = cfg.seat_support_half_m, cfg.seat_support_cell_m
     n = max(1, round(2.0 * h / cell))
     d = occupied[:, 0:2] - centre[None, 0:2]
-    sel = (np.abs(d[:, 0]) < h) & (np.abs(d[:, 1]) < h) & (
-        np.abs(occupied[:, 2] - centre[2]) <= cfg.seat_support_dz_m)
+    sel = (np.abs(d[:, 0]) < h) & (np.abs(d[:, 1]) < h) & (occupied[:, 2] >= z_lo) & (
+        occupied[:, 2] <= z_hi)
     if not sel.any():
         return 0.0
     ij = np.minimum(((d[sel] + h) / (2.0 * h / n)).astype(np.int64), n - 1)

@@ -1,0 +1,109 @@
+"""The structure verifier's voxel checks, measured on every verified hypothesis.
+
+Runs the offline pipeline over recordings with the voxel checks switched off and, for every
+chair the verifier returns (before the chair map), computes what the checks look at — the seat
+support, the clearance above the seat, the occupancy under the back — and whether the chair is
+true (seat centre within 0.3 m of a true chair's) or false (and near which kind of object).
+Prints the distributions of each measure for true and false verifications, and for given
+thresholds the share of each that passes all checks.
+
+    .venv/bin/python scripts/voxel_check_measures.py data/tune/*/
+    .venv/bin/python scripts/voxel_check_measures.py --support 0.2 --below 0.35 --clear 0.6 REC...
+
+Set the thresholds on recordings of TRAIN designs, never on the held-out suite. The shipped
+ones were set on nine such recordings (120 frames each, 15 Hz):
+
+    for s in single_chair:30000 cafeteria:30001 dining_set:30002 office:30003 random:30004 \
+             random:30005 no_chair:30006 dining_set:30007 cafeteria:30008; do
+        .venv/bin/chair-perception simulate --scene ${s%:*} --seed ${s#*:} --frames 120 \
+            --rate 15 --designs train --output data/tune/${s%:*}_${s#*:} --quiet
+    done
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from chair_perception.core.ground_truth import load_ground_truth
+from chair_perception.core.verification import (
+    below_back_share,
+    seat_clearance_share,
+    seat_support_share,
+)
+from chair_perception.tools.detect import load_pipeline_config
+from chair_perception.tools.frames import FrameRunner
+
+OFF = {"seat_support_min_share": 0.0, "seat_clearance_max_share": 1.0,
+       "open_below_back_max_occupancy": 1.0}
+
+
+def measure(bags: list[Path], params: list[str]
+            ) -> tuple[list[dict[str, float]], list[str]]:
+    """The measures of every verification, and the kind of object nearest to each."""
+
+    cfg = load_pipeline_config(params)
+    cfg = dataclasses.replace(cfg, verifier=dataclasses.replace(cfg.verifier, **OFF))
+    vcfg = cfg.verifier
+    kinds: list[str] = []
+    rows: list[dict[str, float]] = []
+    for bag in bags:
+        gt = load_ground_truth(bag)
+        for res, _ in FrameRunner(bag, cfg):
+            objs = gt.objects_in_odom(gt.frame_at(res.stamp_s))
+            occ = res.voxels.centers_m
+            for ch in res.verified:
+                p = ch.position_m
+                d_chair = min([float(np.hypot(*(o.position_m[:2] - p[:2])))
+                               for o in objs if o.kind == "chair"] or [np.inf])
+                near = min(objs, key=lambda o: float(np.hypot(*(o.position_m[:2] - p[:2]))))
+                backs = [q for q in ch.parts if q.part_type == "back"]
+                below = min((below_back_share(b.center_m, b.size_m, b.yaw_rad, p, occ, vcfg)
+                             for b in backs), default=0.0)
+                kinds.append("chair" if d_chair <= 0.3 else near.kind)
+                rows.append({"true": float(d_chair <= 0.3),
+                             "support": seat_support_share(p, occ, vcfg),
+                             "clear": seat_clearance_share(p, occ, vcfg),
+                             "below": below})
+    return rows, kinds
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("recordings", nargs="+", type=Path)
+    parser.add_argument("--params", action="append", default=[], metavar="FILE")
+    parser.add_argument("--support", type=float, default=0.2)
+    parser.add_argument("--clear", type=float, default=0.6)
+    parser.add_argument("--below", type=float, default=0.35)
+    args = parser.parse_args(argv)
+    rows, kinds = measure(args.recordings, args.params)
+    good = [r for r in rows if r["true"]]
+    bad = [r for r in rows if not r["true"]]
+    near = collections.Counter(k for k, r in zip(kinds, rows, strict=True) if not r["true"])
+    print(f"{len(good)} true and {len(bad)} false verifications; false ones near: "
+          f"{dict(near)}")
+    for key in ("support", "clear", "below"):
+        text = []
+        for rs in (good, bad):
+            v = np.percentile([float(r[key]) for r in rs], [10, 25, 50, 75, 90]) if rs else []
+            text.append(" ".join(f"{x:.2f}" for x in v) or "-")
+        print(f"{key:8s} true p10-p90: {text[0]:28s} false: {text[1]}")
+
+    def passes(r: dict[str, float]) -> bool:
+        return (r["support"] >= args.support and r["clear"] <= args.clear
+                and r["below"] <= args.below)
+
+    kept_good = sum(passes(r) for r in good) / max(len(good), 1)
+    kept_bad = sum(passes(r) for r in bad) / max(len(bad), 1)
+    print(f"support >= {args.support}, clearance <= {args.clear}, below back <= {args.below}: "
+          f"{100 * kept_good:.1f} % of the true and {100 * kept_bad:.1f} % of the false pass")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
