@@ -375,6 +375,10 @@ class StructureVerifier:
         check_model(config, model)
         self._config = config
         self._model = model
+        #: Farthest a part can be from a seat centre and still match (ring + spread + slack).
+        self._reach_m = 2.0 * max(
+            (m.radial_mean_m + 4.0 * max(m.radial_std_m, config.min_vote_std_m)
+             for m in model.parts.values()), default=1.0) + 0.5
 
     @property
     def config(self) -> VerifierConfig:
@@ -847,6 +851,9 @@ class StructureVerifier:
         """The voxel checks of a hypothesis: something to sit on at the seat centre
         (:func:`seat_support_share`), open space under its back (:func:`below_back_share`)."""
         cfg = self._config
+        # Every check looks within about a metre of the seat centre: crop once.
+        near = np.abs(occupied[:, 0:2] - centre[None, 0:2]).max(axis=1) < 1.0
+        occupied = occupied[near]
         if cfg.seat_support_min_share > 0.0 and \
                 seat_support_share(centre, occupied, cfg) < cfg.seat_support_min_share:
             return False
@@ -869,6 +876,12 @@ class StructureVerifier:
         members, rows = self._match(votes, centre, free)
         if members.size == 0:
             return None, members
+        for t in cfg.required_part_types:
+            # No free part of a required type within reach: no fit can make this a chair.
+            own = free & np.array([vt == t for vt in votes.types])
+            if not np.any(np.hypot(*(votes.centers[own, 0:2] - centre[None, 0:2]).T)
+                          < self._reach_m):
+                return None, members
         if cfg.refine_position:
             refined = self._refine(votes, rows, centre)
             again, rows2 = self._match(votes, refined, free)
