@@ -265,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     pre = diag.get("voxel_preprocessor", {})
     player = diag.get("bag_player", {})
     report = {
-        "command": " ".join(cmd),
+        "command": " ".join(["chair-perception", *cmd[3:]]),
         "stopped_because": reason,
         "launcher_exit_code": code,
         "wall_s": round(wall_s, 1),

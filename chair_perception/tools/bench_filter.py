@@ -11,8 +11,10 @@ timed steps, the particles and parts used, and the machine load (``os.getloadavg
 process CPU time of a step is printed too (less sensitive to other processes, though not
 to cache and memory-bandwidth contention).
 
-The filters use the parameter files in ``config/`` (``part_<type>.yaml``) and their models;
-``--particles`` / ``--max-parts`` override N and M for every type.
+The filters use the parameter files in ``config/`` (``part_<type>.yaml``, tiled) and their
+models; ``--particles`` / ``--max-parts`` override N and M for every type, ``--paper`` runs one
+filter over the whole view with the paper's N = 1000, M = 5 and 256 birth candidates (the
+speed target of one step is stated for that filter).
 """
 
 from __future__ import annotations
@@ -47,8 +49,8 @@ def simulated_frames(scene: str, seed: int, designs: str, frames: int) -> list[A
 
 
 def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = None,
-                 max_parts: int | None = None, repeat: int = 1, seed: int = 0
-                 ) -> dict[str, float]:
+                 max_parts: int | None = None, repeat: int = 1, seed: int = 0,
+                 paper: bool = False) -> dict[str, float]:
     """Median / p95 step time (ms) of the ``part_type`` filter over ``frames`` (× repeat)."""
     from chair_perception.core.classifier import PartClassifier
     from chair_perception.core.particle_filter import warmup
@@ -57,6 +59,16 @@ def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = N
     from chair_perception.tools.train import _config_dir, load_filter_config
 
     cfg = load_filter_config(part_type, _config_dir())
+    if paper:
+        from chair_perception.tools.bench import (
+            PAPER_BIRTH_CANDIDATES,
+            PAPER_MAX_PARTS,
+            PAPER_PARTICLES,
+        )
+
+        cfg = dataclasses.replace(cfg, tile_size_m=0.0, num_particles=PAPER_PARTICLES,
+                                  max_parts=PAPER_MAX_PARTS,
+                                  birth_candidates=PAPER_BIRTH_CANDIDATES)
     if particles is not None:
         cfg = dataclasses.replace(cfg, num_particles=particles)
     if max_parts is not None:
@@ -81,6 +93,7 @@ def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = N
             "mean_ms": float(t.mean()), "steps": float(t.size),
             "cpu_median_ms": float(np.median(cpu)),
             "num_particles": float(cfg.num_particles), "max_parts": float(cfg.max_parts),
+            "tile_size_m": float(cfg.tile_size_m),
             "mean_map_count": float(np.mean(r_hat))}
 
 
@@ -92,6 +105,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--types", default=",".join(PART_TYPES), help="part types to time")
     parser.add_argument("--particles", type=int, default=None, help="override N")
     parser.add_argument("--max-parts", type=int, default=None, help="override M")
+    parser.add_argument("--paper", action="store_true",
+                        help="one filter for the view, N = 1000, M = 5 (the paper's)")
     parser.add_argument("--repeat", type=int, default=1, help="runs over the frames")
 
 
@@ -107,8 +122,9 @@ def run(args: argparse.Namespace) -> int:
     for t in types:
         load = os.getloadavg()
         m = bench_filter(t, frames, particles=args.particles, max_parts=args.max_parts,
-                         repeat=args.repeat)
-        print(f"  {t:5s} N={m['num_particles']:.0f} M={m['max_parts']:.0f}: median "
+                         repeat=args.repeat, paper=args.paper)
+        tiles = f" per {m['tile_size_m']:g} m tile" if m["tile_size_m"] > 0 else ""
+        print(f"  {t:5s} N={m['num_particles']:.0f} M={m['max_parts']:.0f}{tiles}: median "
               f"{m['median_ms']:.2f} ms, p95 {m['p95_ms']:.2f} ms over {m['steps']:.0f} steps "
               f"(CPU time median {m['cpu_median_ms']:.2f} ms) "
               f"(mean MAP count {m['mean_map_count']:.2f}); load average "

@@ -631,6 +631,7 @@ def run(args: argparse.Namespace) -> int:
                                   args.seed, args.svm_c, save=args.mine_rounds <= 0)
         log(f"train: {t}: AUC held-out {m['auc_heldout']:.4f} before mining")
         all_metrics[t] = m
+    before_mining = {t: all_metrics[t]["auc_heldout"] for t in types}
     mine = mining_runs(args.quick)
     hard: dict[str, list[NDArray[np.float64]]] = {t: [] for t in types}
     for rnd in range(max(0, args.mine_rounds)):
@@ -648,6 +649,9 @@ def run(args: argparse.Namespace) -> int:
                                       args.seed, args.svm_c, hard_negatives=hard[t],
                                       save=last)
             m["mining_rounds"] = rnd + 1
+            # Mining trades held-out AUC (the boxes of the labelling rules) for what the
+            # filters hold; both are kept.
+            m["auc_heldout_before_mining"] = before_mining[t]
             all_metrics[t] = m
     all_metrics["mining_runs"] = [r.__dict__ for r in mine] if args.mine_rounds > 0 else []
     for t in types:
