@@ -15,7 +15,6 @@
                                         # [""] = none required. The seat filter is the
                                         # weakest: requiring a seat estimate as well lost
                                         # most chairs (recall 0.12 on the suite)
-    required_min_width_m: 0.0           # a back estimate is often one post: no width rule
     min_matched_types: 2                # distinct part types a chair needs
     min_matched_parts: 2                # parts in all (types together)
     required_min_vote_fraction: 0.2     # a required part must vote >= 0.2 of its peak at the

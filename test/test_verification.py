@@ -379,9 +379,3 @@ def test_a_back_needs_more_than_one_other_part() -> None:
     two = chair_parts(0.0, 0.0, 0.0)
     two["leg"], two["seat"] = two["leg"][:2], []
     assert len(verifier(**loose, min_matched_parts=3).verify(as_estimates([two]))) == 1
-
-
-def test_required_part_width() -> None:
-    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])  # backs 40 cm wide
-    assert len(verifier(required_min_width_m=0.3).verify(parts)) == 1
-    assert verifier(required_min_width_m=0.45).verify(parts) == []

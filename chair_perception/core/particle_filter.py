@@ -649,6 +649,15 @@ def estimate_parts(state: ParticleState, weights: NDArray[np.float64],
 # --------------------------------------------------------------------------- the filter
 
 
+def check_voxel_size(frame: VoxelFrame, config: PartFilterConfig) -> None:
+    """ValueError when the frame's voxels are not the size the filter was configured for."""
+    if not np.allclose(frame.voxel_size_m, config.voxel_size_m, rtol=1e-6, atol=1e-9):
+        raise ValueError(
+            f"frame voxel size {frame.voxel_size_m.tolist()} differs from parameter "
+            f"'voxel_size_m' {list(config.voxel_size_m)}"
+        )
+
+
 def _clip_to_region(state: ParticleState, region: tuple[float, float, float, float],
                     margin: float) -> None:
     """In place: part centres into ``region`` grown by ``margin`` (unused slots stay 0)."""
@@ -710,11 +719,7 @@ class PartFilter:
 
     def step(self, frame: VoxelFrame) -> PartEstimates:
         """One predict–update–estimate–resample cycle on a voxel frame."""
-        if not np.allclose(frame.voxel_size_m, self.config.voxel_size_m, rtol=1e-6, atol=1e-9):
-            raise ValueError(
-                f"frame voxel size {frame.voxel_size_m.tolist()} differs from parameter "
-                f"'voxel_size_m' {list(self.config.voxel_size_m)}"
-            )
+        check_voxel_size(frame, self.config)
         return self.step_indexed(frame, VoxelIndex.from_frame(frame, self._spec))
 
     @property

@@ -30,14 +30,17 @@ the paper's particles; only their support is local.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from chair_perception.core.features import VoxelIndex
-from chair_perception.core.particle_filter import PartFilter, PartFilterConfig
+from chair_perception.core.particle_filter import (
+    PartFilter,
+    PartFilterConfig,
+    check_voxel_size,
+)
 from chair_perception.core.parts import PartEstimates
 from chair_perception.core.voxels import VoxelFrame
 
@@ -69,18 +72,16 @@ def deduplicate(est: PartEstimates, separation_xy_m: float, separation_z_m: floa
                 ) -> NDArray[np.int64]:
     """Indices of the estimates to keep: greedily by probability, none closer than the
     separation to one kept before (horizontally, while also within ``separation_z_m``)."""
-    order = np.argsort(-est.probabilities, kind="stable")
-    kept: list[int] = []
     c = est.centers_m
-    for i in order:
-        clash = False
-        for j in kept:
-            if (math.hypot(c[i, 0] - c[j, 0], c[i, 1] - c[j, 1]) < separation_xy_m
-                    and abs(c[i, 2] - c[j, 2]) < separation_z_m):
-                clash = True
-                break
-        if not clash:
+    d = c[:, None, :] - c[None, :, :]
+    clash = (np.hypot(d[..., 0], d[..., 1]) < separation_xy_m) & \
+        (np.abs(d[..., 2]) < separation_z_m)
+    suppressed = np.zeros(len(c), dtype=bool)
+    kept: list[int] = []
+    for i in np.argsort(-est.probabilities, kind="stable"):
+        if not suppressed[i]:
             kept.append(int(i))
+            suppressed |= clash[i]
     return np.asarray(sorted(kept), dtype=np.int64)
 
 
@@ -130,12 +131,7 @@ class TiledPartFilter:
                 np.concatenate([p[2] / n for p in parts]))
 
     def step(self, frame: VoxelFrame) -> PartEstimates:
-        cfg = self.config
-        if not np.allclose(frame.voxel_size_m, cfg.voxel_size_m, rtol=1e-6, atol=1e-9):
-            raise ValueError(
-                f"frame voxel size {frame.voxel_size_m.tolist()} differs from parameter "
-                f"'voxel_size_m' {list(cfg.voxel_size_m)}"
-            )
+        check_voxel_size(frame, self.config)
         active = self._select_tiles(frame)
         self._tiles = {k: self._tiles.get(k) or self._new_tile(k) for k in active}
         estimates: list[PartEstimates] = []

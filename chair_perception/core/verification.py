@@ -148,12 +148,6 @@ class VerifierConfig:
         "this share of its peak at the chair (it is where the model puts it, not only inside "
         "the box check); 0 = the box check alone", low=0.0, high=1.0,
     )
-    required_min_width_m: float = param(
-        0.0, "a required part counts only when its box's longer horizontal side is at least "
-        "this long (m): a chair's back is about as wide as a sitter's back (28 cm and more in "
-        "every design known), a table leg or a stool's post is not; 0 = any width",
-        low=0.0, high=2.0,
-    )
     min_part_probability: float = param(
         0.5, "parts with a lower existence probability do not vote", low=0.0, high=1.0
     )
@@ -849,10 +843,12 @@ class StructureVerifier:
     def _free_space_ok(self, votes: _Votes, members: NDArray[np.int64],
                        centre: NDArray[np.float64], occupied: NDArray[np.float64]) -> bool:
         """The voxel checks of a hypothesis: something to sit on at the seat centre
-        (:func:`seat_support_share`), open space under its back (:func:`below_back_share`)."""
+        (:func:`seat_support_share`), room above it (:func:`seat_clearance_share`), open
+        space under its back (:func:`below_back_share`)."""
         cfg = self._config
-        # Every check looks within about a metre of the seat centre: crop once.
-        near = np.abs(occupied[:, 0:2] - centre[None, 0:2]).max(axis=1) < 1.0
+        # Every check looks at the seat's square or under a matched back: crop once.
+        reach = max(self._reach_m + 0.5, cfg.seat_support_half_m)
+        near = np.abs(occupied[:, 0:2] - centre[None, 0:2]).max(axis=1) < reach
         occupied = occupied[near]
         if cfg.seat_support_min_share > 0.0 and \
                 seat_support_share(centre, occupied, cfg) < cfg.seat_support_min_share:
@@ -894,12 +890,6 @@ class StructureVerifier:
             return None, members
         if any(t not in types for t in cfg.required_part_types):
             return None, members
-        if cfg.required_min_width_m > 0.0:
-            for t in cfg.required_part_types:
-                widest = max(float(np.max(votes.sizes[int(i), 0:2]))
-                             for i in members if votes.types[int(i)] == t)
-                if widest < cfg.required_min_width_m:
-                    return None, members
         if cfg.required_min_vote_fraction > 0.0:
             for t in cfg.required_part_types:
                 share = max(float(v[int(i)] / max(float(votes.weight[int(i)]), 1e-12))
