@@ -30,6 +30,7 @@ the paper's particles; only their support is local.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -183,26 +184,21 @@ class TiledPartFilter:
 
     def _join(self, estimates: list[PartEstimates], stamp_s: float) -> PartEstimates:
         cfg = self.config
-        length = cfg.max_parts_total + 1
-        counts = convolve_counts([e.count_probabilities for e in estimates], length)
+        counts = convolve_counts([e.count_probabilities for e in estimates],
+                                 cfg.max_parts_total + 1)
         if not estimates:
-            empty = PartEstimates.empty(cfg.part_type, stamp_s, cfg.max_parts)
-            return PartEstimates(empty.part_type, empty.stamp_s, empty.centers_m,
-                                 empty.sizes_m, empty.yaws_rad, empty.probabilities,
-                                 empty.position_std_m, counts)
-        joined = PartEstimates(
-            part_type=cfg.part_type,
-            stamp_s=float(stamp_s),
-            centers_m=np.concatenate([e.centers_m for e in estimates]).reshape(-1, 3),
-            sizes_m=np.concatenate([e.sizes_m for e in estimates]).reshape(-1, 3),
-            yaws_rad=np.concatenate([e.yaws_rad for e in estimates]),
-            probabilities=np.concatenate([e.probabilities for e in estimates]),
-            position_std_m=np.concatenate([e.position_std_m for e in estimates]).reshape(-1, 3),
-            count_probabilities=counts,
-        )
+            return dataclasses.replace(
+                PartEstimates.empty(cfg.part_type, stamp_s, cfg.max_parts),
+                count_probabilities=counts)
+
+        def cat(name: str) -> NDArray[np.float64]:
+            return np.concatenate([getattr(e, name) for e in estimates])
+
+        joined = PartEstimates(cfg.part_type, float(stamp_s), cat("centers_m"), cat("sizes_m"),
+                               cat("yaws_rad"), cat("probabilities"), cat("position_std_m"),
+                               counts)
         keep = deduplicate(joined, cfg.min_separation_m, cfg.min_separation_z_m)
-        return PartEstimates(
-            part_type=joined.part_type, stamp_s=joined.stamp_s,
-            centers_m=joined.centers_m[keep], sizes_m=joined.sizes_m[keep],
+        return dataclasses.replace(
+            joined, centers_m=joined.centers_m[keep], sizes_m=joined.sizes_m[keep],
             yaws_rad=joined.yaws_rad[keep], probabilities=joined.probabilities[keep],
-            position_std_m=joined.position_std_m[keep], count_probabilities=counts)
+            position_std_m=joined.position_std_m[keep])

@@ -23,11 +23,12 @@ legs stand on a wider ring), but a stool has the legs and seat of a chair. What 
 has is a back at the right place above and beside the seat, so the back is a required part type.
 A table's leg under its edge can still look like a post with a "back" above it, a wall or a
 cabinet front like a back with legs, and two neighbouring chairs' parts like a third chair.
-Given the frame's occupied voxels, two checks of the space itself reject them
-(:func:`seat_support_share`, :func:`below_back_share`): a chair has something to sit on at its
-seat centre, and its back stands on posts, not on a solid face down to the floor. Both measure
-occupancy in cells, not a design's shape, and were set on training-design recordings from the
-measures of every verified hypothesis.
+Given the frame's occupied voxels, three checks of the space itself reject them
+(:func:`seat_support_share`, :func:`seat_clearance_share`, :func:`below_back_share`): a chair
+has something to sit on at its seat centre and room above it, and its back stands on posts, not
+on a solid face down to the floor. They measure occupancy in cells, not a design's shape, and
+were set on training-design recordings from the measures of every verified hypothesis
+(``scripts/voxel_check_measures.py``).
 
 The chair's pose: the seat centre, refined by a weighted least-squares fit of the model to its
 matched parts; the heading from the back (the sitter faces away from it) or, without a back,
@@ -261,6 +262,12 @@ class VerifierConfig:
         high=3.0, length=2,
     )
 
+    @property
+    def uses_voxels(self) -> bool:
+        """True when a voxel check is on (then ``verify`` wants the occupied voxels)."""
+        return (self.seat_support_min_share > 0.0 or self.seat_clearance_max_share < 1.0
+                or self.open_below_back_max_occupancy < 1.0)
+
     def __post_init__(self) -> None:
         # A ROS parameter file cannot hold an empty array: [""] stands for "none".
         object.__setattr__(
@@ -350,6 +357,11 @@ class _Votes:
     def __len__(self) -> int:
         return len(self.types)
 
+    def of_type(self, part_type: str) -> NDArray[np.bool_]:
+        """(P,) True for the parts of ``part_type``."""
+        return np.fromiter((t == part_type for t in self.types), dtype=bool,
+                           count=len(self.types))
+
 
 def _find(parent: list[int], i: int) -> int:
     while parent[i] != i:
@@ -403,9 +415,7 @@ class StructureVerifier:
         if len(votes) == 0:
             return []
         occ = None
-        if occupied is not None and (self._config.open_below_back_max_occupancy < 1.0
-                                     or self._config.seat_support_min_share > 0.0
-                                     or self._config.seat_clearance_max_share < 1.0):
+        if occupied is not None and self._config.uses_voxels:
             occ = np.asarray(occupied, dtype=np.float64).reshape(-1, 3)
             occ = occ[np.isfinite(occ).all(axis=1)]
         taken = np.zeros(len(votes), dtype=bool)
@@ -874,7 +884,7 @@ class StructureVerifier:
             return None, members
         for t in cfg.required_part_types:
             # No free part of a required type within reach: no fit can make this a chair.
-            own = free & np.array([vt == t for vt in votes.types])
+            own = free & votes.of_type(t)
             if not np.any(np.hypot(*(votes.centers[own, 0:2] - centre[None, 0:2]).T)
                           < self._reach_m):
                 return None, members
@@ -932,11 +942,19 @@ def below_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.flo
     u = d[:, 0] * cu + d[:, 1] * su
     v = -d[:, 0] * su + d[:, 1] * cu
     cell_u, cell_z = cfg.open_below_cell_m
-    half_v = 0.5 * depth + cfg.open_below_depth_m
-    cells = _slab_cells(u, v, occupied[:, 2], 0.5 * width, (-half_v, half_v),
-                        (cfg.open_below_floor_m, float(centre[2]) - cfg.open_below_seat_gap_m),
-                        cell_u, cell_z)
-    return float(cells.mean()) if cells.size else 0.0
+    z_lo = cfg.open_below_floor_m
+    nu = max(1, math.ceil(width / cell_u))
+    nz = math.floor((float(centre[2]) - cfg.open_below_seat_gap_m - z_lo) / cell_z)
+    if nz < 1:
+        return 0.0
+    z = occupied[:, 2]
+    inside = (np.abs(u) < 0.5 * width) & (np.abs(v) <= 0.5 * depth + cfg.open_below_depth_m) \
+        & (z >= z_lo) & (z < z_lo + nz * cell_z)
+    if not inside.any():
+        return 0.0
+    iu = np.minimum(((u[inside] + 0.5 * width) / cell_u).astype(np.int64), nu - 1)
+    iz = np.minimum(((z[inside] - z_lo) / cell_z).astype(np.int64), nz - 1)
+    return float(np.unique(iu * nz + iz).size / (nu * nz))
 
 
 def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
@@ -969,25 +987,6 @@ def _square_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
         return 0.0
     ij = np.minimum(((d[sel] + h) / (2.0 * h / n)).astype(np.int64), n - 1)
     return float(np.unique(ij[:, 0] * n + ij[:, 1]).size / (n * n))
-
-
-def _slab_cells(u: NDArray[np.float64], v: NDArray[np.float64], z: NDArray[np.float64],
-                half_width: float, v_range: tuple[float, ...], z_range: tuple[float, float],
-                cell_u: float, cell_z: float) -> NDArray[np.bool_]:
-    """(nu, nz) occupancy of the cells of the slab |u| < half_width, v and z in range
-    (empty (0, 0) when the slab is thinner than one cell)."""
-    nu = max(1, math.ceil(2.0 * half_width / cell_u))
-    nz = math.floor((z_range[1] - z_range[0]) / cell_z)
-    if nz < 1:
-        return np.zeros((0, 0), dtype=bool)
-    grid = np.zeros((nu, nz), dtype=bool)
-    inside = (np.abs(u) < half_width) & (v >= v_range[0]) & (v <= v_range[1]) & \
-        (z >= z_range[0]) & (z < z_range[0] + nz * cell_z)
-    if inside.any():
-        iu = np.minimum(((u[inside] + half_width) / cell_u).astype(np.int64), nu - 1)
-        iz = np.minimum(((z[inside] - z_range[0]) / cell_z).astype(np.int64), nz - 1)
-        grid[iu, iz] = True
-    return grid
 
 
 def chair_parts_by_type(chair: Chair) -> dict[str, list[ChairPart]]:

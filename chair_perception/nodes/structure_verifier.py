@@ -22,9 +22,10 @@ Outputs, with the input stamp, in ``frame_id`` (odom):
 
 Each chair is printed when the map first reports it. ``/odom`` gives the camera pose for the
 map's in-view test (mount and field of view are parameters); ``/voxels`` (the preprocessor's
-voxel centres, same stamps as the part tables) the occupied space for the map's occlusion test
-(a chair hidden behind a table does not lose evidence). A stamp whose voxels did not arrive is
-processed without the occlusion test (counted as ``no_voxels``). A backward time jump (a looping
+voxel centres, same stamps as the part tables) the occupied space for the verifier's voxel
+checks (a seat to sit on, room above it, open space under the back) and the map's occlusion
+test (a chair hidden behind a table does not lose evidence). A stamp whose voxels did not
+arrive is processed without them (counted as ``no_voxels``). A backward time jump (a looping
 bag) clears the map, the pending tables and the odometry.
 """
 
