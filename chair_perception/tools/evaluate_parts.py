@@ -23,8 +23,9 @@ Rules (documented because the numbers depend on them):
   within 20° modulo a half turn. Matching is one to one (closest pairs first): a second box on
   the same leg is a false positive.
 - **Recall**: share of (frame, established CHAIR part) pairs matched by an estimate.
-  A filter holds at most M parts, so in a frame with more established parts than M recall
-  cannot reach one; ``recall_within_m`` divides by min(n, M) a frame instead.
+  A filter holds at most M parts (a tiled one ``max_parts_total``), so in a frame with more
+  established parts than that recall cannot reach one; ``recall_within_m`` divides by
+  min(n, M) a frame instead.
   ``recall_observed`` counts only parts with at least 3 voxels of the frame inside their true
   box (in view by projection but hidden behind another part, or seen by too few pixels, a
   part leaves no data to find it by).
@@ -223,8 +224,9 @@ def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Ma
                             tp_obs += j in matched_truth
                 n_rec += n_f
                 tp_rec += tp_f
-                n_cap += min(n_f, cfg.max_parts)
-                tp_cap += min(tp_f, cfg.max_parts)
+                capacity = len(est.count_probabilities) - 1  # M, or the tiles' total
+                n_cap += min(n_f, capacity)
+                tp_cap += min(tp_f, capacity)
                 if k >= settle:
                     n_prec += len(est)
                     tp_prec += len(matches)
