@@ -482,10 +482,13 @@ def test_burst_waiting_for_odometry_processes_only_the_newest(driver: Driver) ->
 
 
 def test_free_burst_keeps_up_with_the_newest(driver: Driver) -> None:
-    """Odometry first, then 30 camera-sized clouds back to back: outputs stay in order, the
-    newest is processed, and what still comes after the burst is bounded by the queues."""
+    """Odometry first, then 30 camera-sized clouds back to back: outputs stay in order, what
+    still comes after the burst is bounded by the queues, and the next cloud is processed.
+
+    A best-effort transport may lose any cloud of the burst itself (the shared-memory
+    segments fill up), so "caught up" is checked on one more cloud sent after it."""
     t0 = driver.t
-    stamps = [round(t0 + 0.05 * k, 6) for k in range(30)]
+    stamps = [round(t0 + 0.05 * k, 6) for k in range(31)]
     for s in stamps:
         driver.odom(s)
     driver.odom(stamps[-1] + 0.05)
@@ -493,17 +496,19 @@ def test_free_burst_keeps_up_with_the_newest(driver: Driver) -> None:
     pts = wall_cloud(144, 176)
     before = driver.wait_counts()
     n_before = len(driver.voxels)
-    for s in stamps:
+    for s in stamps[:-1]:
         driver.send(good_message(pts), s)
         driver.probe.executor.spin_once(timeout_sec=0.0)
     at_last_publish = len(driver.voxels)
+    driver.probe.spin(0.5)
+    driver.send(good_message(pts), stamps[-1])
     assert driver.output_for(stamps[-1], timeout_s=30.0) is not None
     driver.probe.spin(0.3)
     new = [stamp_s(m) for m in driver.voxels[n_before:]]
     assert new == sorted(new) and len(set(new)) == len(new)
     assert new[-1] == stamps[-1]
-    # After the last publish only what the writer and reader queues hold can still come.
-    tail = len(driver.voxels) - at_last_publish
+    # After the burst's last publish only what the writer and reader queues hold can come.
+    tail = len(driver.voxels[at_last_publish:]) - 1
     assert tail <= 2 * SENSOR_QOS.depth + CFG.max_pending_clouds + 1, tail
     after = driver.wait_counts(lambda c: c.get("processed", 0) - before.get("processed", 0)
                                >= len(new))
