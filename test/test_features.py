@@ -188,3 +188,23 @@ def test_sampled_footprint_approaches_exact_features():
         j = names.index(name)
         np.testing.assert_allclose(fine[:, j], exact[:, j], atol=0.03, err_msg=name)
         np.testing.assert_allclose(coarse[:, j], exact[:, j], atol=0.08, err_msg=name)
+
+
+@pytest.mark.parametrize("step", [0.0, 0.03])
+def test_threads_give_the_serial_features(step):
+    # Every row depends on its own box: chunks on numba threads change nothing, also with
+    # fewer boxes than a thread's minimum and with more threads than chunks.
+    rng = np.random.default_rng(11)
+    frame = _random_frame(rng, 6000)
+    spec = FeatureSpec(sample_step_m=step)
+    index = VoxelIndex.from_frame(frame, spec)
+    n = 301
+    boxes = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(0.1, 1.2, n),
+                             rng.uniform(0.03, 0.5, (n, 3)), rng.uniform(-1.5, 1.5, n)])
+    serial = box_features(index, boxes, spec)
+    for threads in (2, 3, 64):
+        np.testing.assert_array_equal(box_features(index, boxes, spec, threads=threads),
+                                      serial)
+    np.testing.assert_array_equal(box_features(index, boxes[:5], spec, threads=2),
+                                  serial[:5])
+    assert box_features(index, boxes[:0], spec, threads=2).shape == (0, n_features(spec))

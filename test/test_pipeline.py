@@ -176,6 +176,27 @@ def test_pipeline_is_deterministic_and_seedable() -> None:
     assert any(x.shape != z.shape or not np.array_equal(x, z) for x, z in zip(a, c, strict=True))
 
 
+def test_threads_do_not_change_the_result() -> None:
+    # The shipped models (real features, both kernels) on 2 numba threads and on 1.
+    cfg = small_config()
+    assert cfg.with_threads(2).part_filters[0].feature_threads == 2
+    assert cfg.with_threads(2).preprocessor.shape_factor_threads == 2
+
+    def run(threads: int) -> list[np.ndarray]:
+        pipe = Pipeline(cfg.with_threads(threads))
+        out = []
+        for k in range(3):
+            pose = make_transform(rpy_to_matrix(0, 0, 0.05 * k), [0.1 * k, 0.0, 0.0])
+            res = pipe.process(cloud(0.01 * k), pose, 1.0 + 0.1 * k)
+            out.append(res.voxels.shape_factors)
+            for t in cfg.part_types:
+                out += [res.parts[t].centers_m, res.parts[t].count_probabilities]
+        return out
+
+    for x, y in zip(run(1), run(2), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_registrar_waits_for_odometry_and_interpolates() -> None:
     cfg = PreprocessorConfig(odom_timeout_s=0.5)
     reg = CloudRegistrar(cfg)

@@ -366,9 +366,10 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                          j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
                          k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int,
                          margin: float, shell_h: float) -> NDArray[np.float64]:
+    # The output is allocated here, not passed in: LLVM then knows it aliases no input and
+    # keeps the column tables out of the inner loop's reloads (~25 % faster).
     nb = boxes.shape[0]
-    nh = 3 * n_bins
-    out = np.zeros((nb, nh + 18))
+    out = np.zeros((nb, 3 * n_bins + _N_GEOMETRIC))
     dx, dy, dz = voxel_size[0], voxel_size[1], voxel_size[2]
     for b in range(nb):
         cx, cy, cz = boxes[b, 0], boxes[b, 1], boxes[b, 2]
@@ -424,9 +425,9 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                                  col_start: NDArray[np.int32], k_sorted: NDArray[np.int32],
                                  bins: NDArray[np.int32], n_bins: int, margin: float,
                                  shell_h: float, step: float) -> NDArray[np.float64]:
+    """:func:`_box_features_kernel` on a sampled footprint (``FeatureSpec.sample_step_m``)."""
     nb = boxes.shape[0]
-    nh = 3 * n_bins
-    out = np.zeros((nb, nh + 18))
+    out = np.zeros((nb, 3 * n_bins + _N_GEOMETRIC))
     dx, dy, dz = voxel_size[0], voxel_size[1], voxel_size[2]
     for b in range(nb):
         cx, cy, cz = boxes[b, 0], boxes[b, 1], boxes[b, 2]
@@ -477,11 +478,37 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
     return out
 
 
-def box_features(index: VoxelIndex, boxes: ArrayLike,
-                 spec: FeatureSpec | None = None) -> NDArray[np.float64]:
+@numba.njit(cache=True, parallel=True)
+def _box_features_parallel(boxes: NDArray[np.float64], bounds: NDArray[np.int64],
+                           out: NDArray[np.float64], voxel_size: NDArray[np.float64], i0: int,
+                           j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
+                           k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int,
+                           margin: float, shell_h: float, step: float) -> None:
+    """Either kernel over the chunks ``bounds[c]`` … ``bounds[c + 1]`` of the boxes, one
+    numba thread a chunk (every row depends on its box alone: the result is the serial one)."""
+    for c in numba.prange(bounds.shape[0] - 1):
+        lo, hi = bounds[c], bounds[c + 1]
+        if step > 0.0:
+            out[lo:hi] = _box_features_sampled_kernel(boxes[lo:hi], voxel_size, i0, j0, ni, nj,
+                                                      col_start, k_sorted, bins, n_bins,
+                                                      margin, shell_h, step)
+        else:
+            out[lo:hi] = _box_features_kernel(boxes[lo:hi], voxel_size, i0, j0, ni, nj,
+                                              col_start, k_sorted, bins, n_bins, margin,
+                                              shell_h)
+
+
+#: Fewer boxes than this a thread are not worth a parallel launch.
+_MIN_BOXES_A_THREAD = 64
+
+
+def box_features(index: VoxelIndex, boxes: ArrayLike, spec: FeatureSpec | None = None,
+                 *, threads: int = 1) -> NDArray[np.float64]:
     """Feature vectors (B, F) float64 of boxes (B, 7) on an indexed frame.
 
     Layout: :func:`feature_names` of ``spec`` (whose ``n_bins`` must match the index).
+    ``threads`` > 1 splits the boxes into that many chunks computed on numba threads; the
+    features are the same as serially.
     """
     spec = spec or FeatureSpec()
     if index.n_bins != spec.n_bins:
@@ -491,17 +518,20 @@ def box_features(index: VoxelIndex, boxes: ArrayLike,
     b = np.ascontiguousarray(as_boxes(boxes).reshape(-1, 7))
     if not np.all(np.isfinite(b)) or np.any(b[:, 3:6] <= 0):
         raise ValueError("boxes must be finite with positive extents")
-    if spec.sample_step_m > 0:
-        return _box_features_sampled_kernel(
-            b, index.voxel_size_m, index.i0, index.j0, index.ni, index.nj, index.col_start,
+    nb = b.shape[0]
+    grid = (index.voxel_size_m, index.i0, index.j0, index.ni, index.nj, index.col_start,
             index.k_sorted, index.bins, spec.n_bins, float(spec.shell_margin_m),
-            float(spec.shell_height_m), float(spec.sample_step_m),
-        )
-    return _box_features_kernel(
-        b, index.voxel_size_m, index.i0, index.j0, index.ni, index.nj, index.col_start,
-        index.k_sorted, index.bins, spec.n_bins, float(spec.shell_margin_m),
-        float(spec.shell_height_m),
-    )
+            float(spec.shell_height_m))
+    step = float(spec.sample_step_m)
+    chunks = min(int(threads), nb // _MIN_BOXES_A_THREAD)
+    if chunks > 1:
+        out = np.empty((nb, n_features(spec)))
+        bounds = np.linspace(0, nb, chunks + 1).astype(np.int64)
+        _box_features_parallel(b, bounds, out, *grid, step)
+        return out
+    if step > 0:
+        return _box_features_sampled_kernel(b, *grid, step)
+    return _box_features_kernel(b, *grid)
 
 
 def frame_box_features(frame: VoxelFrame, boxes: ArrayLike,
@@ -511,11 +541,15 @@ def frame_box_features(frame: VoxelFrame, boxes: ArrayLike,
     return box_features(VoxelIndex.from_frame(frame, spec), boxes, spec)
 
 
-def warmup() -> None:
-    """Compile (or load from the cache) the numba kernels; nodes call this at start."""
+def warmup(threads: int = 1) -> None:
+    """Compile (or load from the cache) the numba kernels, the parallel one only when
+    ``threads`` > 1; nodes call this at start."""
     ijk = np.array([[0, 0, 0], [1, 0, 2]], dtype=np.int32)
     sf = np.array([[0.8, 0.1, 0.1], [0.2, 0.7, 0.1]])
     index = VoxelIndex.build(ijk, sf, (0.015, 0.015, 0.07), FeatureSpec().n_bins)
     box = np.array([[0.01, 0.01, 0.05, 0.05, 0.05, 0.2, 0.1]])
     box_features(index, box)
     box_features(index, box, FeatureSpec(sample_step_m=0.03))
+    if threads > 1:
+        many = np.repeat(box, 2 * _MIN_BOXES_A_THREAD, axis=0)
+        box_features(index, many, threads=2)

@@ -166,6 +166,9 @@ class PartFilterConfig:
     frame_id: str = param("odom", "frame of the voxels and of the published parts")
     max_marker_particles: int = param(1000, "particles drawn in the markers", low=0,
                                       high=200000)
+    feature_threads: int = param(
+        1, "numba threads for the box features (1 = serial; more only when the process has "
+        "cores to itself: the same result, faster)", low=1, high=64)
     tile_size_m: float = param(
         0.0, "side of the square odom tiles that each run their own filter of num_particles "
         "particles and max_parts parts (0: one filter for the whole view, as the paper)",
@@ -341,9 +344,10 @@ class BoxScorer(Protocol):
 ScoreFn = Callable[[VoxelIndex, NDArray[np.float64]], NDArray[np.float64]]
 
 
-def classifier_score_fn(classifier: Any) -> ScoreFn:
+def classifier_score_fn(classifier: Any, threads: int = 1) -> ScoreFn:
     """Score function of a classifier: either it has ``box_probabilities(index, boxes)``
-    (a custom scorer) or ``feature_spec`` + ``predict_proba(features)`` (PartClassifier)."""
+    (a custom scorer) or ``feature_spec`` + ``predict_proba(features)`` (PartClassifier,
+    whose features are computed on ``threads`` numba threads)."""
     direct = getattr(classifier, "box_probabilities", None)
     if callable(direct):
         return direct
@@ -352,7 +356,8 @@ def classifier_score_fn(classifier: Any) -> ScoreFn:
     def score(index: VoxelIndex, boxes: NDArray[np.float64]) -> NDArray[np.float64]:
         if boxes.shape[0] == 0:
             return np.zeros(0)
-        return np.asarray(classifier.predict_proba(box_features(index, boxes, spec)))
+        feats = box_features(index, boxes, spec, threads=threads)
+        return np.asarray(classifier.predict_proba(feats))
 
     return score
 
@@ -684,7 +689,7 @@ class PartFilter:
         #: centres kept within ``tile_margin_m`` of it (None: anywhere).
         self.region = region
         self._classifier = classifier
-        self._score = classifier_score_fn(classifier)
+        self._score = classifier_score_fn(classifier, config.feature_threads)
         spec = getattr(classifier, "feature_spec", None)
         self._spec: FeatureSpec = spec if isinstance(spec, FeatureSpec) else FeatureSpec()
         self._rng = rng
@@ -747,11 +752,11 @@ class PartFilter:
         return est
 
 
-def warmup() -> None:
-    """Compile the numba kernels the filter uses."""
+def warmup(threads: int = 1) -> None:
+    """Compile the numba kernels the filter uses (the parallel ones when ``threads`` > 1)."""
     from chair_perception.core import boxes, features
 
     boxes.warmup()
-    features.warmup()
+    features.warmup(threads)
     for r in (2, 3):
         _best_permutations(np.zeros((1, r, r)), _permutations(r))

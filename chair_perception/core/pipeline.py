@@ -21,6 +21,7 @@ handed in as mappings of node name to ``ros__parameters``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -101,6 +102,14 @@ class PipelineConfig:
     @property
     def part_types(self) -> tuple[str, ...]:
         return tuple(c.part_type for c in self.part_filters)
+
+    def with_threads(self, threads: int) -> PipelineConfig:
+        """The same configuration computing shape factors and box features on ``threads``
+        numba threads (one process with the machine to itself; the results do not change)."""
+        n = max(1, int(threads))
+        pre = dataclasses.replace(self.preprocessor, shape_factor_threads=n)
+        filters = tuple(dataclasses.replace(f, feature_threads=n) for f in self.part_filters)
+        return dataclasses.replace(self, preprocessor=pre, part_filters=filters)
 
     @staticmethod
     def from_node_parameters(

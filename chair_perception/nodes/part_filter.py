@@ -127,7 +127,7 @@ class PartFilterNode(Node):
         self._config = declare_config(self, PartFilterConfig)
         cfg = self._config
         self._classifier = load_classifier(cfg)
-        warmup()
+        warmup(cfg.feature_threads)
         self._filter = make_part_filter(cfg, self._classifier, np.random.default_rng(cfg.seed))
         self._guard = StampGuard()
         self._diag = Diagnostics(self)

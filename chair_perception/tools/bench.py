@@ -179,7 +179,7 @@ def run_bench(targets: list[tuple[str, Path]], config: PipelineConfig, *, max_fr
     from chair_perception.tools.frames import FrameRunner, warmup
 
     t_warm = time.perf_counter()
-    warmup()
+    warmup(config.preprocessor.shape_factor_threads)
     warm_s = time.perf_counter() - t_warm
     rss_start = _maxrss_mb()
     stage_ms: dict[str, list[float]] = {}
@@ -268,7 +268,8 @@ def _config_line(config: PipelineConfig) -> str:
                   + (f" per {c.tile_size_m:g} m tile" if c.tile_size_m > 0 else "")
                   for c in config.part_filters)
     w = "×".join(str(v) for v in config.preprocessor.window_voxels)
-    return f"{f}; window {w}; K={config.preprocessor.accumulate_clouds}"
+    return (f"{f}; window {w}; K={config.preprocessor.accumulate_clouds}; "
+            f"{config.preprocessor.shape_factor_threads} numba threads")
 
 
 def report(fig: dict[str, Any], config: PipelineConfig, memory_baseline_mb: float | None) -> str:
@@ -357,6 +358,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-baseline-memory", action="store_true",
                         help="skip the child process measuring the baseline's peak memory")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    from chair_perception.tools.detect import add_threads_argument
+
+    add_threads_argument(parser)
     graph = parser.add_argument_group("graph timing (the live graph, node processes)")
     graph.add_argument("--graph", action="store_true",
                        help="time the live graph instead of the offline pipeline")
@@ -383,7 +387,9 @@ def run(args: argparse.Namespace) -> int:
         print("bench: --frames must be >= 0", file=sys.stderr)
         return 2
     try:
-        config = load_pipeline_config(args.params)
+        if args.threads < 1:
+            raise ValueError("--threads must be >= 1")
+        config = load_pipeline_config(args.params).with_threads(args.threads)
         if not args.as_configured:
             config = paper_parameters(config)
         targets = recordings(args.suite or Path("data") / "suite")

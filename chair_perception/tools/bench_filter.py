@@ -50,7 +50,7 @@ def simulated_frames(scene: str, seed: int, designs: str, frames: int) -> list[A
 
 def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = None,
                  max_parts: int | None = None, repeat: int = 1, seed: int = 0,
-                 paper: bool = False) -> dict[str, float]:
+                 paper: bool = False, threads: int = 1) -> dict[str, float]:
     """Median / p95 step time (ms) of the ``part_type`` filter over ``frames`` (× repeat)."""
     from chair_perception.core.classifier import PartClassifier
     from chair_perception.core.particle_filter import warmup
@@ -73,9 +73,10 @@ def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = N
         cfg = dataclasses.replace(cfg, num_particles=particles)
     if max_parts is not None:
         cfg = dataclasses.replace(cfg, max_parts=max_parts)
+    cfg = dataclasses.replace(cfg, feature_threads=max(1, int(threads)))
     clf = PartClassifier.load(resolve_model_path(cfg.model_path, _config_dir()),
                               part_type=part_type)
-    warmup()
+    warmup(cfg.feature_threads)
     times = []
     cpu = []
     r_hat = []
@@ -108,21 +109,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--paper", action="store_true",
                         help="one filter for the view, N = 1000, M = 5 (the paper's)")
     parser.add_argument("--repeat", type=int, default=1, help="runs over the frames")
+    from chair_perception.tools.detect import add_threads_argument
+
+    add_threads_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.frames < 6 or args.repeat < 1:
-        print("bench-filter: --frames must be >= 6 and --repeat >= 1", file=sys.stderr)
+    if args.frames < 6 or args.repeat < 1 or args.threads < 1:
+        print("bench-filter: --frames must be >= 6, --repeat and --threads >= 1",
+              file=sys.stderr)
         return 2
     types = [t.strip() for t in str(args.types).split(",") if t.strip()]
     frames = simulated_frames(args.scene, args.seed, args.designs, args.frames)
     voxels = np.median([len(f) for f in frames])
     print(f"bench-filter: {args.scene} seed {args.seed} ({args.designs}), {len(frames)} "
-          f"frames, median {voxels:.0f} voxels a frame")
+          f"frames, median {voxels:.0f} voxels a frame; {args.threads} numba threads")
     for t in types:
         load = os.getloadavg()
         m = bench_filter(t, frames, particles=args.particles, max_parts=args.max_parts,
-                         repeat=args.repeat, paper=args.paper)
+                         repeat=args.repeat, paper=args.paper, threads=args.threads)
         tiles = f" per {m['tile_size_m']:g} m tile" if m["tile_size_m"] > 0 else ""
         print(f"  {t:5s} N={m['num_particles']:.0f} M={m['max_parts']:.0f}{tiles}: median "
               f"{m['median_ms']:.2f} ms, p95 {m['p95_ms']:.2f} ms over {m['steps']:.0f} steps "

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -138,7 +139,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after N processed clouds (0 = all)")
     parser.add_argument("--config-dir", type=Path, default=None,
                         help="folder of the nodes' parameter files (default: the package's)")
+    add_threads_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def add_threads_argument(parser: argparse.ArgumentParser) -> None:
+    """``--threads N``: numba threads of the shape factors and box features (the chairs found
+    do not depend on it)."""
+    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, metavar="N",
+                        help="numba threads for shape factors and box features (default: "
+                        "the machine's CPUs; the results do not depend on it)")
 
 
 def detect(
@@ -179,6 +189,10 @@ def run(args: argparse.Namespace) -> int:
     except ChairPerceptionError as exc:
         print(f"detect: {exc}", file=sys.stderr)
         return 2
+    if args.threads < 1:
+        print("detect: --threads must be >= 1", file=sys.stderr)
+        return 2
+    config = config.with_threads(args.threads)
     progress = None if args.quiet else sys.stderr
     t0 = time.perf_counter()
     try:

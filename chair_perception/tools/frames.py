@@ -162,10 +162,11 @@ def max_vote(pipeline: Pipeline, result: FrameResult) -> float:
     return best
 
 
-def warmup() -> None:
-    """Load or compile the numba kernels before anything is timed."""
+def warmup(threads: int = 1) -> None:
+    """Load or compile the numba kernels (the parallel ones when ``threads`` > 1) before
+    anything is timed."""
     from chair_perception.core.particle_filter import warmup as pf_warmup
     from chair_perception.core.preprocess import warmup as pre_warmup
 
-    pre_warmup()
-    pf_warmup()
+    pre_warmup(threads)
+    pf_warmup(threads)
