@@ -37,6 +37,7 @@
     voxel_size_m: [0.015, 0.015, 0.07]
     frame_id: odom
     max_marker_particles: 600
+    feature_threads: 1                     # numba threads for box features; >1 only with cores to spare
     tile_size_m: 1.0                   # see part_leg.yaml
     tile_margin_m: 0.1
     tile_min_voxels: 6

@@ -36,6 +36,7 @@
     voxel_size_m: [0.015, 0.015, 0.07]     # must match voxel_preprocessor
     frame_id: odom
     max_marker_particles: 1000
+    feature_threads: 1                     # numba threads for box features; >1 only with cores to spare
     # Tiles: the odom plane cut into 1 m squares, each with its own filter of N particles and
     # M parts (a room holds far more than M = 5 legs); 0 = one filter (the paper's setting).
     tile_size_m: 1.0

@@ -415,19 +415,29 @@ class BirthProposal:
     probabilities: NDArray[np.float64]
 
 
-def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
-                   config: PartFilterConfig, rng: np.random.Generator,
-                   region: tuple[float, float, float, float] | None = None
-                   ) -> BirthProposal | None:
-    """Draw and score birth candidates at occupied in-band voxels (None if there are none);
-    with ``region`` (x_min, x_max, y_min, y_max) only at voxels inside it."""
+def birth_voxels(frame: VoxelFrame, config: PartFilterConfig,
+                 region: tuple[float, float, float, float] | None = None
+                 ) -> NDArray[np.int64]:
+    """Indices (ascending) of the frame's voxels births may start from: centre z in the
+    birth band and, with ``region`` (x_min, x_max, y_min, y_max), the centre inside it."""
     centers = frame.centers_m
     z = centers[:, 2]
     inside = (z >= config.birth_band_min_m) & (z <= config.birth_band_max_m)
     if region is not None:
         x, y = centers[:, 0], centers[:, 1]
         inside &= (x >= region[0]) & (x < region[1]) & (y >= region[2]) & (y < region[3])
-    band = np.flatnonzero(inside)
+    return np.flatnonzero(inside)
+
+
+def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
+                   config: PartFilterConfig, rng: np.random.Generator,
+                   region: tuple[float, float, float, float] | None = None,
+                   voxels: NDArray[np.int64] | None = None) -> BirthProposal | None:
+    """Draw and score birth candidates at occupied in-band voxels (None if there are none);
+    with ``region`` (x_min, x_max, y_min, y_max) only at voxels inside it; ``voxels``, when
+    given, are those voxels already (:func:`birth_voxels`; tiles share one pass a frame)."""
+    centers = frame.centers_m
+    band = birth_voxels(frame, config, region) if voxels is None else voxels
     if band.size == 0:
         return None
     pref = np.asarray(config.birth_shape_preference, dtype=np.float64)
@@ -731,10 +741,12 @@ class PartFilter:
     def feature_spec(self) -> FeatureSpec:
         return self._spec
 
-    def step_indexed(self, frame: VoxelFrame, index: VoxelIndex) -> PartEstimates:
-        """:meth:`step` with the frame's :class:`VoxelIndex` already built (tiles share it)."""
+    def step_indexed(self, frame: VoxelFrame, index: VoxelIndex,
+                     birth_from: NDArray[np.int64] | None = None) -> PartEstimates:
+        """:meth:`step` with the frame's :class:`VoxelIndex` already built (tiles share it)
+        and, optionally, the voxels births start from (:func:`birth_voxels` of the region)."""
         proposal = birth_proposal(frame, index, self._score, self.config, self._rng,
-                                  self.region) if len(frame) else None
+                                  self.region, birth_from) if len(frame) else None
         self._state = predict_parts(self._state, self._transition, proposal, self.config,
                                     self._rng)
         if self.region is not None:

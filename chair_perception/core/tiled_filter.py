@@ -40,6 +40,7 @@ from chair_perception.core.features import VoxelIndex
 from chair_perception.core.particle_filter import (
     PartFilter,
     PartFilterConfig,
+    birth_voxels,
     check_voxel_size,
 )
 from chair_perception.core.parts import PartEstimates
@@ -133,14 +134,24 @@ class TiledPartFilter:
 
     def step(self, frame: VoxelFrame) -> PartEstimates:
         check_voxel_size(frame, self.config)
-        active = self._select_tiles(frame)
+        band, keys = self._band_tiles(frame)
+        active = self._select_tiles(frame, band, keys)
         self._tiles = {k: self._tiles.get(k) or self._new_tile(k) for k in active}
         estimates: list[PartEstimates] = []
         if self._tiles:
             spec = next(iter(self._tiles.values())).feature_spec
             index = VoxelIndex.from_frame(frame, spec)
+            # Each tile's birth voxels, from one pass over the frame (ascending indices).
+            order = np.lexsort((keys[:, 1], keys[:, 0]))
+            sk = keys[order]
+            starts = np.flatnonzero(np.r_[True, np.any(sk[1:] != sk[:-1], axis=1)])
+            ends = np.r_[starts[1:], len(sk)]
+            members = {(int(sk[a, 0]), int(sk[a, 1])): np.sort(band[order[a:b]])
+                       for a, b in zip(starts, ends, strict=True)}
+            none = np.zeros(0, dtype=np.int64)
             for k in sorted(self._tiles):
-                estimates.append(self._tiles[k].step_indexed(frame, index))
+                estimates.append(self._tiles[k].step_indexed(frame, index,
+                                                             members.get(k, none)))
         est = self._join(estimates, frame.stamp_s)
         self._last = est
         return est
@@ -155,15 +166,16 @@ class TiledPartFilter:
         rng = np.random.default_rng([self._seed, key[0] + 2**31, key[1] + 2**31])
         return PartFilter(self.config, self._classifier, rng, region=region)
 
-    def _select_tiles(self, frame: VoxelFrame) -> list[Tile]:
+    def _band_tiles(self, frame: VoxelFrame) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """The frame's birth-band voxels (ascending indices) and the tile (V, 2) of each."""
+        band = birth_voxels(frame, self.config)
+        return band, self._tile_of(frame.centers_m[band, 0:2])
+
+    def _select_tiles(self, frame: VoxelFrame, band: NDArray[np.int64],
+                      keys: NDArray[np.int64]) -> list[Tile]:
         cfg = self.config
-        if len(frame) == 0:
+        if band.size == 0:
             return []
-        c = frame.centers_m
-        band = (c[:, 2] >= cfg.birth_band_min_m) & (c[:, 2] <= cfg.birth_band_max_m)
-        if not band.any():
-            return []
-        keys = self._tile_of(c[band, 0:2])
         mass = cfg.birth_uniform_weight + frame.shape_factors[band].astype(np.float64) @ \
             np.asarray(cfg.birth_shape_preference, dtype=np.float64)
         uniq, inverse, n = np.unique(keys, axis=0, return_inverse=True, return_counts=True)

@@ -11,6 +11,7 @@ its centre is ``(ijk + 0.5) * s``. Voxel indices are packed into one int64 key a
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -78,10 +79,12 @@ class VoxelFrame:
     def __len__(self) -> int:
         return int(self.ijk.shape[0])
 
-    @property
+    @functools.cached_property
     def centers_m(self) -> NDArray[np.float64]:
-        """(V, 3) float64 voxel centres in odom, metres."""
-        return (self.ijk.astype(np.float64) + 0.5) * self.voxel_size_m
+        """(V, 3) float64 voxel centres in odom, metres (computed once, read-only)."""
+        c = (self.ijk.astype(np.float64) + 0.5) * self.voxel_size_m
+        c.flags.writeable = False
+        return c
 
     @staticmethod
     def from_centers(
