@@ -379,3 +379,46 @@ def test_a_back_needs_more_than_one_other_part() -> None:
     two = chair_parts(0.0, 0.0, 0.0)
     two["leg"], two["seat"] = two["leg"][:2], []
     assert len(verifier(**loose, min_matched_parts=3).verify(as_estimates([two]))) == 1
+
+
+def _ring_residuals(c: np.ndarray, parts: np.ndarray, mu_r: np.ndarray, mu_z: np.ndarray,
+                    s_r: np.ndarray, s_z: np.ndarray, a_z: np.ndarray) -> np.ndarray:
+    d = parts - c
+    rho = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + 1e-8)
+    ez = d[:, 2] - mu_z
+    ez = np.sign(ez) * np.maximum(0.0, np.abs(ez) - a_z)
+    return np.concatenate([(rho - mu_r) / s_r, ez / s_z])
+
+
+def test_seat_centre_fit_matches_scipy_soft_l1() -> None:
+    from scipy import optimize
+
+    from chair_perception.core.verification import fit_seat_centre
+
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = int(rng.integers(2, 9))
+        true = rng.uniform(-1, 1, 3)
+        mu_r = rng.uniform(0.0, 0.3, n)
+        ang = rng.uniform(-np.pi, np.pi, n)
+        mu_z = rng.uniform(-0.4, 0.4, n)
+        parts = np.column_stack([true[0] + mu_r * np.cos(ang), true[1] + mu_r * np.sin(ang),
+                                 true[2] + mu_z]) + rng.normal(0, 0.03, (n, 3))
+        parts[0] += rng.normal(0, 0.3, 3)  # an outlier
+        args = (parts, mu_r, mu_z, rng.uniform(0.02, 0.08, n), rng.uniform(0.03, 0.1, n),
+                rng.uniform(0.0, 0.05, n))
+        start = true + rng.normal(0, 0.05, 3)
+
+        def cost(c: np.ndarray, args: tuple = args) -> float:
+            r = _ring_residuals(c, *args)
+            return float(np.sum(2 * (np.sqrt(1 + r * r) - 1)))
+
+        ours = fit_seat_centre(*args, start)
+        ref = optimize.least_squares(_ring_residuals, start, args=args, loss="soft_l1",
+                                     f_scale=1.0, x_scale=0.04, max_nfev=400).x
+        assert cost(ours) <= cost(start) + 1e-12
+        # The same optimum as scipy's (both descend from the same start).
+        assert cost(ours) <= cost(ref) * (1 + 1e-4) + 1e-8, (cost(ours), cost(ref))
+    # No parts: the start.
+    np.testing.assert_array_equal(fit_seat_centre(np.zeros((0, 3)), [], [], [], [], [],
+                                                  [1.0, 2.0, 3.0]), [1.0, 2.0, 3.0])

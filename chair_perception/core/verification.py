@@ -44,9 +44,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import ndimage, optimize
+from scipy import ndimage
 
 from chair_perception.core.config import param, validate
 from chair_perception.core.shape_model import PartModel, ShapeModel
@@ -755,26 +756,11 @@ class StructureVerifier:
         self, votes: _Votes, rows: NDArray[np.int64], centre: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """Seat centre that best explains the matched parts: robust weighted least squares of
-        the ring residuals ``(rho_j - mu_r)/s_r`` and ``(dz_j - mu_z)/s_z`` from ``centre``."""
-        p = votes.centers[votes.owner[rows]]
-        mu_r, mu_z = votes.mu_r[rows], votes.mu_z[rows]
-        s_r, s_z, a_z = votes.s_r[rows], votes.s_z[rows], votes.a_z[rows]
-
-        def residuals(c: NDArray[np.float64]) -> NDArray[np.float64]:
-            d = p - c
-            rho = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + 1e-8)
-            ez = d[:, 2] - mu_z
-            ez = np.sign(ez) * np.maximum(0.0, np.abs(ez) - a_z)
-            return np.concatenate([(rho - mu_r) / s_r, ez / s_z])
-
-        step = self._config.vote_grid_resolution_m
-        try:
-            sol = optimize.least_squares(
-                residuals, centre, loss="soft_l1", f_scale=1.0, x_scale=step, max_nfev=50
-            )
-        except (ValueError, np.linalg.LinAlgError):
-            return centre
-        x = np.asarray(sol.x, dtype=np.float64)
+        the ring residuals ``(rho_j - mu_r)/s_r`` and ``(dz_j - mu_z)/s_z`` from ``centre``
+        (soft-L1 loss, :func:`fit_seat_centre`)."""
+        x = fit_seat_centre(votes.centers[votes.owner[rows]], votes.mu_r[rows],
+                            votes.mu_z[rows], votes.s_r[rows], votes.s_z[rows],
+                            votes.a_z[rows], centre)
         # The fit refines within the hypothesis' neighbourhood; it may not wander off.
         if not np.all(np.isfinite(x)) or np.linalg.norm(x - centre) > self._config.nms_radius_m:
             return centre
@@ -995,3 +981,147 @@ def chair_parts_by_type(chair: Chair) -> dict[str, list[ChairPart]]:
     for p in chair.parts:
         out.setdefault(p.part_type, []).append(p)
     return out
+
+
+@numba.njit(cache=True)
+def _plane_residuals(p: NDArray[np.float64], mu_r: NDArray[np.float64],
+                     s_r: NDArray[np.float64], cx: float, cy: float,
+                     r: NDArray[np.float64], jac: NDArray[np.float64]) -> float:
+    """Horizontal ring residuals and their Jacobian (in place) at (cx, cy); the cost."""
+    cost = 0.0
+    for j in range(p.shape[0]):
+        dx, dy = p[j, 0] - cx, p[j, 1] - cy
+        rho = math.sqrt(dx * dx + dy * dy + 1e-8)
+        r[j] = (rho - mu_r[j]) / s_r[j]
+        jac[j, 0] = -dx / (rho * s_r[j])
+        jac[j, 1] = -dy / (rho * s_r[j])
+        cost += 2.0 * (math.sqrt(1.0 + r[j] * r[j]) - 1.0)
+    return cost
+
+
+@numba.njit(cache=True)
+def _height_residuals(p: NDArray[np.float64], mu_z: NDArray[np.float64],
+                      s_z: NDArray[np.float64], a_z: NDArray[np.float64], cz: float,
+                      r: NDArray[np.float64], jac: NDArray[np.float64]) -> float:
+    """Vertical residuals (0 within the allowance) and d r / d c_z (in place); the cost."""
+    cost = 0.0
+    for j in range(p.shape[0]):
+        e = p[j, 2] - cz - mu_z[j]
+        if abs(e) > a_z[j]:
+            r[j] = (e - a_z[j] if e > 0 else e + a_z[j]) / s_z[j]
+            jac[j] = -1.0 / s_z[j]
+        else:
+            r[j] = 0.0
+            jac[j] = 0.0
+        cost += 2.0 * (math.sqrt(1.0 + r[j] * r[j]) - 1.0)
+    return cost
+
+
+@numba.njit(cache=True)
+def _fit_seat_centre(p: NDArray[np.float64], mu_r: NDArray[np.float64],
+                     mu_z: NDArray[np.float64], s_r: NDArray[np.float64],
+                     s_z: NDArray[np.float64], a_z: NDArray[np.float64],
+                     start: NDArray[np.float64], iterations: int) -> NDArray[np.float64]:
+    n = p.shape[0]
+    c = start.copy()
+    r, r_t = np.empty(n), np.empty(n)
+    jac, jac_t = np.empty((n, 2)), np.empty((n, 2))
+    # Plane: Levenberg-Marquardt on the reweighted 2x2 normal equations.
+    cost = _plane_residuals(p, mu_r, s_r, c[0], c[1], r, jac)
+    lam = 1e-3
+    for _ in range(iterations):
+        a00 = a01 = a11 = g0 = g1 = 0.0
+        for j in range(n):
+            q = 1.0 + r[j] * r[j]
+            w = 1.0 / math.sqrt(q)  # rho'(r^2): the gradient's weight
+            h = w / q  # rho' + 2 rho'' r^2: the loss's own curvature (Gauss-Newton)
+            a00 += h * jac[j, 0] * jac[j, 0]
+            a01 += h * jac[j, 0] * jac[j, 1]
+            a11 += h * jac[j, 1] * jac[j, 1]
+            g0 += w * jac[j, 0] * r[j]
+            g1 += w * jac[j, 1] * r[j]
+        d00 = a00 + lam * a00 + 1e-9
+        d11 = a11 + lam * a11 + 1e-9
+        det = d00 * d11 - a01 * a01
+        if det <= 0.0:
+            break
+        sx = -(d11 * g0 - a01 * g1) / det
+        sy = -(d00 * g1 - a01 * g0) / det
+        cost_t = _plane_residuals(p, mu_r, s_r, c[0] + sx, c[1] + sy, r_t, jac_t)
+        if cost_t < cost:
+            c[0] += sx
+            c[1] += sy
+            r, r_t = r_t, r
+            jac, jac_t = jac_t, jac
+            done = cost - cost_t <= 1e-12 * max(cost, 1.0) or math.hypot(sx, sy) < 1e-7
+            cost = cost_t
+            lam = max(lam / 10.0, 1e-9)
+            if done:
+                break
+        else:
+            lam *= 4.0
+            if lam > 1e8:
+                break
+    # Height: the same on the one variable c_z.
+    jz, jz_t = np.empty(n), np.empty(n)
+    cost = _height_residuals(p, mu_z, s_z, a_z, c[2], r, jz)
+    lam = 1e-3
+    for _ in range(iterations):
+        a1 = g = 0.0
+        for j in range(n):
+            q = 1.0 + r[j] * r[j]
+            w = 1.0 / math.sqrt(q)
+            a1 += w / q * jz[j] * jz[j]
+            g += w * jz[j] * r[j]
+        if a1 <= 0.0:
+            break
+        step = -g / (a1 * (1.0 + lam))
+        cost_t = _height_residuals(p, mu_z, s_z, a_z, c[2] + step, r_t, jz_t)
+        if cost_t < cost:
+            c[2] += step
+            r, r_t = r_t, r
+            jz, jz_t = jz_t, jz
+            done = cost - cost_t <= 1e-12 * max(cost, 1.0) or abs(step) < 1e-7
+            cost = cost_t
+            lam = max(lam / 10.0, 1e-9)
+            if done:
+                break
+        else:
+            lam *= 4.0
+            if lam > 1e8:
+                break
+    return c
+
+
+def fit_seat_centre(parts: ArrayLike, mu_r: ArrayLike, mu_z: ArrayLike, s_r: ArrayLike,
+                    s_z: ArrayLike, a_z: ArrayLike, start: ArrayLike,
+                    iterations: int = 1000) -> NDArray[np.float64]:
+    """Seat centre c (3,) minimising sum rho(r_j^2), rho(z) = 2 (sqrt(1 + z) - 1) (soft L1),
+    over the residuals of the parts (P, 3) about it: horizontal ``(|p_j - c|_xy - mu_r)/s_r``
+    and vertical ``e/s_z`` with ``e`` the height offset ``p_jz - c_z - mu_z`` less the
+    allowance ``a_z`` (0 within it).
+
+    The two are decoupled (the horizontal residuals do not depend on c_z, the vertical ones
+    not on c_xy), so each is solved on its own: Levenberg–Marquardt steps on the normal
+    equations of the robust cost (gradient weights rho'(r^2) = (1 + r^2)^-1/2, curvature
+    weights rho' + 2 rho'' r^2 = (1 + r^2)^-3/2, positive for this loss), a step kept only
+    when it lowers the cost, so the result is never worse than ``start``. The
+    optimum of ``scipy.optimize.least_squares(loss="soft_l1")`` from the same start, in a
+    compiled kernel (the verifier refits every hypothesis of every frame).
+    """
+    p = np.ascontiguousarray(parts, dtype=np.float64).reshape(-1, 3)
+    c0 = np.ascontiguousarray(start, dtype=np.float64).reshape(3)
+    if p.shape[0] == 0:
+        return c0.copy()
+
+    def col(v: ArrayLike) -> NDArray[np.float64]:
+        return np.ascontiguousarray(v, dtype=np.float64).reshape(p.shape[0])
+
+    return np.asarray(_fit_seat_centre(p, col(mu_r), col(mu_z), col(s_r), col(s_z), col(a_z),
+                                       c0, int(iterations)))
+
+
+def warmup() -> None:
+    """Compile (or load from the cache) the verifier's kernel; the node calls this at start."""
+    fit_seat_centre(np.zeros((2, 3)), np.full(2, 0.1), np.zeros(2), np.ones(2), np.ones(2),
+                    np.zeros(2), np.zeros(3))

@@ -55,6 +55,7 @@ from chair_perception.core.verification import (
     StructureVerifier,
     VerifierConfig,
     load_shape_model,
+    warmup,
 )
 from chair_perception.errors import CloudFormatError, ConfigError, ModelError
 from chair_perception.io.messages import (
@@ -146,6 +147,7 @@ class StructureVerifierNode(Node):
     def __init__(self, node_name: str = "structure_verifier") -> None:
         super().__init__(node_name)
         self._vcfg = declare_config(self, VerifierConfig)
+        warmup()
         self._mcfg = declare_config(self, ChairMapConfig)
         self._ncfg = declare_config(self, VerifierNodeConfig)
         try:

@@ -167,6 +167,8 @@ def warmup(threads: int = 1) -> None:
     anything is timed."""
     from chair_perception.core.particle_filter import warmup as pf_warmup
     from chair_perception.core.preprocess import warmup as pre_warmup
+    from chair_perception.core.verification import warmup as verifier_warmup
 
     pre_warmup(threads)
     pf_warmup(threads)
+    verifier_warmup()
