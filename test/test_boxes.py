@@ -113,11 +113,7 @@ def test_bad_shape():
 
 
 def test_too_close_matches_brute_force_and_kernels():
-    from chair_perception.core.boxes import (
-        boxes_too_close,
-        candidates_in_conflict,
-        particles_in_conflict,
-    )
+    from chair_perception.core.boxes import boxes_too_close, pair_conflict
 
     rng = np.random.default_rng(12)
     n = 400
@@ -131,11 +127,6 @@ def test_too_close_matches_brute_force_and_kernels():
     oracle = bx.boxes_intersect(a, b) | ((d_xy < sep) & (np.abs(a[:, 2] - b[:, 2]) < sep_z))
     np.testing.assert_array_equal(got, oracle)
     np.testing.assert_array_equal(boxes_too_close(a, b), bx.boxes_intersect(a, b))
-    # The numba kernels agree with the numpy form.
-    pairs = np.stack([a, b], axis=1)
-    counts = np.full(n, 2, dtype=np.int64)
-    np.testing.assert_array_equal(particles_in_conflict(pairs, counts, sep, sep_z), got)
-    counts[:] = 1
-    assert not particles_in_conflict(pairs, counts, sep, sep_z).any()
-    hit = candidates_in_conflict(b, a[:, None, :], np.arange(n, dtype=np.int64), 1, sep, sep_z)
-    np.testing.assert_array_equal(hit, got)
+    # The scalar kernel the particle filter uses agrees with the numpy form.
+    scalar = [pair_conflict(a[i], b[i], sep, sep_z) for i in range(n)]
+    np.testing.assert_array_equal(scalar, got)

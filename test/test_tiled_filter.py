@@ -18,7 +18,9 @@ from chair_perception.core.voxels import VoxelFrame
 ROOM = np.array([[x0 + dx, y0 + dy] for x0, y0 in ((0.3, 0.3), (1.3, 0.3), (2.3, 0.3),
                                                      (0.3, 1.2))
                  for dx in (0.0, 0.4) for dy in (0.0, 0.4)])
-TILED = PartFilterConfig(tile_size_m=1.0, num_particles=300, tile_min_voxels=3)
+#: As the shipped legs: two parts of a kind never closer than 12 cm, never stacked.
+TILED = PartFilterConfig(tile_size_m=1.0, num_particles=300, tile_min_voxels=3,
+                         min_separation_m=0.12, min_separation_z_m=1.0)
 
 
 def _room_frame(rng, stamp, sticks=ROOM):

@@ -161,8 +161,8 @@ def boxes_too_close(a: ArrayLike, b: ArrayLike, min_separation_m: float = 0.0,
 
 
 @numba.njit(cache=True, inline="always")
-def _conflict(a: NDArray[np.float64], b: NDArray[np.float64], sep_xy: float,
-              sep_z: float) -> bool:
+def pair_conflict(a: NDArray[np.float64], b: NDArray[np.float64], sep_xy: float,
+                  sep_z: float) -> bool:
     """Scalar :func:`boxes_too_close` of two box rows (7,) (same arithmetic)."""
     dx = b[0] - a[0]
     dy = b[1] - a[1]
@@ -185,44 +185,6 @@ def _conflict(a: NDArray[np.float64], b: NDArray[np.float64], sep_xy: float,
     if not abs(cb * dx + sb * dy) < hbx + hax * ac + hay * as_:
         return False
     return bool(abs(-sb * dx + cb * dy) < hby + hax * as_ + hay * ac)
-
-
-@numba.njit(cache=True)
-def particles_in_conflict(boxes: NDArray[np.float64], counts: NDArray[np.int64],
-                          min_separation_m: float, min_separation_z_m: float
-                          ) -> NDArray[np.bool_]:
-    """(N,) True for the particles (boxes (N, M, 7), first ``counts`` (N,) slots valid) that
-    hold a pair of parts violating :func:`boxes_too_close`."""
-    n = boxes.shape[0]
-    out = np.zeros(n, dtype=np.bool_)
-    for p in range(n):
-        r = counts[p]
-        for i in range(r):
-            for j in range(i + 1, r):
-                if _conflict(boxes[p, i], boxes[p, j], min_separation_m, min_separation_z_m):
-                    out[p] = True
-                    break
-            if out[p]:
-                break
-    return out
-
-
-@numba.njit(cache=True)
-def candidates_in_conflict(candidates: NDArray[np.float64], boxes: NDArray[np.float64],
-                           particles: NDArray[np.int64], slots: int, min_separation_m: float,
-                           min_separation_z_m: float) -> NDArray[np.bool_]:
-    """(C,) True where candidate box ``candidates[c]`` (C, 7) conflicts
-    (:func:`boxes_too_close`) with one of the first ``slots`` boxes of particle
-    ``particles[c]`` of ``boxes`` (N, M, 7)."""
-    nc = candidates.shape[0]
-    out = np.zeros(nc, dtype=np.bool_)
-    for c in range(nc):
-        p = particles[c]
-        for i in range(slots):
-            if _conflict(candidates[c], boxes[p, i], min_separation_m, min_separation_z_m):
-                out[c] = True
-                break
-    return out
 
 
 @numba.njit(cache=True)
@@ -305,6 +267,4 @@ def warmup() -> None:
     """Compile the numba kernels (cached on disk)."""
     box = np.array([[0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.3]])
     intersection_volume(box, box)
-    two = np.concatenate([box, box])[None]
-    particles_in_conflict(two, np.array([2], dtype=np.int64), 0.1, 0.1)
-    candidates_in_conflict(box, two, np.zeros(1, dtype=np.int64), 2, 0.1, 0.1)
+    pair_conflict(box[0], box[0], 0.1, 0.1)

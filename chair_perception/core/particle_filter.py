@@ -75,7 +75,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from chair_perception.core.boxes import candidates_in_conflict, particles_in_conflict
+from chair_perception.core.boxes import pair_conflict
 from chair_perception.core.config import param, validate
 from chair_perception.core.features import FeatureSpec, VoxelIndex, box_features
 from chair_perception.core.parts import DEFAULT_PART_MODELS, PartEstimates, PartTypeModel
@@ -392,21 +392,6 @@ def _bounds(model: PartTypeModel) -> tuple[NDArray[np.float64], NDArray[np.float
                                                                       dtype=np.float64)
 
 
-def _clip_boxes(boxes: NDArray[np.float64], model: PartTypeModel) -> None:
-    """In place: extents to the type's bounds, centre z to its band, yaw to [−π/2, π/2)."""
-    lo, hi = _bounds(model)
-    size = boxes[..., 3:6]
-    np.maximum(size, lo, out=size)
-    np.minimum(size, hi, out=size)
-    z = boxes[..., 2]
-    np.maximum(z, model.height_min_m, out=z)
-    np.minimum(z, model.height_max_m, out=z)
-    if model.has_yaw:
-        boxes[..., 6] = (boxes[..., 6] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
-    else:
-        boxes[..., 6] = 0.0
-
-
 @dataclass(frozen=True)
 class BirthProposal:
     """Scored birth candidates of one frame: boxes (C, 7) and pick probabilities (C,)."""
@@ -468,75 +453,142 @@ def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
     return BirthProposal(boxes, p / p.sum())
 
 
+@numba.njit(cache=True, inline="always")
+def _clip_box(box: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64],
+              z_lo: float, z_hi: float, has_yaw: bool) -> None:
+    """In place on one box row (7,): extents to the type's bounds, centre z to its band,
+    yaw to [−π/2, π/2) (0 without yaw)."""
+    for d in range(3):
+        box[3 + d] = min(max(box[3 + d], lo[d]), hi[d])
+    box[2] = min(max(box[2], z_lo), z_hi)
+    if has_yaw:
+        box[6] = (box[6] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+    else:
+        box[6] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _conflicts_with_first(cand: NDArray[np.float64], boxes: NDArray[np.float64], p: int,
+                          slots: int, sep_xy: float, sep_z: float) -> bool:
+    for i in range(slots):
+        if pair_conflict(cand, boxes[p, i], sep_xy, sep_z):
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _predict_kernel(boxes: NDArray[np.float64], counts: NDArray[np.int64],
+                    cum: NDArray[np.float64], proposal: NDArray[np.float64],
+                    proposal_cdf: NDArray[np.float64], pos_std: NDArray[np.float64],
+                    size_std: NDArray[np.float64], yaw_std: float, lo: NDArray[np.float64],
+                    hi: NDArray[np.float64], z_lo: float, z_hi: float, has_yaw: bool,
+                    sep_xy: float, sep_z: float, attempts: int,
+                    rng: np.random.Generator) -> None:
+    """:func:`predict_parts` in place on ``boxes`` (N, M, 7) and ``counts`` (N,), one
+    particle at a time; no births when ``proposal`` is empty."""
+    n, m = boxes.shape[0], boxes.shape[1]
+    saved = np.empty((m, 7))
+    order = np.empty(m, dtype=np.int64)
+    for p in range(n):
+        old = counts[p]
+        # The count chain: the first r' with u <= P(r' or fewer | old).
+        u = rng.random()
+        new = 0
+        while new < m and u > cum[old, new]:
+            new += 1
+        if proposal.shape[0] == 0:
+            new = min(new, old)
+        keep = min(old, new)
+        # Deaths: a uniformly chosen subset of the old parts stays (partial shuffle).
+        if new < old:
+            for i in range(old):
+                order[i] = i
+            for i in range(keep):
+                j = i + int(rng.random() * (old - i))
+                order[i], order[j] = order[j], order[i]
+            for i in range(keep):
+                saved[i] = boxes[p, order[i]]
+            for i in range(keep):
+                boxes[p, i] = saved[i]
+        # Random walk on the survivors; a move that makes two of them clash is undone.
+        for i in range(keep):
+            saved[i] = boxes[p, i]
+        for i in range(keep):
+            b = boxes[p, i]
+            for d in range(3):
+                b[d] += rng.standard_normal() * pos_std[d]
+            for d in range(3):
+                b[3 + d] += rng.standard_normal() * size_std[d]
+            if has_yaw:
+                b[6] += rng.standard_normal() * yaw_std
+            _clip_box(b, lo, hi, z_lo, z_hi, has_yaw)
+        if keep > 1:
+            clash = False
+            for i in range(keep):
+                for j in range(i + 1, keep):
+                    if pair_conflict(boxes[p, i], boxes[p, j], sep_xy, sep_z):
+                        clash = True
+                        break
+                if clash:
+                    break
+            if clash:
+                for i in range(keep):
+                    boxes[p, i] = saved[i]
+        for i in range(keep, m):
+            boxes[p, i] = 0.0
+        counts[p] = keep
+        # Births, a slot at a time, each tried against the particle's boxes; a failed birth
+        # leaves the particle at the parts it has.
+        for slot in range(keep, new):
+            born = False
+            for _ in range(attempts):
+                c = np.searchsorted(proposal_cdf, rng.random() * proposal_cdf[-1],
+                                    side="right")
+                c = min(c, proposal.shape[0] - 1)
+                cand = proposal[c].copy()
+                for d in range(3):
+                    cand[d] += rng.standard_normal() * pos_std[d]
+                _clip_box(cand, lo, hi, z_lo, z_hi, has_yaw)
+                if slot > 0 and _conflicts_with_first(cand, boxes, p, slot, sep_xy, sep_z):
+                    continue
+                boxes[p, slot] = cand
+                counts[p] = slot + 1
+                born = True
+                break
+            if not born:
+                break
+
+
 def predict_parts(state: ParticleState, transition: NDArray[np.float64],
                   proposal: BirthProposal | None, config: PartFilterConfig,
                   rng: np.random.Generator) -> ParticleState:
-    """Transition p(y_k | y_{k−1}): count chain, deaths, random walk, births (new state)."""
-    n, m, _ = state.boxes.shape
+    """Transition p(y_k | y_{k−1}): count chain, deaths, random walk, births (new state).
+
+    Per particle: the count moves along the Markov chain (no births without a proposal);
+    on a decrease a uniformly chosen subset of the parts survives; the survivors walk
+    (``position_noise_std_m``, ``size_noise_std_m``, ``yaw_noise_std_rad``), clipped to the
+    type's bounds, and a move that brings two of them closer than the separation rule
+    allows is undone; births draw proposal boxes (by their probabilities) with position
+    noise, ``birth_attempts`` tries each against the particle's boxes.
+    """
     model = config.part_model()
-    boxes = state.boxes.copy()
-    old = state.counts
+    lo, hi = _bounds(model)
     cum = np.cumsum(transition, axis=1)
     cum[:, -1] = 1.0
-    u: NDArray[np.float64] = np.asarray(rng.random(n))
-    new = (u[:, None] > cum[old]).sum(axis=1).astype(np.int64)
+    boxes = np.ascontiguousarray(state.boxes, dtype=np.float64).copy()
+    counts = np.ascontiguousarray(state.counts, dtype=np.int64).copy()
     if proposal is None:
-        new = np.minimum(new, old)
-    # Deaths: keep a uniformly chosen subset of the old parts.
-    dying = np.flatnonzero(new < old)
-    if dying.size:
-        keys = rng.random((dying.size, m))
-        keys[np.arange(m)[None, :] >= old[dying, None]] = 2.0
-        order = np.argsort(keys, axis=1)
-        boxes[dying] = np.take_along_axis(boxes[dying], order[:, :, None], axis=1)
-    # Random walk on the surviving parts.
-    keep = np.minimum(old, new)
-    alive = np.arange(m)[None, :] < keep[:, None]
-    k = int(alive.sum())
-    if k:
-        noise = np.empty((k, 7))
-        noise[:, 0:3] = rng.standard_normal((k, 3)) * config.position_noise_std_m
-        noise[:, 3:6] = rng.standard_normal((k, 3)) * config.size_noise_std_m
-        noise[:, 6] = rng.standard_normal(k) * config.yaw_noise_std_rad if model.has_yaw else 0.0
-        before = boxes.copy()
-        boxes[alive] += noise
-        _clip_boxes(boxes, model)
-        # Two parts of a kind cannot share space: a move that brings boxes of one particle
-        # closer than the separation rule allows is rejected (the particle keeps its
-        # previous boxes, which obeyed it).
-        if m > 1:
-            clash = particles_in_conflict(boxes, keep, config.min_separation_m,
-                                          config.min_separation_z_m)
-            boxes[clash] = before[clash]
-    boxes[~alive] = 0.0
-    counts = keep.copy()
-    # Births, one slot at a time, each tried against the particle's boxes.
-    if proposal is not None:
-        for slot in range(m):
-            need = np.flatnonzero((counts == slot) & (new > slot))
-            if need.size == 0:
-                continue
-            pending = need
-            for _ in range(config.birth_attempts):
-                c = rng.choice(proposal.boxes.shape[0], size=pending.size,
-                               p=proposal.probabilities)
-                cand = proposal.boxes[c].copy()
-                cand[:, 0:3] += rng.standard_normal((pending.size, 3)) * \
-                    config.position_noise_std_m
-                _clip_boxes(cand, model)
-                hit = candidates_in_conflict(cand, boxes, pending, slot,
-                                             config.min_separation_m,
-                                             config.min_separation_z_m) if slot else \
-                    np.zeros(pending.size, dtype=bool)
-                ok = pending[~hit]
-                boxes[ok, slot] = cand[~hit]
-                counts[ok] = slot + 1
-                pending = pending[hit]
-                if pending.size == 0:
-                    break
-            # Particles whose birth failed stay at ``slot`` parts (counts unchanged).
-    _clip_boxes(boxes, model)
-    boxes[np.arange(m)[None, :] >= counts[:, None]] = 0.0
+        prop, cdf = np.zeros((0, 7)), np.zeros(1)
+    else:
+        prop = np.ascontiguousarray(proposal.boxes, dtype=np.float64)
+        cdf = np.cumsum(proposal.probabilities)
+    _predict_kernel(boxes, counts, cum, prop, cdf,
+                    np.asarray(config.position_noise_std_m, dtype=np.float64),
+                    np.asarray(config.size_noise_std_m, dtype=np.float64),
+                    float(config.yaw_noise_std_rad), lo, hi, float(model.height_min_m),
+                    float(model.height_max_m), bool(model.has_yaw),
+                    float(config.min_separation_m), float(config.min_separation_z_m),
+                    int(config.birth_attempts), rng)
     return ParticleState(boxes, counts)
 
 
@@ -772,3 +824,9 @@ def warmup(threads: int = 1) -> None:
     features.warmup(threads)
     for r in (2, 3):
         _best_permutations(np.zeros((1, r, r)), _permutations(r))
+    cfg = PartFilterConfig(num_particles=4, max_parts=2)
+    proposal = BirthProposal(np.tile(np.r_[0.0, 0.0, 0.3, cfg.typical_size_m(), 0.0], (2, 1)),
+                             np.array([0.5, 0.5]))
+    state = predict_parts(ParticleState.empty(4, 2), cfg.transition(), proposal, cfg,
+                          np.random.default_rng(0))
+    predict_parts(state, cfg.transition(), None, cfg, np.random.default_rng(0))
