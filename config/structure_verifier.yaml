@@ -65,8 +65,8 @@
     miss_rate_per_s: 0.5                # evidence lost a second while in view and not verified
     max_dt_s: 1.0
     forget_below: 0.0
-    min_hits: 2                         # reported once verified twice,
-    confirm_vote_score: 5.0             #   or at once by one verification this strong
+    min_hits: 2                         # reported once verified twice (a single strong
+    confirm_vote_score: 0.0             #   verification is not enough: a stool, once)
     occlusion_check: true               # /voxels: a hidden chair does not lose evidence
     occlusion_radius_m: 0.3
     occlusion_max_voxels: 2

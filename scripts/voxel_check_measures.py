@@ -25,6 +25,8 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import json
+import os
 import sys
 from pathlib import Path
 
@@ -47,7 +49,7 @@ def measure(bags: list[Path], params: list[str]
             ) -> tuple[list[dict[str, float]], list[str]]:
     """The measures of every verification, and the kind of object nearest to each."""
 
-    cfg = load_pipeline_config(params)
+    cfg = load_pipeline_config(params).with_threads(os.cpu_count() or 1)
     cfg = dataclasses.replace(cfg, verifier=dataclasses.replace(cfg.verifier, **OFF))
     vcfg = cfg.verifier
     kinds: list[str] = []
@@ -80,8 +82,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--support", type=float, default=0.2)
     parser.add_argument("--clear", type=float, default=0.6)
     parser.add_argument("--below", type=float, default=0.35)
+    parser.add_argument("--json", type=Path, default=None,
+                        help="write every verification's measures and kind here")
     args = parser.parse_args(argv)
     rows, kinds = measure(args.recordings, args.params)
+    if args.json is not None:
+        args.json.write_text(json.dumps([{**r, "kind": k} for r, k in
+                                         zip(rows, kinds, strict=True)]) + "\n")
     good = [r for r in rows if r["true"]]
     bad = [r for r in rows if not r["true"]]
     near = collections.Counter(k for k, r in zip(kinds, rows, strict=True) if not r["true"])
@@ -102,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     kept_bad = sum(passes(r) for r in bad) / max(len(bad), 1)
     print(f"support >= {args.support}, clearance <= {args.clear}, below back <= {args.below}: "
           f"{100 * kept_good:.1f} % of the true and {100 * kept_bad:.1f} % of the false pass")
+    for r, k in zip(rows, kinds, strict=True):
+        if not r["true"] and passes(r):
+            print(f"  false, passes: near a {k}: support {r['support']:.2f}, clearance "
+                  f"{r['clear']:.2f}, below back {r['below']:.2f}")
     return 0
 
 
