@@ -111,3 +111,27 @@ def test_cli_lists_verbs_and_rejects_bad_launch_arguments(capsys):
     assert cli.main(["launch", "--domain-id", "999"]) == 2
     assert "domain-id" in capsys.readouterr().err
     assert cli.main(["launch", "--bag", str(Path("/nonexistent/bag"))]) == 2
+
+
+def test_interrupt_found_through_nested_system_errors() -> None:
+    # Ctrl-C inside a numba kernel: SystemError <- SystemError <- KeyboardInterrupt.
+    from chair_perception.nodes.common import _caused_by_interrupt
+
+    def nested() -> SystemError:
+        try:
+            try:
+                try:
+                    raise KeyboardInterrupt
+                except KeyboardInterrupt as k:
+                    raise SystemError("unpickle") from k
+            except SystemError as inner:
+                raise SystemError("dispatcher") from inner
+        except SystemError as outer:
+            return outer
+
+    assert _caused_by_interrupt(nested())
+    assert not _caused_by_interrupt(SystemError("a real error"))
+    loop = SystemError("loop")
+    loop.__context__ = SystemError("back")
+    loop.__context__.__context__ = loop
+    assert not _caused_by_interrupt(loop)

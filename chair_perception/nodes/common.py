@@ -365,6 +365,18 @@ def take_odometry(
 # --------------------------------------------------------------------------- entry point
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """True when a KeyboardInterrupt is anywhere in the cause (or context) chain of ``exc``."""
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
 def run_node(
     factory: Callable[[], Node],
     args: Sequence[str] | None = None,
@@ -408,9 +420,9 @@ def run_node(
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except SystemError as exc:
-        # Ctrl-C while a compiled (numba) kernel runs surfaces as a SystemError whose cause
-        # is the KeyboardInterrupt: still a clean stop.
-        if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+        # Ctrl-C while a compiled (numba) kernel runs surfaces as a SystemError caused by the
+        # KeyboardInterrupt, possibly through further SystemErrors: still a clean stop.
+        if not _caused_by_interrupt(exc):
             raise
         code = 0
     except BagError as exc:
