@@ -1017,6 +1017,18 @@ def _height_residuals(p: NDArray[np.float64], mu_z: NDArray[np.float64],
     return cost
 
 
+@numba.njit(cache=True, inline="always")
+def _lm_update(cost: float, cost_t: float, step_norm: float, lam: float
+               ) -> tuple[bool, bool, float]:
+    """Levenberg–Marquardt bookkeeping of one trial step: (keep it, stop, new damping). A
+    step that lowers the cost is kept and the damping eased; one that does not raises it."""
+    if cost_t < cost:
+        stop = cost - cost_t <= 1e-12 * max(cost, 1.0) or step_norm < 1e-7
+        return True, stop, max(lam / 10.0, 1e-9)
+    lam *= 4.0
+    return False, lam > 1e8, lam
+
+
 @numba.njit(cache=True)
 def _fit_seat_centre(p: NDArray[np.float64], mu_r: NDArray[np.float64],
                      mu_z: NDArray[np.float64], s_r: NDArray[np.float64],
@@ -1048,20 +1060,15 @@ def _fit_seat_centre(p: NDArray[np.float64], mu_r: NDArray[np.float64],
         sx = -(d11 * g0 - a01 * g1) / det
         sy = -(d00 * g1 - a01 * g0) / det
         cost_t = _plane_residuals(p, mu_r, s_r, c[0] + sx, c[1] + sy, r_t, jac_t)
-        if cost_t < cost:
+        accept, stop, lam = _lm_update(cost, cost_t, math.hypot(sx, sy), lam)
+        if accept:
             c[0] += sx
             c[1] += sy
             r, r_t = r_t, r
             jac, jac_t = jac_t, jac
-            done = cost - cost_t <= 1e-12 * max(cost, 1.0) or math.hypot(sx, sy) < 1e-7
             cost = cost_t
-            lam = max(lam / 10.0, 1e-9)
-            if done:
-                break
-        else:
-            lam *= 4.0
-            if lam > 1e8:
-                break
+        if stop:
+            break
     # Height: the same on the one variable c_z.
     jz, jz_t = np.empty(n), np.empty(n)
     cost = _height_residuals(p, mu_z, s_z, a_z, c[2], r, jz)
@@ -1077,19 +1084,14 @@ def _fit_seat_centre(p: NDArray[np.float64], mu_r: NDArray[np.float64],
             break
         step = -g / (a1 * (1.0 + lam))
         cost_t = _height_residuals(p, mu_z, s_z, a_z, c[2] + step, r_t, jz_t)
-        if cost_t < cost:
+        accept, stop, lam = _lm_update(cost, cost_t, abs(step), lam)
+        if accept:
             c[2] += step
             r, r_t = r_t, r
             jz, jz_t = jz_t, jz
-            done = cost - cost_t <= 1e-12 * max(cost, 1.0) or abs(step) < 1e-7
             cost = cost_t
-            lam = max(lam / 10.0, 1e-9)
-            if done:
-                break
-        else:
-            lam *= 4.0
-            if lam > 1e8:
-                break
+        if stop:
+            break
     return c
 
 
