@@ -31,7 +31,8 @@ pieces of furniture pushed together), two seats or two backs never closer than ~
 width of a seat), and parts of a kind never stack (``min_separation_z_m`` larger than the
 height band). The constraint holds for the random walk too: a move that breaks it is
 rejected for that particle (it keeps its previous boxes), otherwise boxes drift onto the same
-well-scored structure and count it twice.
+well-scored structure and count it twice. The whole prediction is one compiled kernel that
+takes a particle at a time (its randomness from the filter's injected Generator).
 
 Births decide what can be found (DESIGN §5). The birth density is a data-driven proposal:
 ``birth_candidates`` occupied voxels inside the type's voxel band are drawn with probability
