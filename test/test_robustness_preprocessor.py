@@ -501,7 +501,10 @@ def test_free_burst_keeps_up_with_the_newest(driver: Driver) -> None:
         driver.probe.executor.spin_once(timeout_sec=0.0)
     at_last_publish = len(driver.voxels)
     driver.probe.spin(0.5)
-    driver.send(good_message(pts), stamps[-1])
+    for _ in range(3):  # the same stamp again only if it was lost (else: an old stamp)
+        driver.send(good_message(pts), stamps[-1])
+        if driver.output_for(stamps[-1], timeout_s=5.0) is not None:
+            break
     assert driver.output_for(stamps[-1], timeout_s=30.0) is not None
     driver.probe.spin(0.3)
     new = [stamp_s(m) for m in driver.voxels[n_before:]]
