@@ -31,6 +31,7 @@ the paper's particles; only their support is local.
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -87,6 +88,35 @@ def deduplicate(est: PartEstimates, separation_xy_m: float, separation_z_m: floa
     return np.asarray(sorted(kept), dtype=np.int64)
 
 
+@dataclass(frozen=True)
+class _TileBand:
+    """A frame's birth-band voxels grouped by tile, in one pass: ``voxels`` (ascending
+    indices into the frame), ``tiles`` the distinct tiles (sorted), ``tile_of_voxel`` the
+    position in ``tiles`` of each voxel's tile, ``counts`` the voxels a tile."""
+
+    voxels: NDArray[np.int64]
+    tiles: list[Tile]
+    tile_of_voxel: NDArray[np.int64]
+    counts: NDArray[np.int64]
+
+    @staticmethod
+    def of(frame: VoxelFrame, config: PartFilterConfig) -> _TileBand:
+        voxels = birth_voxels(frame, config)
+        keys = np.floor(frame.centers_m[voxels, 0:2] / config.tile_size_m).astype(np.int64)
+        uniq, inverse, counts = np.unique(keys.reshape(-1, 2), axis=0, return_inverse=True,
+                                          return_counts=True)
+        return _TileBand(voxels, [(int(i), int(j)) for i, j in uniq],
+                         inverse.reshape(-1), counts)
+
+    def voxels_of(self, tile: Tile) -> NDArray[np.int64]:
+        """The band voxels (ascending) in ``tile``; none for a tile without them."""
+        try:
+            k = self.tiles.index(tile)
+        except ValueError:
+            return np.zeros(0, dtype=np.int64)
+        return self.voxels[self.tile_of_voxel == k]
+
+
 class TiledPartFilter:
     """Part filters on odom tiles (see the module docstring); the interface of PartFilter."""
 
@@ -134,56 +164,36 @@ class TiledPartFilter:
 
     def step(self, frame: VoxelFrame) -> PartEstimates:
         check_voxel_size(frame, self.config)
-        band, keys = self._band_tiles(frame)
-        active = self._select_tiles(frame, band, keys)
+        band = _TileBand.of(frame, self.config)
+        active = self._select_tiles(frame, band)
         self._tiles = {k: self._tiles.get(k) or self._new_tile(k) for k in active}
         estimates: list[PartEstimates] = []
         if self._tiles:
             spec = next(iter(self._tiles.values())).feature_spec
             index = VoxelIndex.from_frame(frame, spec)
-            # Each tile's birth voxels, from one pass over the frame (ascending indices).
-            order = np.lexsort((keys[:, 1], keys[:, 0]))
-            sk = keys[order]
-            starts = np.flatnonzero(np.r_[True, np.any(sk[1:] != sk[:-1], axis=1)])
-            ends = np.r_[starts[1:], len(sk)]
-            members = {(int(sk[a, 0]), int(sk[a, 1])): np.sort(band[order[a:b]])
-                       for a, b in zip(starts, ends, strict=True)}
-            none = np.zeros(0, dtype=np.int64)
             for k in sorted(self._tiles):
-                estimates.append(self._tiles[k].step_indexed(frame, index,
-                                                             members.get(k, none)))
+                estimates.append(self._tiles[k].step_indexed(frame, index, band.voxels_of(k)))
         est = self._join(estimates, frame.stamp_s)
         self._last = est
         return est
 
     # -- tiles
-    def _tile_of(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
-        return np.floor(xy / self.config.tile_size_m).astype(np.int64)
-
     def _new_tile(self, key: Tile) -> PartFilter:
         s = self.config.tile_size_m
         region = (key[0] * s, (key[0] + 1) * s, key[1] * s, (key[1] + 1) * s)
         rng = np.random.default_rng([self._seed, key[0] + 2**31, key[1] + 2**31])
         return PartFilter(self.config, self._classifier, rng, region=region)
 
-    def _band_tiles(self, frame: VoxelFrame) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """The frame's birth-band voxels (ascending indices) and the tile (V, 2) of each."""
-        band = birth_voxels(frame, self.config)
-        return band, self._tile_of(frame.centers_m[band, 0:2])
-
-    def _select_tiles(self, frame: VoxelFrame, band: NDArray[np.int64],
-                      keys: NDArray[np.int64]) -> list[Tile]:
+    def _select_tiles(self, frame: VoxelFrame, band: _TileBand) -> list[Tile]:
         cfg = self.config
-        if band.size == 0:
+        if band.voxels.size == 0:
             return []
-        mass = cfg.birth_uniform_weight + frame.shape_factors[band].astype(np.float64) @ \
-            np.asarray(cfg.birth_shape_preference, dtype=np.float64)
-        uniq, inverse, n = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-        inverse = inverse.reshape(-1)
-        tile_mass = np.bincount(inverse, weights=mass, minlength=len(uniq))
-        ok = n >= cfg.tile_min_voxels
+        mass = cfg.birth_uniform_weight + frame.shape_factors[band.voxels].astype(np.float64) \
+            @ np.asarray(cfg.birth_shape_preference, dtype=np.float64)
+        tile_mass = np.bincount(band.tile_of_voxel, weights=mass, minlength=len(band.tiles))
+        ok = band.counts >= cfg.tile_min_voxels
         candidates: list[tuple[Tile, float]] = [
-            ((int(uniq[i, 0]), int(uniq[i, 1])), float(tile_mass[i])) for i in np.flatnonzero(ok)]
+            (band.tiles[i], float(tile_mass[i])) for i in np.flatnonzero(ok)]
         if len(candidates) <= cfg.max_tiles:
             return [k for k, _ in candidates]
 

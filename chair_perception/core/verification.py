@@ -852,8 +852,8 @@ class StructureVerifier:
         if cfg.seat_clearance_max_share < 1.0 and \
                 seat_clearance_share(centre, occupied, cfg) > cfg.seat_clearance_max_share:
             return False
-        backs = [int(i) for i in members if votes.types[int(i)] == "back"]
-        if not backs or cfg.open_below_back_max_occupancy >= 1.0:
+        backs = members[votes.of_type("back")[members]]
+        if not backs.size or cfg.open_below_back_max_occupancy >= 1.0:
             return True
         return min(below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
                                     centre, occupied, cfg)

@@ -171,7 +171,7 @@ class StructureVerifierNode(Node):
             )
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         self._voxels: dict[int, np.ndarray] = {}
-        # /voxels: the map's occlusion test and the verifier's open-below-the-back check.
+        # /voxels: the verifier's voxel checks and the map's occlusion test.
         self.create_subscription(PointCloud2, "voxels", self._on_voxels, OUTPUT_QOS)
         self.create_timer(0.05, self._flush)
         watch_config(self, lambda: self._vcfg, self._set_verifier_config)

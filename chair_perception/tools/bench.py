@@ -54,13 +54,17 @@ PIPELINE_STAGES = ("registration", "voxels", "shape_factors")
 BASELINE_STAGES = ("registration", "clustering")
 
 
+def paper_filter(config: Any) -> Any:
+    """A ``PartFilterConfig`` as the paper's filter: one for the whole view (no tiles),
+    N = 1000, M = 5, 256 birth candidates."""
+    return dataclasses.replace(config, num_particles=PAPER_PARTICLES, max_parts=PAPER_MAX_PARTS,
+                               tile_size_m=0.0, birth_candidates=PAPER_BIRTH_CANDIDATES)
+
+
 def paper_parameters(config: PipelineConfig) -> PipelineConfig:
-    """``config`` with one filter for the whole view (no tiles), N = 1000, M = 5 and 256
-    birth candidates for every part type, and the 21×21×15 window."""
-    filters = tuple(dataclasses.replace(f, num_particles=PAPER_PARTICLES,
-                                        max_parts=PAPER_MAX_PARTS, tile_size_m=0.0,
-                                        birth_candidates=PAPER_BIRTH_CANDIDATES)
-                    for f in config.part_filters)
+    """``config`` with the paper's filter for every part type (:func:`paper_filter`) and the
+    21×21×15 window."""
+    filters = tuple(paper_filter(f) for f in config.part_filters)
     pre = dataclasses.replace(config.preprocessor, window_voxels=PAPER_WINDOW)
     return dataclasses.replace(config, preprocessor=pre, part_filters=filters)
 
@@ -387,8 +391,6 @@ def run(args: argparse.Namespace) -> int:
         print("bench: --frames must be >= 0", file=sys.stderr)
         return 2
     try:
-        if args.threads < 1:
-            raise ValueError("--threads must be >= 1")
         config = load_pipeline_config(args.params).with_threads(args.threads)
         if not args.as_configured:
             config = paper_parameters(config)

@@ -60,15 +60,9 @@ def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = N
 
     cfg = load_filter_config(part_type, _config_dir())
     if paper:
-        from chair_perception.tools.bench import (
-            PAPER_BIRTH_CANDIDATES,
-            PAPER_MAX_PARTS,
-            PAPER_PARTICLES,
-        )
+        from chair_perception.tools.bench import paper_filter
 
-        cfg = dataclasses.replace(cfg, tile_size_m=0.0, num_particles=PAPER_PARTICLES,
-                                  max_parts=PAPER_MAX_PARTS,
-                                  birth_candidates=PAPER_BIRTH_CANDIDATES)
+        cfg = paper_filter(cfg)
     if particles is not None:
         cfg = dataclasses.replace(cfg, num_particles=particles)
     if max_parts is not None:
@@ -115,9 +109,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.frames < 6 or args.repeat < 1 or args.threads < 1:
-        print("bench-filter: --frames must be >= 6, --repeat and --threads >= 1",
-              file=sys.stderr)
+    if args.frames < 6 or args.repeat < 1:
+        print("bench-filter: --frames must be >= 6 and --repeat >= 1", file=sys.stderr)
         return 2
     types = [t.strip() for t in str(args.types).split(",") if t.strip()]
     frames = simulated_frames(args.scene, args.seed, args.designs, args.frames)

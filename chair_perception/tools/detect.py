@@ -146,9 +146,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_threads_argument(parser: argparse.ArgumentParser) -> None:
     """``--threads N``: numba threads of the shape factors and box features (the chairs found
     do not depend on it)."""
-    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, metavar="N",
+    parser.add_argument("--threads", type=_at_least_one, default=os.cpu_count() or 1,
+                        metavar="N",
                         help="numba threads for shape factors and box features (default: "
                         "the machine's CPUs; the results do not depend on it)")
+
+
+def _at_least_one(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
 
 
 def detect(
@@ -188,9 +199,6 @@ def run(args: argparse.Namespace) -> int:
         config = load_pipeline_config(args.params, args.config_dir)
     except ChairPerceptionError as exc:
         print(f"detect: {exc}", file=sys.stderr)
-        return 2
-    if args.threads < 1:
-        print("detect: --threads must be >= 1", file=sys.stderr)
         return 2
     config = config.with_threads(args.threads)
     progress = None if args.quiet else sys.stderr

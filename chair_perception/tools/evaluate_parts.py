@@ -231,7 +231,7 @@ def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Ma
                     n_prec += len(est)
                     tp_prec += len(matches)
                     tp_chair += sum(1 for js in matches.values() if truth[js[0]].is_chair)
-                n = min(len(established), len(est.count_probabilities) - 1)
+                n = min(len(established), capacity)
                 if n >= 1:
                     count_frames += 1
                     count_ok += bool(est.count_probabilities[n] > 0.5)
