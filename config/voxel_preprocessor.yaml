@@ -14,6 +14,10 @@
     z_min_m: -0.5
     z_max_m: 2.0
     floor_crop_m: 0.0                     # e.g. 0.02 drops the floor band |z| < 2 cm
+    range_smoothing_px: 0                 # 1: average each range over its 3x3 same-surface
+                                          # neighbours (organised clouds); off: see README
+    range_smoothing_gate: 0.03            # depth edge: neighbour range off by > 3 % of range
+    range_min_support: 1                  # with smoothing: drop pixels with fewer neighbours
     odom_timeout_s: 0.5
     odom_buffer_s: 2.0
     max_interpolation_gap_s: 0.2

@@ -44,4 +44,7 @@ def test_evaluate_parts_on_a_tiny_recording(tmp_path):
     for key in ("recall", "precision", "precision_chair_only"):
         assert 0.0 <= leg[key] <= 1.0 or leg[key] != leg[key]  # NaN when nothing to judge
     assert leg["precision_chair_only"] <= leg["precision"] + 1e-12
+    by_range = leg["recall_by_range"]
+    assert sum(v["parts"] for v in by_range.values()) == leg["established_chair_parts"]
+    assert by_range["0-3 m"]["parts"] + by_range["3-5 m"]["parts"] > 0  # a chair ~3 m ahead
     assert evaluate_parts.main([str(tmp_path / "missing")]) == 2

@@ -18,6 +18,7 @@ from chair_perception.core.preprocess import (
     PreprocessorConfig,
     preprocess_clouds,
     register_points,
+    smooth_ranges,
 )
 from chair_perception.core.shape_factors import shape_factors
 from chair_perception.errors import CloudFormatError, ConfigError
@@ -81,6 +82,61 @@ def test_post_voxels_and_shape_factors():
     assert frame.ijk[:, 2].min() == 0 and frame.ijk[:, 2].max() == 13
     assert np.all(frame.shape_factors[:, 0] > 0.999)  # a post is a line
     assert set(pre.last_timings_ms) == {"registration", "voxels", "shape_factors", "total"}
+
+
+def _rays(h=40, w=50, fov=0.8):
+    u, v = np.meshgrid(np.linspace(-fov / 2, fov / 2, w), np.linspace(-fov / 2, fov / 2, h))
+    d = np.stack([u, v, np.ones_like(u)], -1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def test_smoothing_divides_the_range_noise_and_keeps_each_ray():
+    rng = np.random.default_rng(5)
+    d = _rays()
+    true_r = 4.0 / d[..., 2]
+    noisy = (d * (true_r + 0.04 * rng.standard_normal(true_r.shape))[..., None]).astype(
+        np.float32)
+    out = smooth_ranges(noisy, radius_px=1, gate=0.05, min_support=1)
+    err_before = np.linalg.norm(noisy, axis=-1) - true_r
+    err_after = np.linalg.norm(out, axis=-1) - true_r
+    inner = (slice(1, -1), slice(1, -1))
+    assert np.std(err_after[inner]) < 0.45 * np.std(err_before[inner])  # 1/3 for 9 pixels
+    unit = out / np.linalg.norm(out, axis=-1, keepdims=True)
+    np.testing.assert_allclose(unit, d, atol=1e-5)  # each point stays on its ray
+
+
+def test_smoothing_keeps_depth_edges_thin_legs_and_drops_isolated_pixels():
+    d = _rays()
+    r = np.full(d.shape[:2], 5.0)  # a wall 5 m away
+    r[:, 20] = 3.0  # a one-pixel-wide leg in front of it
+    r[10, 40] = 1.5  # an isolated outlier
+    cloud = (d * r[..., None]).astype(np.float32)
+    cloud[30, 30] = np.nan
+    out = smooth_ranges(cloud, radius_px=1, gate=0.03, min_support=1)
+    got = np.linalg.norm(out, axis=-1)
+    np.testing.assert_allclose(got[:, 20], 3.0, rtol=1e-5)  # the leg is not pulled back
+    np.testing.assert_allclose(got[:, 19], 5.0, rtol=1e-5)  # nor the wall beside it forward
+    assert np.isnan(got[10, 40]) and np.isnan(got[30, 30])
+    assert not np.isnan(got[29, 30])
+    kept = smooth_ranges(cloud, radius_px=1, gate=0.03, min_support=0)
+    np.testing.assert_allclose(np.linalg.norm(kept[10, 40]), 1.5, rtol=1e-5)
+    with pytest.raises(CloudFormatError):
+        smooth_ranges(cloud.reshape(-1, 3))
+
+
+def test_only_organised_clouds_are_smoothed():
+    d = _rays(8, 8)
+    rng = np.random.default_rng(6)
+    cloud = (d * (3.0 + 0.05 * rng.standard_normal((8, 8)))[..., None]).astype(np.float32)
+    cfg = PreprocessorConfig(z_min_m=-5.0, range_smoothing_px=1)
+    flat = register_points(cloud.reshape(-1, 3), np.eye(4), cfg)
+    np.testing.assert_array_equal(register_points(cloud.reshape(1, -1, 3), np.eye(4), cfg),
+                                  flat)  # height 1: a list of points, not an image
+    off = register_points(cloud, np.eye(4), PreprocessorConfig(z_min_m=-5.0,
+                                                                range_smoothing_px=0))
+    on = register_points(cloud, np.eye(4), cfg)
+    np.testing.assert_array_equal(flat, off)
+    assert on.shape == off.shape and not np.allclose(on, off)
 
 
 def test_range_height_and_floor_crops():

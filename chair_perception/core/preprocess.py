@@ -1,7 +1,8 @@
 """Registration, accumulation, quantisation and shape factors of one camera's clouds.
 
 DESIGN 2.1–2.3 and the first paper's sections III and IV-A: each cloud (camera optical frame)
-is filtered (finite, range), transformed through the camera mount and the robot pose at its
+is filtered (finite, range; organised clouds are smoothed along the rays within depth edges,
+see :func:`smooth_ranges`), transformed through the camera mount and the robot pose at its
 stamp into ``odom``, cropped in height, and its voxel counts are kept for the last K clouds;
 the merged voxels with at least n points get shape factors. :class:`Preprocessor` is the
 stateful form (one call a cloud), :func:`preprocess_clouds` the pure one (the last K clouds
@@ -10,10 +11,12 @@ at once); they give the same frame.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -59,6 +62,25 @@ class PreprocessorConfig:
                                low=0.01, high=100.0)
     min_range_m: float = param(0.1, "points nearer to the camera are dropped, metres",
                                low=0.0, high=100.0)
+    range_smoothing_px: int = param(
+        0,
+        "organised clouds: each range is averaged with the ranges of its (2r+1)^2 image "
+        "neighbours on the same surface (0 = off); unorganised clouds (height 1) are never "
+        "smoothed",
+        low=0, high=5,
+    )
+    range_smoothing_gate: float = param(
+        0.03,
+        "neighbours whose range differs from the pixel's by more than this share of it lie "
+        "across a depth edge and are left out of the average",
+        low=0.001, high=1.0,
+    )
+    range_min_support: int = param(
+        1,
+        "pixels with fewer neighbours on their surface are dropped (isolated outliers, "
+        "flying pixels); 0 keeps them; only with range_smoothing_px > 0",
+        low=0, high=120,
+    )
     z_min_m: float = param(-0.5, "registered points below this height in odom are dropped, m",
                            low=-100.0, high=100.0)
     z_max_m: float = param(2.0, "registered points above this height in odom are dropped, m",
@@ -120,6 +142,58 @@ def _check_pose(T_odom_base: ArrayLike) -> NDArray[np.float64]:
     return t
 
 
+@numba.njit(cache=True)
+def _smooth_kernel(p: NDArray[np.float32], radius: int, gate: float, min_support: int
+                   ) -> NDArray[np.float32]:
+    h, w = p.shape[0], p.shape[1]
+    r = np.full((h, w), np.nan, dtype=np.float64)
+    for i in range(h):
+        for j in range(w):
+            x, y, z = p[i, j, 0], p[i, j, 1], p[i, j, 2]
+            if np.isfinite(x) and np.isfinite(y) and np.isfinite(z):
+                r[i, j] = math.sqrt(x * x + y * y + z * z)
+    out = np.full((h, w, 3), np.nan, dtype=np.float32)
+    for i in range(h):
+        for j in range(w):
+            ri = r[i, j]
+            if not ri > 0.0:  # NaN or zero
+                continue
+            lim = gate * ri
+            total = ri
+            support = 0
+            for a in range(max(i - radius, 0), min(i + radius + 1, h)):
+                for b in range(max(j - radius, 0), min(j + radius + 1, w)):
+                    rj = r[a, b]
+                    if (a != i or b != j) and abs(rj - ri) <= lim:  # NaN compares False
+                        total += rj
+                        support += 1
+            if support < min_support:
+                continue
+            scale = total / (support + 1) / ri
+            for c in range(3):
+                out[i, j, c] = p[i, j, c] * scale
+    return out
+
+
+def smooth_ranges(points_optical: ArrayLike, radius_px: int = 1, gate: float = 0.03,
+                  min_support: int = 1) -> NDArray[np.float32]:
+    """An organised cloud with each range averaged over its surface's image neighbours.
+
+    Time-of-flight range noise is independent from pixel to pixel and along the ray, so the
+    mean range of the pixel and its neighbours in a (2·radius+1)² image window that lie on the
+    same surface — range within ``gate`` × the pixel's range, which keeps depth edges and
+    one-pixel-wide legs apart from what lies behind them — divides the noise by up to
+    2·radius+1 while keeping each point on its own ray. Pixels with fewer than
+    ``min_support`` such neighbours (isolated outliers, mixed pixels between two surfaces)
+    become NaN. Returns (H, W, 3) float32, NaN where invalid.
+    """
+    p = np.asarray(points_optical)
+    if p.ndim != 3 or p.shape[-1] != 3 or not np.issubdtype(p.dtype, np.number):
+        raise CloudFormatError(f"an organised cloud is (H, W, 3) numbers, got {p.shape}")
+    return _smooth_kernel(np.ascontiguousarray(p, dtype=np.float32), int(radius_px),
+                          float(gate), int(min_support))
+
+
 def register_points(
     points_optical: ArrayLike,
     T_odom_base: ArrayLike,
@@ -133,6 +207,9 @@ def register_points(
         T_odom_base: (4, 4) robot pose at the cloud's stamp.
         config: mount, range and height crops.
 
+    An organised cloud (H and W over 1) is first smoothed along the rays
+    (:func:`smooth_ranges`, parameters ``range_smoothing_*``) when ``range_smoothing_px`` > 0.
+
     Returns:
         (Q, 3) float32 points in odom, metres: finite, min_range_m ≤ range ≤ max_range_m
         from the camera, z_min_m ≤ z ≤ z_max_m and |z| ≥ floor_crop_m.
@@ -142,6 +219,9 @@ def register_points(
     pts = np.asarray(points_optical)
     if pts.ndim not in (2, 3) or pts.shape[-1] != 3 or not np.issubdtype(pts.dtype, np.number):
         raise CloudFormatError(f"cloud must be (H, W, 3) or (P, 3) numbers, got {pts.shape}")
+    if pts.ndim == 3 and min(pts.shape[:2]) > 1 and config.range_smoothing_px > 0:
+        pts = smooth_ranges(pts, config.range_smoothing_px, config.range_smoothing_gate,
+                            config.range_min_support)
     p = pts.reshape(-1, 3).astype(np.float32, copy=False)
     t = _check_pose(T_odom_base) @ config.T_base_optical
     with np.errstate(invalid="ignore"):
@@ -241,3 +321,4 @@ def preprocess_clouds(
 def warmup(threads: int = 1) -> None:
     """Compile/load the numba kernels used by :class:`Preprocessor` (call at node start)."""
     _sf.warmup(threads)
+    smooth_ranges(np.ones((3, 3, 3), dtype=np.float32))

@@ -29,6 +29,8 @@ Rules (documented because the numbers depend on them):
   ``recall_observed`` counts only parts with at least 3 voxels of the frame inside their true
   box (in view by projection but hidden behind another part, or seen by too few pixels, a
   part leaves no data to find it by).
+- **Recall by range**: the same share in bins of the horizontal distance from the robot (its
+  true pose) to the true part, the bins of ``evaluate`` (0–3 m, 3–5 m, over 5 m).
 - **Precision**: share of the estimates, in frames after the first ``--settle``, that match
   a true part of the type on ANY furniture (a table leg is a leg, a stool seat a seat: the
   structure verifier, not the part filter, rejects tables). ``precision_chair_only`` counts
@@ -56,6 +58,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from chair_perception.tools.evaluate import RANGE_BINS_M
+
 #: Gates: (xy m, z m or None, yaw rad or None, yaw period rad).
 GATES: dict[str, tuple[float, float | None, float | None, float]] = {
     "leg": (0.08, None, None, math.pi),
@@ -81,6 +85,7 @@ class LoadedFrame:
     voxels: Any  # VoxelFrame
     parts: dict[str, list[TruePart]]  # part type -> all true parts, odom
     in_view: dict[str, set[tuple[int, int]]]  # part type -> keys in view this frame
+    robot_xy: tuple[float, float] = (0.0, 0.0)  # base_link in odom (the true pose), metres
 
 
 def _long_yaw(size: NDArray[np.float64], yaw: float) -> float:
@@ -117,6 +122,13 @@ def _truth_of(gt: Any, stamp_s: float, camera: Any, T_base_optical: NDArray[np.f
     return parts, seen
 
 
+def _robot_xy_odom(gt: Any, stamp_s: float) -> tuple[float, float]:
+    """The true robot position of a stamp in the frame's odom frame."""
+    fr = gt.frame_at(stamp_s)
+    p = fr.T_odom_world @ np.array([fr.true_pose[0], fr.true_pose[1], 0.0, 1.0])
+    return float(p[0]), float(p[1])
+
+
 def load_recording(bag: str | Path, preprocessor_config: Any,
                    types: Sequence[str]) -> list[LoadedFrame]:
     """Voxel frames of a recording (detect's odometry rules) with the truth of each stamp."""
@@ -148,7 +160,8 @@ def load_recording(bag: str | Path, preprocessor_config: Any,
             for c in ready:
                 vf = pre.process(c.points_optical, c.T_odom_base, c.stamp_s)
                 parts, seen = _truth_of(gt, c.stamp_s, camera, T_bo, types)
-                out.append(LoadedFrame(vf.to_float32_roundtrip(), parts, seen))
+                out.append(LoadedFrame(vf.to_float32_roundtrip(), parts, seen,
+                                       _robot_xy_odom(gt, c.stamp_s)))
     return out
 
 
@@ -202,6 +215,8 @@ def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Ma
         tp_rec = n_rec = tp_prec = n_prec = tp_chair = 0
         tp_cap = n_cap = 0
         tp_obs = n_obs = 0
+        range_n = {label: 0 for label, _, _ in RANGE_BINS_M}
+        range_tp = dict(range_n)
         count_ok = count_map = count_frames = 0
         for frames in recordings:
             pf = make_part_filter(cfg, classifiers[t], np.random.default_rng(cfg.seed))
@@ -219,6 +234,11 @@ def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Ma
                     if truth[j].is_chair:
                         n_f += 1
                         tp_f += j in matched_truth
+                        rng = math.hypot(truth[j].box[0] - fr.robot_xy[0],
+                                         truth[j].box[1] - fr.robot_xy[1])
+                        label = next(lb for lb, lo, hi in RANGE_BINS_M if lo <= rng < hi)
+                        range_n[label] += 1
+                        range_tp[label] += j in matched_truth
                         if _observed(fr.voxels, truth[j].box):
                             n_obs += 1
                             tp_obs += j in matched_truth
@@ -240,6 +260,10 @@ def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Ma
             "recall": tp_rec / n_rec if n_rec else float("nan"),
             "recall_within_m": tp_cap / n_cap if n_cap else float("nan"),
             "recall_observed": tp_obs / n_obs if n_obs else float("nan"),
+            "recall_by_range": {
+                label: {"recall": range_tp[label] / range_n[label] if range_n[label]
+                        else float("nan"), "parts": range_n[label]}
+                for label in range_n},
             "precision": tp_prec / n_prec if n_prec else float("nan"),
             "precision_chair_only": tp_chair / n_prec if n_prec else float("nan"),
             "p_count_over_half": count_ok / count_frames if count_frames else float("nan"),
@@ -275,6 +299,10 @@ def _format(rows: Mapping[str, Any]) -> str:
                      f"{m['precision_chair_only']:7.3f} {m['p_count_over_half']:7.3f} "
                      f"{m['map_count_right']:7.3f} {m['established_chair_parts']:6d} "
                      f"{m['estimates']:6d}")
+    for t, m in rows.items():
+        lines.append(f"{t:6s} recall by range (robot to part): " + ", ".join(
+            f"{label} {v['recall']:.3f} ({v['parts']})"
+            for label, v in m["recall_by_range"].items()))
     return "\n".join(lines)
 
 
