@@ -29,6 +29,8 @@
     birth_uniform_weight: 0.05
     birth_score_floor: 0.02
     birth_size_log_std: 0.2
+    birth_centering_iterations: 0      # 0: born at the drawn voxel, as the paper (see part_back)
+    birth_yaw_from_voxels: false
     birth_attempts: 3
     min_separation_m: 0.12             # two legs are never closer than ~12 cm centre to centre
     min_separation_z_m: 1.0            # parts of a kind never stack

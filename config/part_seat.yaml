@@ -30,6 +30,8 @@
     birth_score_floor: 0.02
     birth_size_m: [0.42, 0.42, 0.05]   # a seat plate is ~40-45 cm wide and deep
     birth_size_log_std: 0.15
+    birth_centering_iterations: 0      # 0: born at the drawn voxel, as the paper (see part_back)
+    birth_yaw_from_voxels: false
     birth_attempts: 3
     min_separation_m: 0.35             # two seats: at least a seat width apart
     min_separation_z_m: 1.0            # parts of a kind never stack

@@ -47,8 +47,9 @@
     seat_support_half_m: 0.15           #   30 cm square at the seat centre hold a voxel
     seat_support_dz_m: 0.08             #   within 8 cm of the seat's height
     seat_support_cell_m: 0.06
-    seat_clearance_max_share: 0.6       # room to sit: at most 60 % of that square's cells
-    seat_clearance_m: [0.15, 0.45]      #   occupied 15-45 cm above the seat (a table's top)
+    seat_clearance_max_share: 0.55      # room to sit: at most 55 % of that square's cells
+    seat_clearance_m: [0.15, 0.45]      #   occupied 15-45 cm above the seat (a table's top),
+                                        #   around the seat centre and the matched legs' centre
     open_below_back_max_occupancy: 0.35 # under the back, floor to 10 cm under the seat: at most
     open_below_floor_m: 0.08            #   35 % of the (3 cm x 7 cm) cells occupied (a wall or
     open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)
@@ -56,7 +57,7 @@
     open_below_depth_m: 0.06
     # --- chair map (core.chair_map.ChairMapConfig)
     association_distance_m: 0.35
-    merge_distance_m: 0.25
+    merge_distance_m: 0.4               # two chairs' seat centres are never this close
     position_smoothing: 0.3
     yaw_smoothing: 0.3
     initial_score: 1.0

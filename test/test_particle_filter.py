@@ -307,3 +307,43 @@ def test_birth_size_parameter():
     seat = PartFilterConfig(size_min_m=(0.3, 0.3, 0.02), size_max_m=(0.6, 0.6, 0.12),
                             birth_size_m=(0.42, 0.0, 0.5))
     np.testing.assert_allclose(seat.typical_size_m(), [0.42, np.sqrt(0.18), 0.12])
+
+
+def _board_frame(yaw: float, centre=(1.0, 0.5), width=0.40, z=(0.55, 0.95)):
+    """Voxels of a thin vertical board (a chair's back) turned ``yaw`` about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    u = np.arange(-width / 2, width / 2, 0.01)
+    pts = [(centre[0] + c * a, centre[1] + s * a, h) for a in u
+           for h in np.arange(z[0], z[1], 0.07)]
+    ijk = np.unique(np.floor(np.array(pts) / SIZE).astype(np.int32), axis=0)
+    sf = np.tile(np.array([[0.1, 0.8, 0.1]], np.float32), (len(ijk), 1))
+    return VoxelFrame(0.0, SIZE, ijk, np.full(len(ijk), 4, np.int32), sf)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.6, -1.2])
+def test_centred_births_sit_on_the_board_and_follow_its_axis(yaw):
+    frame = _board_frame(yaw)
+    base = dict(part_type="back", has_yaw=True, size_min_m=(0.02, 0.02, 0.15),
+                size_max_m=(0.55, 0.10, 0.70), height_min_m=0.55, height_max_m=1.2,
+                birth_band_min_m=0.5, birth_band_max_m=1.3, birth_size_m=(0.38, 0.04, 0.38),
+                birth_candidates=64)
+    centre = np.array([1.0, 0.5])
+    index = VoxelIndex.from_frame(frame)
+    flat = lambda index, boxes: np.full(len(boxes), 0.5)  # noqa: E731
+    plain = birth_proposal(frame, index, flat, PartFilterConfig(**base),
+                           np.random.default_rng(1))
+    centred = birth_proposal(
+        frame, index, flat,
+        PartFilterConfig(**base, birth_centering_iterations=8, birth_yaw_from_voxels=True),
+        np.random.default_rng(1))
+    d_plain = np.hypot(*(plain.boxes[:, :2] - centre).T)
+    d_centred = np.hypot(*(centred.boxes[:, :2] - centre).T)
+    assert np.median(d_plain) > 0.05  # at the drawn voxels, along the whole board
+    assert np.max(d_centred) < 0.04  # moved to its middle (each step halves the offset)
+    turn = (centred.boxes[:, 6] - yaw + 0.5 * np.pi) % np.pi - 0.5 * np.pi
+    assert np.max(np.abs(turn)) < 0.05  # the box's long side along the board
+    assert np.all((centred.boxes[:, 2] >= 0.55) & (centred.boxes[:, 2] <= 1.2))
+    same_draws = birth_proposal(
+        frame, index, flat, PartFilterConfig(**base, birth_centering_iterations=8),
+        np.random.default_rng(1))
+    np.testing.assert_array_equal(same_draws.boxes[:, 6], plain.boxes[:, 6])  # random yaw

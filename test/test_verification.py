@@ -13,6 +13,7 @@ from chair_perception.core.verification import (
     Chair,
     StructureVerifier,
     VerifierConfig,
+    seat_clearance_share,
 )
 from chair_perception.errors import ConfigError, ModelError
 
@@ -366,6 +367,23 @@ def test_voxel_checks_seat_support_and_open_below_the_back() -> None:
     # Non-finite rows are ignored.
     bad = np.concatenate([chair, [[np.nan, 0.0, 0.0]]])
     assert len(verifier(**CHECKS).verify(parts, bad)) == 1
+
+
+def test_room_to_sit_is_also_checked_over_the_legs() -> None:
+    """A bar stool's foot ring and upper legs look like a seat and a back beside it; its real
+    seat plate is over its legs, not over the hypothesis' seat centre."""
+    parts = chair_parts(0.0, 0.0, 0.0)
+    parts["leg"] = [p + np.array([0.0, 0.09, 0.0]) for p in parts["leg"]]  # legs 9 cm aside
+    est = as_estimates([parts])
+    chair = _chair_voxels()
+    assert len(verifier(**CHECKS).verify(est, chair)) == 1
+    plate = np.concatenate([chair, _grid((-0.2, 0.2), (0.1, 0.5), (0.74, 0.76), 0.02)])
+    [free] = verifier(**{**CHECKS, "seat_clearance_max_share": 1.0}).verify(est, plate)
+    cfg = VerifierConfig(**CHECKS)
+    assert seat_clearance_share(free.position_m, plate, cfg) <= 0.5  # room at the seat centre
+    legs = np.array([*np.mean(parts["leg"], axis=0)[:2], free.position_m[2]])
+    assert seat_clearance_share(legs, plate, cfg) > 0.5  # none over the legs
+    assert verifier(**CHECKS).verify(est, plate) == []
 
 
 def test_a_back_needs_more_than_one_other_part() -> None:

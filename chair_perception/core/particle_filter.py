@@ -40,8 +40,12 @@ Births decide what can be found (DESIGN §5). The birth density is a data-driven
 type's typical size (``birth_size_m``: a seat is born about as large as a seat, a back as wide
 as a back, so that a birth does not settle on one slat or one post) is put at each, the
 classifier scores it, and births pick candidates with
-probability ∝ ``birth_score_floor`` + a. No importance correction is applied: in this
-track-before-detect filter the birth density is the paper's *initialisation density*
+probability ∝ ``birth_score_floor`` + a. A plate or a back is large: a box put at one of its
+voxels is mostly off it and scores low, so with ``birth_centering_iterations`` > 0 each
+candidate is first moved by mean shift to the centroid of the in-band voxels under its typical
+footprint (and, with ``birth_yaw_from_voxels``, turned to their main horizontal axis when they
+are elongated: a back's long side), before it is scored. No importance correction is applied:
+in this track-before-detect filter the birth density is the paper's *initialisation density*
 p̃(y | z_{k−1}), which is itself conditioned on the last observation (the paper's uniform
 choice over occupied voxels is just as data-dependent and uncorrected); it is part of the
 transition model, not a proposal for a fixed prior. Dividing by q would undo the focusing
@@ -152,6 +156,13 @@ class PartFilterConfig:
     birth_size_m: tuple[float, ...] = param(
         (0.0, 0.0, 0.0), "typical extents x, y, z of a newly born box, m (0: the geometric "
         "mean of size_min_m and size_max_m)", low=0.0, high=10.0, length=3)
+    birth_centering_iterations: int = param(
+        0, "mean-shift steps that move a birth candidate to the centroid of the in-band voxels "
+        "under its typical footprint (0: at the drawn voxel, as the paper; plates and backs: a "
+        "box born at a plate's edge scores low and dies)", low=0, high=20)
+    birth_yaw_from_voxels: bool = param(
+        False, "turn a centred birth candidate to the main horizontal axis of those voxels "
+        "when they are elongated (otherwise a random yaw); only with has_yaw")
     birth_attempts: int = param(3, "tries per birth against overlapping boxes", low=1, high=50)
     min_separation_m: float = param(
         0.0, "two parts of one particle must have centres at least this far apart "
@@ -447,11 +458,69 @@ def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
     boxes[:, 2] = np.where(hi > lo, lo + u * (hi - lo),
                            np.clip(vz, model.height_min_m, model.height_max_m))
     boxes[:, 6] = (rng.random(c) - 0.5) * math.pi if model.has_yaw else 0.0
+    if config.birth_centering_iterations > 0:
+        typical = config.typical_size_m()
+        pts = np.ascontiguousarray(centers[band], dtype=np.float64)
+        yaw = np.empty(c)
+        elongation = np.empty(c)
+        _centre_on_voxels(boxes, pts, 0.5 * float(max(typical[0], typical[1])),
+                          0.5 * float(vs[2]), int(config.birth_centering_iterations), yaw,
+                          elongation)
+        if model.has_yaw and config.birth_yaw_from_voxels:
+            turn = elongation > _ELONGATED
+            boxes[turn, 6] = (yaw[turn] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+        boxes[:, 2] = np.clip(boxes[:, 2], model.height_min_m, model.height_max_m)
     a = np.asarray(score(index, boxes), dtype=np.float64)
     p = config.birth_score_floor + np.clip(a, 0.0, 1.0)
     if not np.any(p > 0):
         p = np.ones(c)
     return BirthProposal(boxes, p / p.sum())
+
+
+#: (λ1 − λ2)/(λ1 + λ2) of the horizontal covariance above which voxels have a main axis.
+_ELONGATED = 0.3
+
+
+@numba.njit(cache=True)
+def _centre_on_voxels(boxes: NDArray[np.float64], points: NDArray[np.float64], radius: float,
+                      min_half_height: float, iterations: int, yaw: NDArray[np.float64],
+                      elongation: NDArray[np.float64]) -> None:
+    """Mean shift of each box centre (in place) to the centroid of ``points`` (V, 3) within
+    ``radius`` horizontally and the box's half height (at least ``min_half_height``)
+    vertically, ``iterations`` times (a box with no point near stays); ``yaw`` /
+    ``elongation`` get the main horizontal axis of the last neighbourhood and
+    (λ1 − λ2)/(λ1 + λ2) of its covariance (0 with fewer than 3 points)."""
+    r2 = radius * radius
+    for b in range(boxes.shape[0]):
+        x, y, z = boxes[b, 0], boxes[b, 1], boxes[b, 2]
+        half_height = max(0.5 * boxes[b, 5], min_half_height)
+        sxx = syy = sxy = 0.0
+        n = 0
+        for _ in range(iterations):
+            sx = sy = sz = 0.0
+            sxx = syy = sxy = 0.0
+            n = 0
+            for v in range(points.shape[0]):
+                dx, dy = points[v, 0] - x, points[v, 1] - y
+                if dx * dx + dy * dy <= r2 and abs(points[v, 2] - z) <= half_height:
+                    sx += dx
+                    sy += dy
+                    sz += points[v, 2] - z
+                    sxx += dx * dx
+                    syy += dy * dy
+                    sxy += dx * dy
+                    n += 1
+            if n == 0:
+                break
+            mx, my = sx / n, sy / n
+            x, y, z = x + mx, y + my, z + sz / n
+            # Moments about the new centre (of the points found around the old one).
+            sxx, syy, sxy = sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my
+        boxes[b, 0], boxes[b, 1], boxes[b, 2] = x, y, z
+        yaw[b] = 0.5 * math.atan2(2.0 * sxy, sxx - syy) if n >= 3 else 0.0
+        tr = sxx + syy
+        elongation[b] = (math.sqrt((sxx - syy) ** 2 + 4.0 * sxy * sxy) / tr
+                         if n >= 3 and tr > 1e-12 else 0.0)
 
 
 @numba.njit(cache=True, inline="always")
@@ -831,3 +900,5 @@ def warmup(threads: int = 1) -> None:
     state = predict_parts(ParticleState.empty(4, 2), cfg.transition(), proposal, cfg,
                           np.random.default_rng(0))
     predict_parts(state, cfg.transition(), None, cfg, np.random.default_rng(0))
+    _centre_on_voxels(np.zeros((1, 7)), np.zeros((3, 3)), 0.2, 0.035, 2, np.zeros(1),
+                      np.zeros(1))

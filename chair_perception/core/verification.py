@@ -25,10 +25,12 @@ A table's leg under its edge can still look like a post with a "back" above it, 
 cabinet front like a back with legs, and two neighbouring chairs' parts like a third chair.
 Given the frame's occupied voxels, three checks of the space itself reject them
 (:func:`seat_support_share`, :func:`seat_clearance_share`, :func:`below_back_share`): a chair
-has something to sit on at its seat centre and room above it, and its back stands on posts, not
-on a solid face down to the floor. They measure occupancy in cells, not a design's shape, and
-were set on training-design recordings from the measures of every verified hypothesis
-(``scripts/voxel_check_measures.py``).
+has something to sit on at its seat centre and room above it — above the centre of its matched
+legs too, when three or more carry it (a bar stool's foot ring and upper legs make a "seat"
+and a "back" beside the stool, whose real seat is over its legs) — and its back stands on
+posts, not on a solid face down to the floor. They measure occupancy in cells, not a design's
+shape, and were set on training-design recordings from the measures of every verified
+hypothesis (``scripts/voxel_check_measures.py``).
 
 The chair's pose: the seat centre, refined by a weighted least-squares fit of the model to its
 matched parts; the heading from the back (the sitter faces away from it) or, without a back,
@@ -255,7 +257,8 @@ class VerifierConfig:
     seat_clearance_max_share: float = param(
         1.0, "a chair's seat has room to sit above it: at most this share of the cells of the "
         "same square may hold a voxel between seat_clearance_m above the seat (a table's "
-        "legs under its top are no chair); 1 = no check. Needs the occupied voxels",
+        "legs under its top are no chair), around the seat centre and, with three or more "
+        "matched legs, around their centre; 1 = no check. Needs the occupied voxels",
         low=0.0, high=1.0,
     )
     seat_clearance_m: tuple[float, ...] = param(
@@ -850,7 +853,9 @@ class StructureVerifier:
                 seat_support_share(centre, occupied, cfg) < cfg.seat_support_min_share:
             return False
         if cfg.seat_clearance_max_share < 1.0 and \
-                seat_clearance_share(centre, occupied, cfg) > cfg.seat_clearance_max_share:
+                max(seat_clearance_share(c, occupied, cfg)
+                    for c in (centre, *legs_centre(votes, members, centre))
+                    ) > cfg.seat_clearance_max_share:
             return False
         backs = members[votes.of_type("back")[members]]
         if not backs.size or cfg.open_below_back_max_occupancy >= 1.0:
@@ -941,6 +946,17 @@ def below_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.flo
     iu = np.minimum(((u[inside] + 0.5 * width) / cell_u).astype(np.int64), nu - 1)
     iz = np.minimum(((z[inside] - z_lo) / cell_z).astype(np.int64), nz - 1)
     return float(np.unique(iu * nz + iz).size / (nu * nz))
+
+
+def legs_centre(votes: _Votes, members: NDArray[np.int64], centre: NDArray[np.float64]
+                ) -> tuple[NDArray[np.float64], ...]:
+    """The centre of the matched legs at the seat's height, when three or more legs are
+    matched (they carry the seat: a sitter's room is above them too), else nothing."""
+    legs = members[votes.of_type("leg")[members]]
+    if legs.size < 3:
+        return ()
+    c = votes.centers[legs].mean(axis=0)
+    return (np.array([c[0], c[1], centre[2]]),)
 
 
 def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
