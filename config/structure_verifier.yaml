@@ -50,6 +50,8 @@
     seat_clearance_max_share: 0.55      # room to sit: at most 55 % of that square's cells
     seat_clearance_m: [0.15, 0.45]      #   occupied 15-45 cm above the seat (a table's top),
                                         #   around the seat centre and the matched legs' centre
+    seat_over_clearance_min: -1.0       # off; -0.1 (seat share at most 0.1 below the clearance
+                                        #   share) with birth centering for backs, see README
     open_below_back_max_occupancy: 0.35 # under the back, floor to 10 cm under the seat: at most
     open_below_floor_m: 0.08            #   35 % of the (3 cm x 7 cm) cells occupied (a wall or
     open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)

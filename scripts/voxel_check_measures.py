@@ -8,7 +8,8 @@ Prints the distributions of each measure for true and false verifications, and f
 thresholds the share of each that passes all checks.
 
     .venv/bin/python scripts/voxel_check_measures.py data/tune/*/
-    .venv/bin/python scripts/voxel_check_measures.py --support 0.2 --below 0.35 --clear 0.6 REC...
+    .venv/bin/python scripts/voxel_check_measures.py --support 0.2 --below 0.35 --clear 0.55 \
+        --margin -0.1 REC...
 
 Set the thresholds on recordings of TRAIN designs, never on the held-out suite. The shipped
 ones were set on nine such recordings (120 frames each, 15 Hz):
@@ -42,7 +43,7 @@ from chair_perception.tools.detect import load_pipeline_config
 from chair_perception.tools.frames import FrameRunner
 
 OFF = {"seat_support_min_share": 0.0, "seat_clearance_max_share": 1.0,
-       "open_below_back_max_occupancy": 1.0}
+       "seat_over_clearance_min": -1.0, "open_below_back_max_occupancy": 1.0}
 
 
 def measure(bags: list[Path], params: list[str]
@@ -86,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--support", type=float, default=0.2)
     parser.add_argument("--clear", type=float, default=0.6)
     parser.add_argument("--below", type=float, default=0.35)
+    parser.add_argument("--margin", type=float, default=-1.0,
+                        help="seat_over_clearance_min: support - clearance at least this")
     parser.add_argument("--json", type=Path, default=None,
                         help="write every verification's measures and kind here")
     args = parser.parse_args(argv)
@@ -107,11 +110,12 @@ def main(argv: list[str] | None = None) -> int:
 
     def passes(r: dict[str, float]) -> bool:
         return (r["support"] >= args.support and r["clear"] <= args.clear
-                and r["below"] <= args.below)
+                and r["below"] <= args.below and r["support"] - r["clear"] >= args.margin)
 
     kept_good = sum(passes(r) for r in good) / max(len(good), 1)
     kept_bad = sum(passes(r) for r in bad) / max(len(bad), 1)
-    print(f"support >= {args.support}, clearance <= {args.clear}, below back <= {args.below}: "
+    print(f"support >= {args.support}, clearance <= {args.clear}, below back <= {args.below}, "
+          f"support - clearance >= {args.margin}: "
           f"{100 * kept_good:.1f} % of the true and {100 * kept_bad:.1f} % of the false pass")
     for r, k in zip(rows, kinds, strict=True):
         if not r["true"] and passes(r):

@@ -14,6 +14,7 @@ from chair_perception.core.verification import (
     StructureVerifier,
     VerifierConfig,
     seat_clearance_share,
+    seat_support_share,
 )
 from chair_perception.errors import ConfigError, ModelError
 
@@ -384,6 +385,26 @@ def test_room_to_sit_is_also_checked_over_the_legs() -> None:
     legs = np.array([*np.mean(parts["leg"], axis=0)[:2], free.position_m[2]])
     assert seat_clearance_share(legs, plate, cfg) > 0.5  # none over the legs
     assert verifier(**CHECKS).verify(est, plate) == []
+
+
+def test_little_to_sit_on_and_much_above_is_no_chair() -> None:
+    """Each share alone passes; together (a bar across the seat, a plate over half of it) they
+    are a bar stool's foot ring under its seat, not a chair."""
+    legs = [_grid((sx * 0.19 - 0.01, sx * 0.19 + 0.01), (sy * 0.19 - 0.01, sy * 0.19 + 0.01),
+                  (0.0, 0.44)) for sx in (-1, 1) for sy in (-1, 1)]
+    back = _grid((-0.22, -0.20), (-0.2, 0.2), (0.55, 0.95))
+    bar = _grid((-0.2, 0.2), (-0.15, -0.09), (0.44, 0.46))
+    top = _grid((-0.2, 0.2), (0.035, 0.2), (0.74, 0.76), 0.02)
+    occupied = np.concatenate([*legs, back, bar, top])
+    cfg = VerifierConfig(**CHECKS)
+    centre = np.array([0.0, 0.0, SEAT_H])
+    assert seat_support_share(centre, occupied, cfg) == pytest.approx(0.2)
+    assert seat_clearance_share(centre, occupied, cfg) == pytest.approx(0.4)
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    assert len(verifier(**CHECKS).verify(parts, occupied)) == 1
+    assert verifier(**CHECKS, seat_over_clearance_min=-0.1).verify(parts, occupied) == []
+    assert len(verifier(**CHECKS, seat_over_clearance_min=-0.1).verify(
+        parts, _chair_voxels())) == 1
 
 
 def test_a_back_needs_more_than_one_other_part() -> None:

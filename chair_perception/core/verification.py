@@ -261,6 +261,12 @@ class VerifierConfig:
         "matched legs, around their centre; 1 = no check. Needs the occupied voxels",
         low=0.0, high=1.0,
     )
+    seat_over_clearance_min: float = param(
+        -1.0, "the seat check's share minus the clearance check's share must be at least "
+        "this: a hypothesis with little to sit on and much above it (a bar stool's foot ring "
+        "under its seat) is no chair even when each share alone passes; -1 = no check",
+        low=-1.0, high=1.0,
+    )
     seat_clearance_m: tuple[float, ...] = param(
         (0.15, 0.45), "heights above the seat centre of the clearance check (m)", low=0.0,
         high=3.0, length=2,
@@ -270,6 +276,7 @@ class VerifierConfig:
     def uses_voxels(self) -> bool:
         """True when a voxel check is on (then ``verify`` wants the occupied voxels)."""
         return (self.seat_support_min_share > 0.0 or self.seat_clearance_max_share < 1.0
+                or self.seat_over_clearance_min > -1.0
                 or self.open_below_back_max_occupancy < 1.0)
 
     def __post_init__(self) -> None:
@@ -849,13 +856,14 @@ class StructureVerifier:
         reach = max(self._reach_m + 0.5, cfg.seat_support_half_m)
         near = np.abs(occupied[:, 0:2] - centre[None, 0:2]).max(axis=1) < reach
         occupied = occupied[near]
-        if cfg.seat_support_min_share > 0.0 and \
-                seat_support_share(centre, occupied, cfg) < cfg.seat_support_min_share:
+        support = seat_support_share(centre, occupied, cfg)
+        if support < cfg.seat_support_min_share:
             return False
-        if cfg.seat_clearance_max_share < 1.0 and \
-                max(seat_clearance_share(c, occupied, cfg)
-                    for c in (centre, *legs_centre(votes, members, centre))
-                    ) > cfg.seat_clearance_max_share:
+        clearance = max(seat_clearance_share(c, occupied, cfg)
+                        for c in (centre, *legs_centre(votes, members, centre)))
+        if clearance > cfg.seat_clearance_max_share:
+            return False
+        if support - clearance < cfg.seat_over_clearance_min:
             return False
         backs = members[votes.of_type("back")[members]]
         if not backs.size or cfg.open_below_back_max_occupancy >= 1.0:
