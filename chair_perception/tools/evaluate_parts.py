@@ -92,12 +92,11 @@ def _long_yaw(size: NDArray[np.float64], yaw: float) -> float:
     return float(yaw + (0.5 * math.pi if size[1] > size[0] else 0.0))
 
 
-def _truth_of(gt: Any, stamp_s: float, camera: Any, T_base_optical: NDArray[np.float64],
+def _truth_of(gt: Any, fr: Any, camera: Any, T_base_optical: NDArray[np.float64],
               types: Sequence[str]) -> tuple[dict[str, list[TruePart]],
                                              dict[str, set[tuple[int, int]]]]:
     from chair_perception.core.geometry import invert_transform, make_transform, rpy_to_matrix
 
-    fr = gt.frame_at(stamp_s)
     x, y, yaw = fr.true_pose
     T_world_optical = make_transform(rpy_to_matrix(0.0, 0.0, yaw), [x, y, 0.0]) @ T_base_optical
     T_optical_world = invert_transform(T_world_optical)
@@ -122,9 +121,8 @@ def _truth_of(gt: Any, stamp_s: float, camera: Any, T_base_optical: NDArray[np.f
     return parts, seen
 
 
-def _robot_xy_odom(gt: Any, stamp_s: float) -> tuple[float, float]:
-    """The true robot position of a stamp in the frame's odom frame."""
-    fr = gt.frame_at(stamp_s)
+def _robot_xy_odom(fr: Any) -> tuple[float, float]:
+    """The true robot position of a frame's truth in its odom frame."""
     p = fr.T_odom_world @ np.array([fr.true_pose[0], fr.true_pose[1], 0.0, 1.0])
     return float(p[0]), float(p[1])
 
@@ -159,9 +157,10 @@ def load_recording(bag: str | Path, preprocessor_config: Any,
                 ready = reg.add_cloud(st, read_xyz(msg), m.stamp_ns * 1e-9)
             for c in ready:
                 vf = pre.process(c.points_optical, c.T_odom_base, c.stamp_s)
-                parts, seen = _truth_of(gt, c.stamp_s, camera, T_bo, types)
+                fr = gt.frame_at(c.stamp_s)
+                parts, seen = _truth_of(gt, fr, camera, T_bo, types)
                 out.append(LoadedFrame(vf.to_float32_roundtrip(), parts, seen,
-                                       _robot_xy_odom(gt, c.stamp_s)))
+                                       _robot_xy_odom(fr)))
     return out
 
 
