@@ -1,0 +1,78 @@
+"""The scripts: compare_options (options against the shipped files) and classifier_size_profile."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BAG = ROOT / "bags" / "single_chair_short"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("compare_options",
+                                                  ROOT / "scripts" / "compare_options.py")
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_an_option_is_scored_beside_the_shipped_files(tmp_path, capsys):
+    mod = _load()
+    # A verifier that never verifies: the option must find no chair where shipped ones do.
+    never = tmp_path / "never.yaml"
+    never.write_text("structure_verifier:\n  ros__parameters:\n    vote_threshold: 100.0\n")
+    out = tmp_path / "figures.json"
+    assert mod.main([str(BAG), "--option", f"never={never}", "--seed-sets", "0,100",
+                     "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "shipped" in text and "never" in text and "mean" in text
+    figures = json.loads(out.read_text())
+    assert set(figures) == {"shipped", "never"} and set(figures["never"]) == {"0", "100"}
+    assert figures["shipped"]["0"]["in_view_recall"] > 0.0
+    for s in ("0", "100"):
+        assert figures["never"][s]["in_view_recall"] == 0.0
+        assert figures["never"][s]["counts"]["reported"] == 0
+
+
+def test_seed_sets_give_the_filters_their_seeds():
+    mod = _load()
+    cfg = mod.configure([], 100)
+    assert [f.seed for f in cfg.part_filters] == [101, 102, 103]
+    shipped = mod.configure([], 0)
+    assert [f.seed for f in shipped.part_filters] == [1, 2, 3]
+
+
+@pytest.mark.parametrize("argv", [
+    ["--option", "noequals"],
+    ["--option", "shipped=x.yaml"],
+    ["--seed-sets", "a,b"],
+    ["--seed-sets", "-1"],
+    ["--jobs", "0"],
+])
+def test_bad_arguments_are_refused(argv):
+    with pytest.raises(SystemExit) as exc:
+        _load().main([str(BAG), *argv])
+    assert exc.value.code == 2
+
+
+def test_an_unreadable_parameter_file_is_a_clear_error(tmp_path, capsys):
+    assert _load().main([str(BAG), "--option", f"x={tmp_path / 'missing.yaml'}"]) == 2
+    assert "missing.yaml" in capsys.readouterr().err
+
+
+def test_the_size_profile_scores_scaled_boxes_at_true_parts(capsys):
+    spec = importlib.util.spec_from_file_location(
+        "classifier_size_profile", ROOT / "scripts" / "classifier_size_profile.py")
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    assert mod.main(["back", str(BAG), "--every", "10", "--scales", "0.5,1.0"]) == 0
+    out = capsys.readouterr().out
+    assert "best width scale: 0.50" in out and "parts; mean score" in out
+    with pytest.raises(SystemExit):
+        mod.main(["wheel", str(BAG)])
