@@ -27,7 +27,7 @@ from chair_perception.core.features import VoxelIndex, box_features
 from chair_perception.core.pipeline import resolve_model_path
 from chair_perception.tools.detect import load_pipeline_config
 from chair_perception.tools.evaluate_parts import load_recording
-from chair_perception.tools.train import _as_filter_box
+from chair_perception.tools.train import as_filter_box
 
 BANDS = (("0-3 m", 0.0, 3.0), ("3-5 m", 3.0, 5.0))
 
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             index = VoxelIndex.from_frame(fr.voxels, clf.feature_spec)
             for p in parts:
-                box = _as_filter_box(p.box[None], fc)[0]
+                box = as_filter_box(p.box[None], fc)[0]
                 r = math.hypot(box[0] - fr.robot_xy[0], box[1] - fr.robot_xy[1])
                 band = next((b for b, lo, hi in BANDS if lo <= r < hi), None)
                 if band is None:

@@ -36,7 +36,7 @@ import numpy as np
 from chair_perception.core.ground_truth import load_ground_truth
 from chair_perception.core.verification import (
     below_back_share,
-    seat_clearance_share,
+    room_to_sit_share,
     seat_support_share,
 )
 from chair_perception.tools.detect import load_pipeline_config
@@ -68,14 +68,11 @@ def measure(bags: list[Path], params: list[str]
                 backs = [q for q in ch.parts if q.part_type == "back"]
                 below = min((below_back_share(b.center_m, b.size_m, b.yaw_rad, p, occ, vcfg)
                              for b in backs), default=0.0)
-                legs = [q.center_m for q in ch.parts if q.part_type == "leg"]
-                at_legs = (np.array([*np.mean(legs, axis=0)[:2], p[2]]) if len(legs) >= 3
-                           else p)
+                legs = np.array([q.center_m for q in ch.parts if q.part_type == "leg"])
                 kinds.append("chair" if d_chair <= 0.3 else near.kind)
                 rows.append({"true": float(d_chair <= 0.3),
                              "support": seat_support_share(p, occ, vcfg),
-                             "clear": max(seat_clearance_share(p, occ, vcfg),
-                                          seat_clearance_share(at_legs, occ, vcfg)),
+                             "clear": room_to_sit_share(p, legs.reshape(-1, 3), occ, vcfg),
                              "below": below})
     return rows, kinds
 

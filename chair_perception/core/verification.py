@@ -859,8 +859,8 @@ class StructureVerifier:
         support = seat_support_share(centre, occupied, cfg)
         if support < cfg.seat_support_min_share:
             return False
-        clearance = max(seat_clearance_share(c, occupied, cfg)
-                        for c in (centre, *legs_centre(votes, members, centre)))
+        legs = members[votes.of_type("leg")[members]]
+        clearance = room_to_sit_share(centre, votes.centers[legs], occupied, cfg)
         if clearance > cfg.seat_clearance_max_share:
             return False
         if support - clearance < cfg.seat_over_clearance_min:
@@ -956,15 +956,17 @@ def below_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.flo
     return float(np.unique(iu * nz + iz).size / (nu * nz))
 
 
-def legs_centre(votes: _Votes, members: NDArray[np.int64], centre: NDArray[np.float64]
-                ) -> tuple[NDArray[np.float64], ...]:
-    """The centre of the matched legs at the seat's height, when three or more legs are
-    matched (they carry the seat: a sitter's room is above them too), else nothing."""
-    legs = members[votes.of_type("leg")[members]]
-    if legs.size < 3:
-        return ()
-    c = votes.centers[legs].mean(axis=0)
-    return (np.array([c[0], c[1], centre[2]]),)
+def room_to_sit_share(centre: NDArray[np.float64], leg_centers: NDArray[np.float64],
+                      occupied: NDArray[np.float64], cfg: VerifierConfig) -> float:
+    """The clearance check's share (:func:`seat_clearance_share`) around the seat centre and,
+    with three or more matched legs (L, 3) (they carry the seat: a sitter's room is above
+    them too), around their centre at the seat's height; the larger of the two."""
+    share = seat_clearance_share(centre, occupied, cfg)
+    if len(leg_centers) >= 3:
+        c = np.asarray(leg_centers, dtype=np.float64).mean(axis=0)
+        share = max(share, seat_clearance_share(np.array([c[0], c[1], centre[2]]), occupied,
+                                                cfg))
+    return share
 
 
 def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],

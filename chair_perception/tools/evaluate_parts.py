@@ -233,9 +233,9 @@ def evaluate_filters(recordings: Sequence[list[LoadedFrame]], filter_configs: Ma
                     if truth[j].is_chair:
                         n_f += 1
                         tp_f += j in matched_truth
-                        rng = math.hypot(truth[j].box[0] - fr.robot_xy[0],
-                                         truth[j].box[1] - fr.robot_xy[1])
-                        label = next(lb for lb, lo, hi in RANGE_BINS_M if lo <= rng < hi)
+                        dist = math.hypot(truth[j].box[0] - fr.robot_xy[0],
+                                          truth[j].box[1] - fr.robot_xy[1])
+                        label = next(lb for lb, lo, hi in RANGE_BINS_M if lo <= dist < hi)
                         range_n[label] += 1
                         range_tp[label] += j in matched_truth
                         if _observed(fr.voxels, truth[j].box):

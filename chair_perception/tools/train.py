@@ -187,7 +187,7 @@ def true_part_boxes(objects: Any, part_type: str) -> tuple[NDArray[np.float64],
             np.asarray(other, dtype=np.float64).reshape(-1, 7))
 
 
-def _as_filter_box(parts: NDArray[np.float64], cfg: PartFilterConfig) -> NDArray[np.float64]:
+def as_filter_box(parts: NDArray[np.float64], cfg: PartFilterConfig) -> NDArray[np.float64]:
     """True parts expressed as the filter can hold them (extents, height band, yaw rule)."""
     b = parts.copy()
     b[:, 3:6] = np.clip(b[:, 3:6], cfg.size_min_m, cfg.size_max_m)
@@ -246,8 +246,8 @@ def frame_samples(frame: VoxelFrame, objects: Any, cfg: PartFilterConfig, spec: 
     centers = frame.centers_m
     visible = np.array([points_in_box(centers, p).sum() >= min_part_voxels for p in chair],
                        dtype=bool) if len(chair) else np.zeros(0, dtype=bool)
-    pos_parts = _as_filter_box(chair, cfg)
-    ign_parts = _as_filter_box(other, cfg) if len(other) else other
+    pos_parts = as_filter_box(chair, cfg)
+    ign_parts = as_filter_box(other, cfg) if len(other) else other
     seen = pos_parts[visible]
     boxes = [_jitter(seen, n_jitter, rule, cfg, rng),
              _jitter(seen, n_near, rule, cfg, rng,
@@ -405,8 +405,8 @@ def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
                 cfg = cfgs[t]
                 rule = RULES.get(t, RULES["leg"])
                 chair, other = true_part_boxes(sim.objects, t)
-                chair_b = _as_filter_box(chair, cfg)
-                other_b = _as_filter_box(other, cfg) if len(other) else other
+                chair_b = as_filter_box(chair, cfg)
+                other_b = as_filter_box(other, cfg) if len(other) else other
                 boxes = make_boxes(est.centers_m, est.sizes_m, est.yaws_rad)
                 wrong = boxes[label_boxes(boxes, chair_b, other_b, rule) == 0]
                 if len(wrong) == 0:
