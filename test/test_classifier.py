@@ -107,3 +107,99 @@ def test_runtime_needs_no_sklearn_or_pickle():
 
     src = inspect.getsource(mod)
     assert "import pickle" not in src and "sklearn" not in src.split('"""')[-1]
+
+
+def _boosted_model(rng, depth=3):
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    from chair_perception.tools.train import tree_ensemble
+
+    spec = FeatureSpec()
+    names = feature_names(spec)
+    f = len(names)
+    x = rng.normal(size=(600, f))
+    # A band: positive for a middling value of one feature (a linear model cannot say that).
+    y = (np.abs(x[:, 4]) < 0.7).astype(int)
+    boosting = HistGradientBoostingClassifier(max_iter=30, max_depth=depth, random_state=0)
+    boosting.fit(x, y)
+    trees, start = tree_ensemble(boosting, f)
+    model = PartClassifier(
+        part_type="back", feature_names=names, feature_spec=spec, mean=np.zeros(f),
+        scale=np.ones(f), weights=np.zeros(f), bias=start, platt_a=-1.0, platt_b=0.0,
+        trees=trees)
+    return model, boosting, x
+
+
+@pytest.mark.parametrize("depth", [1, 2, 3, 5])  # 3: the unrolled kernel, else the general
+def test_boosted_round_trip_matches_sklearn(tmp_path, depth):
+    rng = np.random.default_rng(3)
+    model, boosting, x = _boosted_model(rng, depth)
+    path = tmp_path / "back.json"
+    model.save(path)
+    data = json.loads(path.read_text())
+    assert data["format"] == MODEL_FORMAT and "trees" in data
+    loaded = PartClassifier.load(path, FeatureSpec(), part_type="back")
+    test = rng.normal(size=(300, x.shape[1]))
+    np.testing.assert_allclose(loaded.decision_function(test), boosting.decision_function(test),
+                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(loaded.predict_proba(test),
+                               1.0 / (1.0 + np.exp(-boosting.decision_function(test))),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_linear_files_of_the_first_format_still_load(tmp_path):
+    rng = np.random.default_rng(4)
+    model, pipe, x, *_ = _tiny_model(rng)
+    data = model.to_mapping()
+    data["format"] = "chair_perception.part_classifier/1"
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(data))
+    loaded = PartClassifier.load(path)
+    assert loaded.trees is None
+    np.testing.assert_allclose(loaded.decision_function(x), pipe.decision_function(x),
+                               rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("corrupt, match", [
+    (lambda t: t["left"].__setitem__(0, 0), "children"),           # a loop
+    (lambda t: t["right"].__setitem__(0, 10**6), "children"),      # outside the table
+    (lambda t: t["feature"].__setitem__(0, 999), "feature"),
+    (lambda t: t["left"].__setitem__(0, 1.5), "integers"),
+    (lambda t: t["value"].pop(), "values"),
+    (lambda t: t.__setitem__("roots", [-1]), "roots"),
+    (lambda t: t.__setitem__("threshold", [float("nan")] * len(t["threshold"])), "finite"),
+])
+def test_corrupt_trees_are_refused(tmp_path, corrupt, match):
+    rng = np.random.default_rng(5)
+    model, *_ = _boosted_model(rng)
+    data = model.to_mapping()
+    corrupt(data["trees"])
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ModelError, match=match):
+        PartClassifier.load(path)
+
+
+def test_trees_in_a_first_format_file_are_refused(tmp_path):
+    rng = np.random.default_rng(6)
+    model, *_ = _boosted_model(rng)
+    data = model.to_mapping()
+    data["format"] = "chair_perception.part_classifier/1"
+    path = tmp_path / "v1.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ModelError, match="trees"):
+        PartClassifier.load(path)
+
+
+def test_trees_deeper_than_supported_are_refused():
+    from chair_perception.core.classifier import MAX_TREE_DEPTH, TreeEnsemble
+
+    d = MAX_TREE_DEPTH + 1  # a chain: node 2k splits into leaf 2k+1 and node 2k+2
+    n = 2 * d + 1
+    left = np.full(n, -1)
+    right = np.full(n, -1)
+    left[0:2 * d:2] = np.arange(1, 2 * d, 2)
+    right[0:2 * d:2] = np.arange(2, 2 * d + 1, 2)
+    with pytest.raises(ModelError, match="deeper"):
+        TreeEnsemble(np.array([0]), np.zeros(n, np.int64), np.zeros(n), left, right,
+                     np.zeros(n), n_features=3)

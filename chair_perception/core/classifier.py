@@ -1,12 +1,14 @@
-"""Run-time part classifier: a linear SVM with Platt scaling, evaluated with numpy.
+"""Run-time part classifier: a linear SVM or boosted trees, with Platt scaling.
 
 The model file is plain JSON (never a pickle), written by ``chair-perception train``::
 
-    {"format": "chair_perception.part_classifier/1",
+    {"format": "chair_perception.part_classifier/2",
      "part_type": "leg",
      "feature_names": [...], "feature_spec": {"n_bins": 5, ...},
      "scaler": {"mean": [...], "scale": [...]},
      "svm": {"weights": [...], "bias": b},
+     "trees": {"roots": [...], "feature": [...], "threshold": [...], "left": [...],
+               "right": [...], "value": [...]},          # only in boosted models
      "platt": {"A": A, "B": B},
      "box_prior": {"size_min_m": [..], "size_max_m": [..], "height_min_m": h0,
                    "height_max_m": h1, "has_yaw": bool},
@@ -16,6 +18,15 @@ The model file is plain JSON (never a pickle), written by ``chair-perception tra
 Evaluation (first paper, section IV-C; Platt 1999):
 ``f = w · ((x − mean) / scale) + b`` (the SVM decision value) and
 ``p = 1 / (1 + exp(A·f + B))`` (the part probability a_i of the particle weight).
+
+A boosted model (gradient-boosted regression trees, Friedman 2001) adds the sum of its
+trees' leaf values to ``f``; its linear weights are zero and ``b`` is the ensemble's
+starting value. Trees are stored as flat node tables: node ``n`` is a leaf when
+``left[n] < 0`` (its value is ``value[n]``), else row ``x`` goes to ``left[n]`` when
+``x[feature[n]] <= threshold[n]`` and to ``right[n]`` otherwise; ``roots`` holds each tree's
+first node. The linear model separates backs and seats from clutter only as a weighted sum,
+so it cannot prefer a band of box widths (a whole back over one post, see the README); the
+trees can. Files of format ``/1`` (linear, no trees) still load.
 """
 
 from __future__ import annotations
@@ -27,13 +38,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from chair_perception.core.features import FeatureSpec, feature_names
 from chair_perception.errors import ModelError
 
-MODEL_FORMAT = "chair_perception.part_classifier/1"
+MODEL_FORMAT = "chair_perception.part_classifier/2"
+#: Formats this code reads: /1 is /2 without the optional trees.
+READABLE_FORMATS = ("chair_perception.part_classifier/1", MODEL_FORMAT)
+#: Deepest tree a model may hold (trees are evaluated padded to complete trees: 2^depth leaves).
+MAX_TREE_DEPTH = 12
 
 
 def _floats(values: Any, name: str, n: int | None = None) -> NDArray[np.float64]:
@@ -57,11 +73,163 @@ def _number(values: Any, name: str) -> float:
     return v
 
 
+def _ints(values: Any, name: str, n: int | None = None) -> NDArray[np.int64]:
+    a = _floats(values, name, n)
+    if np.any(a != np.round(a)):
+        raise ModelError(f"model field '{name}' must hold integers")
+    return a.astype(np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _tree_sum(x: NDArray[np.float64], feature: NDArray[np.int64],
+              threshold: NDArray[np.float64], value: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Sum over complete trees of depth D (feature, threshold (T, 2^D − 1); value (T, 2^D)):
+    node n's children are 2n + 1 (x <= threshold) and 2n + 2, with no branch to mispredict."""
+    n_trees, n_inner = feature.shape
+    depth = 0
+    while (1 << depth) - 1 < n_inner:
+        depth += 1
+    out = np.zeros(x.shape[0])
+    for i in range(x.shape[0]):
+        s = 0.0
+        for t in range(n_trees):
+            n = 0
+            for _ in range(depth):
+                n = 2 * n + (1 if x[i, feature[t, n]] <= threshold[t, n] else 2)
+            s += value[t, n - n_inner]
+        out[i] = s
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _tree_sum_depth3(x: NDArray[np.float64], feature: NDArray[np.int64],
+                     threshold: NDArray[np.float64], value: NDArray[np.float64],
+                     block: int = 64) -> NDArray[np.float64]:
+    """:func:`_tree_sum` for D = 3 (the shipped models), unrolled and run tree by tree over
+    blocks of rows (independent rows overlap in the pipeline): 1.6× faster."""
+    n_trees = feature.shape[0]
+    out = np.zeros(x.shape[0])
+    for b0 in range(0, x.shape[0], block):
+        b1 = min(b0 + block, x.shape[0])
+        for t in range(n_trees):
+            f0, t0 = feature[t, 0], threshold[t, 0]
+            for i in range(b0, b1):
+                n = 1 if x[i, f0] <= t0 else 2
+                n = 2 * n + (1 if x[i, feature[t, n]] <= threshold[t, n] else 2)
+                n = 2 * n + (1 if x[i, feature[t, n]] <= threshold[t, n] else 2)
+                out[i] += value[t, n - 7]
+    return out
+
+
+def _complete_trees(roots: NDArray[np.int64], feature: NDArray[np.int64],
+                    threshold: NDArray[np.float64], left: NDArray[np.int64],
+                    right: NDArray[np.int64], value: NDArray[np.float64], depth: int
+                    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """The node tables as complete trees of depth D = ``depth`` (the deepest tree's): a leaf
+    above depth D becomes a split whose every descendant leaf holds its value (so where it
+    sends a row does not matter). Returns feature, threshold (T, 2^D − 1), value (T, 2^D)."""
+    inner, leaves = (1 << depth) - 1, 1 << depth
+    f = np.zeros((len(roots), max(inner, 1)), np.int64)
+    th = np.zeros((len(roots), max(inner, 1)))
+    v = np.zeros((len(roots), leaves))
+    for t, root in enumerate(roots):
+        stack = [(int(root), 0, 0)]  # table node, complete-tree node, its depth
+        while stack:
+            n, c, d = stack.pop()
+            if left[n] < 0:
+                # Every complete-tree leaf under c: indices [c·2^k + 2^k − 1, …) at depth D.
+                k = depth - d
+                first = (c << k) + (1 << k) - 1 - inner
+                v[t, first:first + (1 << k)] = value[n]
+                continue
+            f[t, c], th[t, c] = feature[n], threshold[n]
+            stack.append((int(left[n]), 2 * c + 1, d + 1))
+            stack.append((int(right[n]), 2 * c + 2, d + 1))
+    if inner == 0:  # every tree a single leaf: one split that sends all rows one way
+        v = np.repeat(v, 2, axis=1)
+    return f, th, v
+
+
+@dataclass(frozen=True)
+class TreeEnsemble:
+    """Regression trees as flat node tables (see the module docstring); all arrays (nodes,)
+    but ``roots`` (trees,). Checked on construction: every tree is a tree (children come
+    after their parent, inside the table), split features exist, values are finite."""
+
+    roots: NDArray[np.int64]
+    feature: NDArray[np.int64]
+    threshold: NDArray[np.float64]
+    left: NDArray[np.int64]
+    right: NDArray[np.int64]
+    value: NDArray[np.float64]
+    n_features: int
+
+    def __post_init__(self) -> None:
+        n = self.value.size
+        for name in ("feature", "threshold", "left", "right"):
+            if getattr(self, name).size != n:
+                raise ModelError(f"model field 'trees.{name}' has {getattr(self, name).size} "
+                                 f"values, expected {n}")
+        if self.roots.size == 0 or np.any((self.roots < 0) | (self.roots >= n)):
+            raise ModelError("model field 'trees.roots' must name nodes of the table")
+        split = self.left >= 0
+        idx = np.arange(n)
+        if np.any(split & ((self.left <= idx) | (self.right <= idx) | (self.left >= n)
+                           | (self.right >= n))):
+            raise ModelError("model field 'trees': a split's children must be later nodes")
+        if np.any(split & ((self.feature < 0) | (self.feature >= self.n_features))):
+            raise ModelError(f"model field 'trees.feature' must be in [0, {self.n_features}) "
+                             "(the model's features): trees of another feature layout?")
+        depth = self._depth()
+        if depth > MAX_TREE_DEPTH:
+            raise ModelError(f"model trees deeper than {MAX_TREE_DEPTH} are not supported")
+        # Evaluated as complete trees (see _tree_sum): computed once here.
+        object.__setattr__(self, "_complete", _complete_trees(
+            self.roots, self.feature, self.threshold, self.left, self.right, self.value,
+            depth))
+
+    def _depth(self) -> int:
+        depth = np.zeros(self.value.size, np.int64)  # children come after their parent
+        for n in range(self.value.size):
+            if self.left[n] >= 0:
+                depth[self.left[n]] = depth[self.right[n]] = depth[n] + 1
+        return int(depth.max()) if depth.size else 0
+
+    def decision(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Sum of the trees' leaf values (B,) for feature rows (B, F)."""
+        f, th, v = self._complete  # type: ignore[attr-defined]
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if f.shape[1] == 7:
+            return np.asarray(_tree_sum_depth3(x, f, th, v))
+        return np.asarray(_tree_sum(x, f, th, v))
+
+    def to_mapping(self) -> dict[str, Any]:
+        return {"roots": self.roots.tolist(), "feature": self.feature.tolist(),
+                "threshold": self.threshold.tolist(), "left": self.left.tolist(),
+                "right": self.right.tolist(), "value": self.value.tolist()}
+
+    @staticmethod
+    def from_mapping(data: Mapping[str, Any], n_features: int) -> TreeEnsemble:
+        if not isinstance(data, Mapping):
+            raise ModelError("model field 'trees' must be an object")
+        value = _floats(data["value"], "trees.value")
+        n = value.size
+        return TreeEnsemble(
+            roots=_ints(data["roots"], "trees.roots"),
+            feature=_ints(data["feature"], "trees.feature", n),
+            threshold=_floats(data["threshold"], "trees.threshold", n),
+            left=_ints(data["left"], "trees.left", n),
+            right=_ints(data["right"], "trees.right", n),
+            value=value, n_features=n_features)
+
+
 @dataclass(frozen=True)
 class PartClassifier:
-    """Linear SVM + Platt scaling for one part type (see the module docstring).
+    """Linear SVM (plus optional boosted trees) + Platt scaling for one part type (see the
+    module docstring).
 
-    ``weights``, ``mean``, ``scale``: (F,) float64 in the order of ``feature_names``.
+    ``weights``, ``mean``, ``scale``: (F,) float64 in the order of ``feature_names``;
+    ``trees``: None for a linear model.
     """
 
     part_type: str
@@ -76,9 +244,13 @@ class PartClassifier:
     box_prior: dict[str, Any] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
+    trees: TreeEnsemble | None = None
 
     def __post_init__(self) -> None:
         n = len(self.feature_names)
+        if self.trees is not None and self.trees.n_features != n:
+            raise ModelError(f"model trees are for {self.trees.n_features} features, the "
+                             f"model has {n}")
         for name in ("mean", "scale", "weights"):
             a = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1)
             if a.size != n:
@@ -101,7 +273,10 @@ class PartClassifier:
                 f"features must have shape (B, {len(self.feature_names)}), got {x.shape}"
             )
         w: NDArray[np.float64] = self._w_eff  # type: ignore[attr-defined]
-        return np.asarray(x @ w + self._b_eff)  # type: ignore[attr-defined]
+        f = np.asarray(x @ w + self._b_eff)  # type: ignore[attr-defined]
+        if self.trees is not None:
+            f = f + self.trees.decision(x)
+        return f
 
     def predict_proba(self, features: ArrayLike) -> NDArray[np.float64]:
         """Part probability a (B,) in [0, 1] of feature rows (B, F) (Platt sigmoid)."""
@@ -124,18 +299,23 @@ class PartClassifier:
     # ------------------------------------------------------------------ files
 
     def to_mapping(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "format": MODEL_FORMAT,
             "part_type": self.part_type,
             "feature_names": list(self.feature_names),
             "feature_spec": self.feature_spec.to_mapping(),
             "scaler": {"mean": self.mean.tolist(), "scale": self.scale.tolist()},
             "svm": {"weights": self.weights.tolist(), "bias": self.bias},
+        }
+        if self.trees is not None:
+            out["trees"] = self.trees.to_mapping()
+        out.update({
             "platt": {"A": self.platt_a, "B": self.platt_b},
             "box_prior": self.box_prior,
             "versions": self.versions,
             "metrics": self.metrics,
-        }
+        })
+        return out
 
     def save(self, path: str | Path) -> None:
         """Write the model as JSON."""
@@ -146,9 +326,9 @@ class PartClassifier:
         """Build from a parsed model JSON; ModelError names what is wrong."""
         if not isinstance(data, Mapping):
             raise ModelError("model file must hold a JSON object")
-        if data.get("format") != MODEL_FORMAT:
+        if data.get("format") not in READABLE_FORMATS:
             raise ModelError(
-                f"model format is {data.get('format')!r}, expected {MODEL_FORMAT!r}"
+                f"model format is {data.get('format')!r}, expected one of {READABLE_FORMATS}"
             )
         try:
             names = tuple(str(n) for n in data["feature_names"])
@@ -157,6 +337,11 @@ class PartClassifier:
             svm = data["svm"]
             platt = data["platt"]
             n = len(names)
+            trees = None
+            if "trees" in data:
+                if data["format"] != MODEL_FORMAT:
+                    raise ModelError(f"model has trees but format {data['format']!r}")
+                trees = TreeEnsemble.from_mapping(data["trees"], n)
             return PartClassifier(
                 part_type=str(data["part_type"]),
                 feature_names=names,
@@ -170,6 +355,7 @@ class PartClassifier:
                 box_prior=dict(data.get("box_prior", {})),
                 versions={str(k): str(v) for k, v in dict(data.get("versions", {})).items()},
                 metrics=dict(data.get("metrics", {})),
+                trees=trees,
             )
         except KeyError as exc:
             raise ModelError(f"model file lacks field {exc}") from exc

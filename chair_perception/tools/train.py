@@ -1,4 +1,4 @@
-"""``chair-perception train``: labelled boxes from simulated runs, one linear SVM a part type.
+"""``chair-perception train``: labelled boxes from simulated runs, one classifier a part type.
 
 Data (all from the simulator, in process; labels from its ground truth):
 
@@ -17,8 +17,11 @@ Data (all from the simulator, in process; labels from its ground truth):
   verifier, not the part classifier, tells a table from a chair (DESIGN §5); everything else
   on tables, stools and shelves is a negative.
 - balanced as the paper did (negatives subsampled to the number of positives); the training
-  runs are split by run into a fit part (StandardScaler + LinearSVC) and a calibration part
-  (Platt sigmoid on the SVM decision values).
+  runs are split by run into a fit part and a calibration part (Platt sigmoid on the decision
+  values). The fit part trains, per ``--model``: ``linear`` the paper's linear SVM
+  (StandardScaler + LinearSVC), ``boosted`` gradient-boosted regression trees
+  (``--trees`` trees of depth ``--tree-depth``, scikit-learn's histogram boosting), exported
+  as node tables (:class:`~chair_perception.core.classifier.TreeEnsemble`).
 
 Hard-negative mining (``--mine-rounds``, default 1): the filters, with the models just
 trained, run over consecutive frames of further TRAIN-design runs (seeds apart from the
@@ -50,7 +53,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from chair_perception.core.boxes import make_boxes, points_in_box
-from chair_perception.core.classifier import PartClassifier, fit_platt
+from chair_perception.core.classifier import PartClassifier, TreeEnsemble, fit_platt
 from chair_perception.core.config import from_mapping
 from chair_perception.core.features import FeatureSpec, VoxelIndex, box_features, feature_names
 from chair_perception.core.particle_filter import PartFilterConfig, birth_proposal
@@ -449,16 +452,84 @@ def _versions() -> dict[str, str]:
             "numba": numba.__version__}
 
 
-def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
-               train: list[tuple[NDArray[np.float64], NDArray[np.int64]]],
-               evaluation: list[tuple[NDArray[np.float64], NDArray[np.int64]]],
-               out_dir: Path, seed: int, svm_c: float,
-               hard_negatives: list[NDArray[np.float64]] | None = None,
-               save: bool = True) -> tuple[PartClassifier, dict[str, Any]]:
-    from sklearn.metrics import roc_auc_score, roc_curve
+@dataclass(frozen=True)
+class ModelChoice:
+    """What ``train_type`` fits: ``kind`` "linear" (LinearSVC of C ``svm_c``) or "boosted"
+    (``trees`` regression trees of depth ``tree_depth``, shrinkage ``learning_rate``)."""
+
+    kind: str = "linear"
+    svm_c: float = 0.1
+    trees: int = 100
+    tree_depth: int = 3
+    learning_rate: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("linear", "boosted"):
+            raise ValueError(f"model kind must be 'linear' or 'boosted', got {self.kind!r}")
+        if self.svm_c <= 0 or self.trees < 1 or self.tree_depth < 1 \
+                or not 0 < self.learning_rate <= 1:
+            raise ValueError(f"bad model settings {self}")
+
+
+def tree_ensemble(boosting: Any, n_features: int) -> tuple[TreeEnsemble, float]:
+    """The trees of a fitted binary ``HistGradientBoostingClassifier`` as node tables, and
+    its starting value (decision = start + sum of the trees' leaves, as scikit-learn's
+    ``decision_function``)."""
+    roots, feature, threshold, left, right, value = [], [], [], [], [], []
+    offset = 0
+    for (predictor,) in boosting._predictors:
+        nodes = predictor.nodes
+        leaf = nodes["is_leaf"].astype(bool)
+        roots.append(offset)
+        feature.append(np.where(leaf, 0, nodes["feature_idx"]))
+        threshold.append(np.where(leaf, 0.0, nodes["num_threshold"]))
+        left.append(np.where(leaf, -1, nodes["left"].astype(np.int64) + offset))
+        right.append(np.where(leaf, -1, nodes["right"].astype(np.int64) + offset))
+        value.append(nodes["value"].astype(np.float64))
+        offset += len(nodes)
+    cat = np.concatenate
+    ensemble = TreeEnsemble(
+        roots=np.asarray(roots, np.int64), feature=cat(feature).astype(np.int64),
+        threshold=cat(threshold).astype(np.float64), left=cat(left), right=cat(right),
+        value=cat(value), n_features=n_features)
+    start = float(np.asarray(boosting._baseline_prediction).reshape(-1)[0])
+    return ensemble, start
+
+
+def _fit_decision(choice: ModelChoice, x: NDArray[np.float64], y: NDArray[np.int64],
+                  seed: int) -> dict[str, Any]:
+    """Fit the choice's model; the PartClassifier fields of its decision function."""
+    nf = x.shape[1]
+    if choice.kind == "boosted":
+        from sklearn.ensemble import HistGradientBoostingClassifier
+
+        boosting = HistGradientBoostingClassifier(
+            max_iter=choice.trees, max_depth=choice.tree_depth,
+            learning_rate=choice.learning_rate, l2_regularization=1.0, early_stopping=False,
+            random_state=seed)
+        boosting.fit(x, y)
+        trees, start = tree_ensemble(boosting, nf)
+        return {"mean": np.zeros(nf), "scale": np.ones(nf), "weights": np.zeros(nf),
+                "bias": start, "trees": trees}
     from sklearn.pipeline import Pipeline
     from sklearn.preprocessing import StandardScaler
     from sklearn.svm import LinearSVC
+
+    pipe = Pipeline([("scaler", StandardScaler()),
+                     ("svm", LinearSVC(C=choice.svm_c, max_iter=20000, random_state=seed))])
+    pipe.fit(x, y)
+    scaler, svm = pipe.named_steps["scaler"], pipe.named_steps["svm"]
+    return {"mean": scaler.mean_, "scale": np.where(scaler.scale_ > 0, scaler.scale_, 1.0),
+            "weights": svm.coef_[0], "bias": float(svm.intercept_[0])}
+
+
+def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
+               train: list[tuple[NDArray[np.float64], NDArray[np.int64]]],
+               evaluation: list[tuple[NDArray[np.float64], NDArray[np.int64]]],
+               out_dir: Path, seed: int, choice: ModelChoice,
+               hard_negatives: list[NDArray[np.float64]] | None = None,
+               save: bool = True) -> tuple[PartClassifier, dict[str, Any]]:
+    from sklearn.metrics import roc_auc_score, roc_curve
 
     rng = np.random.default_rng([seed, 7])
     # Split the training runs: two in three fit the SVM, the rest calibrate it.
@@ -495,16 +566,13 @@ def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
     x_ev, y_ev = balance(*cat(evaluation), rng)
     if min(y_fit.sum(), (1 - y_fit).sum(), y_cal.sum(), y_ev.sum()) < 5:
         raise RuntimeError(f"too few labelled boxes for '{part_type}'")
-    pipe = Pipeline([("scaler", StandardScaler()),
-                     ("svm", LinearSVC(C=svm_c, max_iter=20000, random_state=seed))])
-    pipe.fit(x_fit, y_fit)
-    a, b = fit_platt(pipe.decision_function(x_cal), y_cal)
-    scaler, svm = pipe.named_steps["scaler"], pipe.named_steps["svm"]
-    scale = np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
+    decision = _fit_decision(choice, x_fit, y_fit, seed)
     model = PartClassifier(
         part_type=part_type, feature_names=feature_names(spec), feature_spec=spec,
-        mean=scaler.mean_, scale=scale, weights=svm.coef_[0], bias=float(svm.intercept_[0]),
-        platt_a=a, platt_b=b,
+        platt_a=-1.0, platt_b=0.0, **decision)
+    a, b = fit_platt(model.decision_function(x_cal), y_cal)
+    model = dataclasses.replace(
+        model, platt_a=a, platt_b=b,
         box_prior={"size_min_m": list(cfg.size_min_m), "size_max_m": list(cfg.size_max_m),
                    "height_min_m": cfg.height_min_m, "height_max_m": cfg.height_max_m,
                    "has_yaw": cfg.has_yaw},
@@ -525,7 +593,7 @@ def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
         "fpr_at_0.5": float(pred[y_ev == 0].mean()),
         "mean_p_negative_heldout": float(p_ev[y_ev == 0].mean()),
         "mean_p_positive_heldout": float(p_ev[y_ev == 1].mean()),
-        "svm_C": svm_c,
+        "model": dataclasses.asdict(choice),
         "n_hard_negatives": n_hard,
     }
     model = dataclasses.replace(model, metrics=metrics)
@@ -568,7 +636,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--types", default=",".join(PART_TYPES),
                         help="comma-separated part types (default: leg,seat,back)")
     parser.add_argument("--seed", type=int, default=0, help="random seed")
+    parser.add_argument("--model", choices=("linear", "boosted"), default="boosted",
+                        help="classifier: the paper's linear SVM or boosted trees "
+                             "(default boosted)")
     parser.add_argument("--svm-c", type=float, default=0.1, help="LinearSVC C")
+    parser.add_argument("--trees", type=int, default=100, help="boosted trees a model")
+    parser.add_argument("--tree-depth", type=int, default=3, help="depth of each tree")
+    parser.add_argument("--learning-rate", type=float, default=0.2,
+                        help="shrinkage of each tree")
     parser.add_argument("--windows", type=int, default=None,
                         help="voxel frames a run (default 12, quick 5)")
     parser.add_argument("--mine-rounds", type=int, default=1,
@@ -591,6 +666,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"train: {exc}", file=sys.stderr)
         return 2
     specs = {t: feature_spec_for(t) for t in types}
+    try:
+        choice = ModelChoice(args.model, args.svm_c, args.trees, args.tree_depth,
+                             args.learning_rate)
+    except ValueError as exc:
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
     windows = args.windows or (5 if args.quick else 12)
     duration = 12.0 if args.quick else 20.0
     train_runs, eval_runs = plan_runs(args.quick)
@@ -628,7 +709,7 @@ def run(args: argparse.Namespace) -> int:
     models: dict[str, PartClassifier] = {}
     for t in types:
         models[t], m = train_type(t, cfgs[t], specs[t], train_data[t], eval_data[t], out,
-                                  args.seed, args.svm_c, save=args.mine_rounds <= 0)
+                                  args.seed, choice, save=args.mine_rounds <= 0)
         log(f"train: {t}: AUC held-out {m['auc_heldout']:.4f} before mining")
         all_metrics[t] = m
     before_mining = {t: all_metrics[t]["auc_heldout"] for t in types}
@@ -646,7 +727,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 hard[t] = found[t]
             models[t], m = train_type(t, cfgs[t], specs[t], train_data[t], eval_data[t], out,
-                                      args.seed, args.svm_c, hard_negatives=hard[t],
+                                      args.seed, choice, hard_negatives=hard[t],
                                       save=last)
             m["mining_rounds"] = rnd + 1
             # Mining trades held-out AUC (the boxes of the labelling rules) for what the

@@ -1,0 +1,62 @@
+"""Training: both model kinds fitted, calibrated and saved from labelled feature rows."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from chair_perception.core.classifier import PartClassifier
+from chair_perception.core.features import FeatureSpec, feature_names
+from chair_perception.tools.train import (
+    ModelChoice,
+    _config_dir,
+    load_filter_config,
+    train_type,
+)
+
+
+def _runs(rng, n_runs, n=300):
+    """Labelled rows of a part that is a band of widths: positive when one feature (the
+    box's major extent) lies between two values, as a back is neither a post nor a wall."""
+    names = feature_names(FeatureSpec())
+    j = names.index("size_major_m")
+    runs = []
+    for _ in range(n_runs):
+        x = rng.normal(size=(n, len(names)))
+        x[:, j] = rng.uniform(0.0, 0.8, n)
+        y = ((x[:, j] > 0.25) & (x[:, j] < 0.5)).astype(np.int64)
+        runs.append((x, y))
+    return runs
+
+
+@pytest.mark.parametrize("kind", ["linear", "boosted"])
+def test_train_type_writes_a_loadable_calibrated_model(tmp_path, kind):
+    rng = np.random.default_rng(0)
+    cfg = load_filter_config("back", _config_dir())
+    spec = FeatureSpec()
+    model, metrics = train_type("back", cfg, spec, _runs(rng, 6), _runs(rng, 2), tmp_path,
+                                seed=0, choice=ModelChoice(kind, trees=40))
+    loaded = PartClassifier.load(tmp_path / "back.json", spec, part_type="back")
+    assert (loaded.trees is not None) == (kind == "boosted")
+    assert (tmp_path / "back_roc.png").stat().st_size > 0
+    assert metrics["model"]["kind"] == kind
+    x, y = _runs(rng, 1)[0]
+    np.testing.assert_allclose(loaded.predict_proba(x), model.predict_proba(x))
+    if kind == "boosted":
+        # The trees learn the band; the linear model cannot (a weighted sum is monotonic in
+        # the width).
+        assert metrics["auc_heldout"] > 0.95
+        p = loaded.predict_proba(x)
+        assert p[y == 1].mean() > 0.8 > 0.2 > p[y == 0].mean()
+    else:
+        assert metrics["auc_heldout"] < 0.8
+    saved = json.loads((tmp_path / "back.json").read_text())
+    assert math.isfinite(saved["platt"]["A"]) and saved["platt"]["A"] < 0
+
+
+def test_bad_model_choices_are_refused():
+    for bad in ({"kind": "forest"}, {"svm_c": 0.0}, {"trees": 0}, {"tree_depth": 0},
+                {"learning_rate": 0.0}, {"learning_rate": 1.5}):
+        with pytest.raises(ValueError):
+            ModelChoice(**bad)
