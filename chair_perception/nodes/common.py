@@ -26,6 +26,7 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -418,6 +419,12 @@ def run_node(
                 executor.spin_once(timeout_sec=0.05)
         code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    except _rclpy.RCLError:
+        # Ctrl-C shuts the context down (rclpy's signal handler); a spin that was building its
+        # wait set just then fails on the invalid context: a clean stop too.
+        if rclpy.ok():
+            raise
         code = 0
     except SystemError as exc:
         # Ctrl-C while a compiled (numba) kernel runs surfaces as a SystemError caused by the
