@@ -454,10 +454,10 @@ def _versions() -> dict[str, str]:
 
 @dataclass(frozen=True)
 class ModelChoice:
-    """What ``train_type`` fits: ``kind`` "linear" (LinearSVC of C ``svm_c``) or "boosted"
-    (``trees`` regression trees of depth ``tree_depth``, shrinkage ``learning_rate``)."""
+    """What ``train_type`` fits: ``kind`` "boosted" (``trees`` regression trees of depth
+    ``tree_depth``, shrinkage ``learning_rate``) or "linear" (LinearSVC of C ``svm_c``)."""
 
-    kind: str = "linear"
+    kind: str = "boosted"
     svm_c: float = 0.1
     trees: int = 100
     tree_depth: int = 3
@@ -474,7 +474,9 @@ class ModelChoice:
 def tree_ensemble(boosting: Any, n_features: int) -> tuple[TreeEnsemble, float]:
     """The trees of a fitted binary ``HistGradientBoostingClassifier`` as node tables, and
     its starting value (decision = start + sum of the trees' leaves, as scikit-learn's
-    ``decision_function``)."""
+    ``decision_function``). It reads the fitted trees through scikit-learn's private
+    ``_predictors`` and ``_baseline_prediction`` (the version is pinned; the classifier tests
+    compare the export with ``decision_function``)."""
     roots, feature, threshold, left, right, value = [], [], [], [], [], []
     offset = 0
     for (predictor,) in boosting._predictors:
@@ -532,7 +534,7 @@ def train_type(part_type: str, cfg: PartFilterConfig, spec: FeatureSpec,
     from sklearn.metrics import roc_auc_score, roc_curve
 
     rng = np.random.default_rng([seed, 7])
-    # Split the training runs: two in three fit the SVM, the rest calibrate it.
+    # Split the training runs: two in three fit the model, the rest calibrate it.
     fit_runs = [d for i, d in enumerate(train) if i % 3 != 2]
     cal_runs = [d for i, d in enumerate(train) if i % 3 == 2]
     nf = len(feature_names(spec))
