@@ -84,7 +84,8 @@ def _ints(values: Any, name: str, n: int | None = None) -> NDArray[np.int64]:
 def _tree_sum(x: NDArray[np.float64], feature: NDArray[np.int64],
               threshold: NDArray[np.float64], value: NDArray[np.float64]) -> NDArray[np.float64]:
     """Sum over complete trees of depth D (feature, threshold (T, 2^D − 1); value (T, 2^D)):
-    node n's children are 2n + 1 (x <= threshold) and 2n + 2, with no branch to mispredict."""
+    node n's children are 2n + 1 (x <= threshold) and 2n + 2, so a tree is D steps with no
+    child table to read."""
     n_trees, n_inner = feature.shape
     depth = 0
     while (1 << depth) - 1 < n_inner:
