@@ -30,9 +30,10 @@
     birth_score_floor: 0.02
     birth_size_m: [0.38, 0.04, 0.38]   # a back is ~35-45 cm wide, thin, 30-50 cm tall
     birth_size_log_std: 0.2
-    birth_centering_iterations: 0      # 3: a candidate moves to the middle of the voxels under
-    birth_yaw_from_voxels: false       #   its footprint and turns along them (with true): more
-                                       #   backs and chairs, and a bar stool's; see README
+    birth_centering_iterations: 3      # a candidate moves to the middle of the voxels under
+    birth_yaw_from_voxels: true        #   its footprint and turns along them: more backs and
+                                       #   chairs, fewer false ones with the boosted trees (0: born
+                                       #   at the drawn voxel, as the paper); see README
     birth_attempts: 3
     min_separation_m: 0.35             # two backs: at least a seat width apart
     min_separation_z_m: 1.0            # parts of a kind never stack
