@@ -50,6 +50,8 @@ MODEL_FORMAT = "chair_perception.part_classifier/2"
 READABLE_FORMATS = ("chair_perception.part_classifier/1", MODEL_FORMAT)
 #: Deepest tree a model may hold (trees are evaluated padded to complete trees: 2^depth leaves).
 MAX_TREE_DEPTH = 12
+#: Split nodes of a complete tree of depth 3, the depth :func:`_tree_sum_depth3` unrolls.
+_DEPTH3_INNER = 2**3 - 1
 
 
 def _floats(values: Any, name: str, n: int | None = None) -> NDArray[np.float64]:
@@ -118,7 +120,7 @@ def _tree_sum_depth3(x: NDArray[np.float64], feature: NDArray[np.int64],
                 n = 1 if x[i, f0] <= t0 else 2
                 n = 2 * n + (1 if x[i, feature[t, n]] <= threshold[t, n] else 2)
                 n = 2 * n + (1 if x[i, feature[t, n]] <= threshold[t, n] else 2)
-                out[i] += value[t, n - 7]
+                out[i] += value[t, n - _DEPTH3_INNER]
     return out
 
 
@@ -200,7 +202,7 @@ class TreeEnsemble:
         """Sum of the trees' leaf values (B,) for feature rows (B, F)."""
         f, th, v = self._complete  # type: ignore[attr-defined]
         x = np.ascontiguousarray(x, dtype=np.float64)
-        if f.shape[1] == 7:
+        if f.shape[1] == _DEPTH3_INNER:
             return np.asarray(_tree_sum_depth3(x, f, th, v))
         return np.asarray(_tree_sum(x, f, th, v))
 
