@@ -347,3 +347,27 @@ def test_centred_births_sit_on_the_board_and_follow_its_axis(yaw):
         frame, index, flat, PartFilterConfig(**base, birth_centering_iterations=8),
         np.random.default_rng(1))
     np.testing.assert_array_equal(same_draws.boxes[:, 6], plain.boxes[:, 6])  # random yaw
+
+
+def test_centring_over_x_sorted_voxels_reads_a_slab_and_gives_the_same_bits():
+    from chair_perception.core.particle_filter import _centre_on_voxels
+
+    rng = np.random.default_rng(4)
+    # Clusters and a scatter, with ties in x (voxel centres share grid columns).
+    pts = np.concatenate([rng.normal([1.0, 0.5, 0.8], 0.08, (400, 3)),
+                          rng.normal([2.2, -0.3, 0.6], 0.05, (300, 3)),
+                          rng.uniform([-1, -2, 0], [4, 2, 1.5], (800, 3))])
+    pts[:, 0] = np.round(pts[:, 0] / 0.015) * 0.015
+    pts = pts[np.argsort(pts[:, 0], kind="stable")]
+    boxes = np.zeros((200, 7))
+    boxes[:, :3] = rng.uniform([-1, -2, 0.3], [4, 2, 1.2], (200, 3))
+    boxes[:50, :2] = rng.normal([1.0, 0.5], 0.1, (50, 2))
+    boxes[:, 3:6] = [0.4, 0.05, 0.4]
+    out = []
+    for x_sorted in (False, True):
+        b, yaw, el = boxes.copy(), np.empty(200), np.empty(200)
+        _centre_on_voxels(b, pts, 0.2, 0.035, 4, yaw, el, x_sorted)
+        out.append((b, yaw, el))
+    for full, slab in zip(out[0], out[1], strict=True):
+        np.testing.assert_array_equal(full, slab)
+    assert np.mean(np.hypot(*(out[1][0][:50, :2] - [1.0, 0.5]).T)) < 0.05  # moved onto it

@@ -463,9 +463,12 @@ def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
         pts = np.ascontiguousarray(centers[band], dtype=np.float64)
         yaw = np.empty(c)
         elongation = np.empty(c)
+        # Voxels come sorted by their grid index (i, j, k), so x never decreases along them;
+        # the kernel then reads only the slab of x within the radius (same sums, same order).
+        x_sorted = bool(np.all(pts[1:, 0] >= pts[:-1, 0]))
         _centre_on_voxels(boxes, pts, 0.5 * float(max(typical[0], typical[1])),
                           0.5 * float(vs[2]), int(config.birth_centering_iterations), yaw,
-                          elongation)
+                          elongation, x_sorted)
         if model.has_yaw and config.birth_yaw_from_voxels:
             turn = elongation > _ELONGATED
             boxes[turn, 6] = (yaw[turn] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
@@ -484,13 +487,17 @@ _ELONGATED = 0.3
 @numba.njit(cache=True)
 def _centre_on_voxels(boxes: NDArray[np.float64], points: NDArray[np.float64], radius: float,
                       min_half_height: float, iterations: int, yaw: NDArray[np.float64],
-                      elongation: NDArray[np.float64]) -> None:
+                      elongation: NDArray[np.float64], x_sorted: bool = False) -> None:
     """Mean shift of each box centre (in place) to the centroid of ``points`` (V, 3) within
     ``radius`` horizontally and the box's half height (at least ``min_half_height``)
     vertically, ``iterations`` times (a box with no point near stays); ``yaw`` /
     ``elongation`` get the main horizontal axis of the last neighbourhood and
-    (λ1 − λ2)/(λ1 + λ2) of its covariance (0 with fewer than 3 points)."""
+    (λ1 − λ2)/(λ1 + λ2) of its covariance (0 with fewer than 3 points). With ``x_sorted``
+    (``points[:, 0]`` non-decreasing) only the points with x within the radius (and a hair)
+    are visited, in the same order: the result is the same to the bit."""
     r2 = radius * radius
+    reach = radius * (1.0 + 1e-9) + 1e-12
+    xs = points[:, 0]
     for b in range(boxes.shape[0]):
         x, y, z = boxes[b, 0], boxes[b, 1], boxes[b, 2]
         half_height = max(0.5 * boxes[b, 5], min_half_height)
@@ -500,7 +507,11 @@ def _centre_on_voxels(boxes: NDArray[np.float64], points: NDArray[np.float64], r
             sx = sy = sz = 0.0
             sxx = syy = sxy = 0.0
             n = 0
-            for v in range(points.shape[0]):
+            first, last = 0, points.shape[0]
+            if x_sorted:
+                first = np.searchsorted(xs, x - reach)
+                last = np.searchsorted(xs, x + reach, side="right")
+            for v in range(first, last):
                 dx, dy = points[v, 0] - x, points[v, 1] - y
                 if dx * dx + dy * dy <= r2 and abs(points[v, 2] - z) <= half_height:
                     sx += dx
@@ -901,4 +912,4 @@ def warmup(threads: int = 1) -> None:
                           np.random.default_rng(0))
     predict_parts(state, cfg.transition(), None, cfg, np.random.default_rng(0))
     _centre_on_voxels(np.zeros((1, 7)), np.zeros((3, 3)), 0.2, 0.035, 2, np.zeros(1),
-                      np.zeros(1))
+                      np.zeros(1), True)
