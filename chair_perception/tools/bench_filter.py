@@ -14,7 +14,10 @@ to cache and memory-bandwidth contention).
 The filters use the parameter files in ``config/`` (``part_<type>.yaml``, tiled) and their
 models; ``--particles`` / ``--max-parts`` override N and M for every type, ``--paper`` runs one
 filter over the whole view with the paper's N = 1000, M = 5 and 256 birth candidates (the
-speed target of one step is stated for that filter).
+speed target of one step is stated for that filter). ``--model FILE`` (repeatable, one part
+type) times further filters with other classifier files in the same run, stepping each
+filter in turn on every frame, and prints each one's step time as a ratio to the configured
+model's (median over frames): a comparison that the machine's changing speed does not bias.
 """
 
 from __future__ import annotations
@@ -48,14 +51,8 @@ def simulated_frames(scene: str, seed: int, designs: str, frames: int) -> list[A
     return out
 
 
-def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = None,
-                 max_parts: int | None = None, repeat: int = 1, seed: int = 0,
-                 paper: bool = False, threads: int = 1) -> dict[str, float]:
-    """Median / p95 step time (ms) of the ``part_type`` filter over ``frames`` (× repeat)."""
-    from chair_perception.core.classifier import PartClassifier
-    from chair_perception.core.particle_filter import warmup
-    from chair_perception.core.pipeline import resolve_model_path
-    from chair_perception.core.tiled_filter import make_part_filter
+def _filter_config(part_type: str, particles: int | None, max_parts: int | None,
+                   paper: bool, threads: int) -> Any:
     from chair_perception.tools.train import _config_dir, load_filter_config
 
     cfg = load_filter_config(part_type, _config_dir())
@@ -67,29 +64,69 @@ def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = N
         cfg = dataclasses.replace(cfg, num_particles=particles)
     if max_parts is not None:
         cfg = dataclasses.replace(cfg, max_parts=max_parts)
-    cfg = dataclasses.replace(cfg, feature_threads=max(1, int(threads)))
-    clf = PartClassifier.load(resolve_model_path(cfg.model_path, _config_dir()),
-                              part_type=part_type)
+    return dataclasses.replace(cfg, feature_threads=max(1, int(threads)))
+
+
+def bench_filters(part_type: str, frames: list[Any], models: list[str | None], *,
+                  particles: int | None = None, max_parts: int | None = None,
+                  repeat: int = 1, seed: int = 0, paper: bool = False,
+                  threads: int = 1) -> list[dict[str, float]]:
+    """Median / p95 step time (ms) of the ``part_type`` filter over ``frames`` (× repeat),
+    one filter a model file (None: the configured model). The filters step in turn on each
+    frame (in the opposite order every other frame), so that a change of the machine's speed
+    during the run falls on all of them; ``ratio_median`` is the median over frames of each
+    filter's step time over the first's."""
+    from chair_perception.core.classifier import PartClassifier
+    from chair_perception.core.particle_filter import warmup
+    from chair_perception.core.pipeline import resolve_model_path
+    from chair_perception.core.tiled_filter import make_part_filter
+    from chair_perception.tools.train import _config_dir
+
+    cfg = _filter_config(part_type, particles, max_parts, paper, threads)
+    classifiers = [
+        PartClassifier.load(resolve_model_path(m or cfg.model_path, _config_dir()),
+                            part_type=part_type)
+        for m in models]
     warmup(cfg.feature_threads)
-    times = []
-    cpu = []
-    r_hat = []
+    n = len(classifiers)
+    times: list[list[float]] = [[] for _ in range(n)]
+    cpu: list[list[float]] = [[] for _ in range(n)]
+    r_hat: list[list[int]] = [[] for _ in range(n)]
     for r in range(repeat):
-        pf = make_part_filter(cfg, clf, np.random.default_rng([seed, r]))
-        for frame in frames:
-            t0 = time.perf_counter()
-            c0 = time.process_time()
-            est = pf.step(frame)
-            cpu.append(1e3 * (time.process_time() - c0))
-            times.append(1e3 * (time.perf_counter() - t0))
-            r_hat.append(int(np.argmax(est.count_probabilities)))
-    t = np.asarray(times)
-    return {"median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
-            "mean_ms": float(t.mean()), "steps": float(t.size),
-            "cpu_median_ms": float(np.median(cpu)),
-            "num_particles": float(cfg.num_particles), "max_parts": float(cfg.max_parts),
-            "tile_size_m": float(cfg.tile_size_m),
-            "mean_map_count": float(np.mean(r_hat))}
+        # Every filter starts from the same random stream.
+        pfs = [make_part_filter(cfg, clf, np.random.default_rng([seed, r]))
+               for clf in classifiers]
+        for k, frame in enumerate(frames):
+            # The order turns every frame: no filter always meets the frame's data first.
+            for i in (range(n) if k % 2 == 0 else range(n - 1, -1, -1)):
+                pf = pfs[i]
+                t0 = time.perf_counter()
+                c0 = time.process_time()
+                est = pf.step(frame)
+                cpu[i].append(1e3 * (time.process_time() - c0))
+                times[i].append(1e3 * (time.perf_counter() - t0))
+                r_hat[i].append(int(np.argmax(est.count_probabilities)))
+    first = np.asarray(times[0])
+    out = []
+    for i in range(n):
+        t = np.asarray(times[i])
+        out.append({"median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
+                    "mean_ms": float(t.mean()), "steps": float(t.size),
+                    "cpu_median_ms": float(np.median(cpu[i])),
+                    "ratio_median": float(np.median(t / first)),
+                    "num_particles": float(cfg.num_particles),
+                    "max_parts": float(cfg.max_parts),
+                    "tile_size_m": float(cfg.tile_size_m),
+                    "mean_map_count": float(np.mean(r_hat[i]))})
+    return out
+
+
+def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = None,
+                 max_parts: int | None = None, repeat: int = 1, seed: int = 0,
+                 paper: bool = False, threads: int = 1) -> dict[str, float]:
+    """Median / p95 step time (ms) of the ``part_type`` filter with its configured model."""
+    return bench_filters(part_type, frames, [None], particles=particles, max_parts=max_parts,
+                         repeat=repeat, seed=seed, paper=paper, threads=threads)[0]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -103,6 +140,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--paper", action="store_true",
                         help="one filter for the view, N = 1000, M = 5 (the paper's)")
     parser.add_argument("--repeat", type=int, default=1, help="runs over the frames")
+    parser.add_argument("--model", action="append", default=[], metavar="FILE",
+                        help="a classifier file to time against the configured one (with "
+                             "one type; repeatable): the filters step in turn, frame by frame")
     from chair_perception.tools.detect import add_threads_argument
 
     add_threads_argument(parser)
@@ -117,16 +157,29 @@ def run(args: argparse.Namespace) -> int:
     voxels = np.median([len(f) for f in frames])
     print(f"bench-filter: {args.scene} seed {args.seed} ({args.designs}), {len(frames)} "
           f"frames, median {voxels:.0f} voxels a frame; {args.threads} numba threads")
+    if args.model and len(types) != 1:
+        print("bench-filter: --model needs a single part type (--types)", file=sys.stderr)
+        return 2
+    models: list[str | None] = [None, *args.model]
     for t in types:
         load = os.getloadavg()
-        m = bench_filter(t, frames, particles=args.particles, max_parts=args.max_parts,
-                         repeat=args.repeat, paper=args.paper, threads=args.threads)
-        tiles = f" per {m['tile_size_m']:g} m tile" if m["tile_size_m"] > 0 else ""
-        print(f"  {t:5s} N={m['num_particles']:.0f} M={m['max_parts']:.0f}{tiles}: median "
-              f"{m['median_ms']:.2f} ms, p95 {m['p95_ms']:.2f} ms over {m['steps']:.0f} steps "
-              f"(CPU time median {m['cpu_median_ms']:.2f} ms) "
-              f"(mean MAP count {m['mean_map_count']:.2f}); load average "
-              f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs")
+        try:
+            results = bench_filters(t, frames, models, particles=args.particles,
+                                    max_parts=args.max_parts, repeat=args.repeat,
+                                    paper=args.paper, threads=args.threads)
+        except (OSError, ValueError) as exc:
+            print(f"bench-filter: {exc}", file=sys.stderr)
+            return 2
+        for name, m in zip(models, results, strict=True):
+            tiles = f" per {m['tile_size_m']:g} m tile" if m["tile_size_m"] > 0 else ""
+            label = f" [{name}]" if name else (" [configured model]" if args.model else "")
+            ratio = f", {m['ratio_median']:.2f}x the configured model's step" \
+                if name else ""
+            print(f"  {t:5s} N={m['num_particles']:.0f} M={m['max_parts']:.0f}{tiles}{label}: "
+                  f"median {m['median_ms']:.2f} ms, p95 {m['p95_ms']:.2f} ms over "
+                  f"{m['steps']:.0f} steps (CPU time median {m['cpu_median_ms']:.2f} ms"
+                  f"{ratio}) (mean MAP count {m['mean_map_count']:.2f}); load average "
+                  f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs")
     return 0
 
 
