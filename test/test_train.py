@@ -60,3 +60,16 @@ def test_bad_model_choices_are_refused():
                 {"learning_rate": 0.0}, {"learning_rate": 1.5}):
         with pytest.raises(ValueError):
             ModelChoice(**bad)
+
+
+def test_parse_trees_one_count_or_per_type():
+    from chair_perception.tools.train import parse_trees
+
+    types = ("leg", "seat", "back")
+    assert parse_trees("40", types) == {"leg": 40, "seat": 40, "back": 40}
+    assert parse_trees("leg=50", types) == {"leg": 50, "seat": ModelChoice.trees,
+                                            "back": ModelChoice.trees}
+    assert parse_trees("leg=30, back=70", types)["back"] == 70
+    for bad in ("arm=5", "leg=x", "many"):
+        with pytest.raises(ValueError, match="--trees"):
+            parse_trees(bad, types)

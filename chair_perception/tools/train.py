@@ -452,6 +452,18 @@ def _versions() -> dict[str, str]:
             "numba": numba.__version__}
 
 
+#: ``--trees`` by default.
+DEFAULT_TREES = "100"
+
+
+def training_filter_config(cfg: PartFilterConfig) -> PartFilterConfig:
+    """The filter configuration that draws the training boxes and runs the mining: births
+    at the drawn voxel, as the paper's (birth centering is a run-time choice of the filter;
+    classifiers trained on centred births held more false backs: chair precision 0.88
+    against 0.995 on the training-design recordings, centring on at run time in both)."""
+    return dataclasses.replace(cfg, birth_centering_iterations=0, birth_yaw_from_voxels=False)
+
+
 @dataclass(frozen=True)
 class ModelChoice:
     """What ``train_type`` fits: ``kind`` "boosted" (``trees`` regression trees of depth
@@ -642,7 +654,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="classifier: the paper's linear SVM or boosted trees "
                              "(default boosted)")
     parser.add_argument("--svm-c", type=float, default=0.1, help="LinearSVC C")
-    parser.add_argument("--trees", type=int, default=100, help="boosted trees a model")
+    parser.add_argument("--trees", default=DEFAULT_TREES,
+                        help="boosted trees a model: one number for every type, or "
+                             f"TYPE=N,... (default {DEFAULT_TREES})")
     parser.add_argument("--tree-depth", type=int, default=3, help="depth of each tree")
     parser.add_argument("--learning-rate", type=float, default=0.2,
                         help="shrinkage of each tree")
@@ -655,6 +669,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="consecutive frames a mining run")
 
 
+def parse_trees(text: str, types: tuple[str, ...]) -> dict[str, int]:
+    """``--trees``: "N" (every type) or "leg=50,seat=100,..." (types not named keep the
+    default of :class:`ModelChoice`)."""
+    text = str(text).strip()
+    try:
+        if "=" not in text:
+            return {t: int(text) for t in types}
+        out = {t: ModelChoice.trees for t in types}
+        for item in text.split(","):
+            name, _, value = item.partition("=")
+            name = name.strip()
+            if name not in types:
+                raise ValueError(f"unknown part type {name!r} (types: {', '.join(types)})")
+            out[name] = int(value)
+        return out
+    except ValueError as exc:
+        raise ValueError(f"--trees {text!r}: {exc}") from exc
+
+
 def run(args: argparse.Namespace) -> int:
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
@@ -663,14 +696,15 @@ def run(args: argparse.Namespace) -> int:
     config_dir = _config_dir()
     out = Path(args.out) if args.out else config_dir / "models"
     try:
-        cfgs = {t: load_filter_config(t, config_dir) for t in types}
+        cfgs = {t: training_filter_config(load_filter_config(t, config_dir)) for t in types}
     except (ValueError, OSError) as exc:
         print(f"train: {exc}", file=sys.stderr)
         return 2
     specs = {t: feature_spec_for(t) for t in types}
     try:
-        choice = ModelChoice(args.model, args.svm_c, args.trees, args.tree_depth,
-                             args.learning_rate)
+        trees = parse_trees(args.trees, types)
+        choices = {t: ModelChoice(args.model, args.svm_c, trees[t], args.tree_depth,
+                                  args.learning_rate) for t in types}
     except ValueError as exc:
         print(f"train: {exc}", file=sys.stderr)
         return 2
@@ -711,7 +745,7 @@ def run(args: argparse.Namespace) -> int:
     models: dict[str, PartClassifier] = {}
     for t in types:
         models[t], m = train_type(t, cfgs[t], specs[t], train_data[t], eval_data[t], out,
-                                  args.seed, choice, save=args.mine_rounds <= 0)
+                                  args.seed, choices[t], save=args.mine_rounds <= 0)
         log(f"train: {t}: AUC held-out {m['auc_heldout']:.4f} before mining")
         all_metrics[t] = m
     before_mining = {t: all_metrics[t]["auc_heldout"] for t in types}
@@ -729,7 +763,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 hard[t] = found[t]
             models[t], m = train_type(t, cfgs[t], specs[t], train_data[t], eval_data[t], out,
-                                      args.seed, choice, hard_negatives=hard[t],
+                                      args.seed, choices[t], hard_negatives=hard[t],
                                       save=last)
             m["mining_rounds"] = rnd + 1
             # Mining trades held-out AUC (the boxes of the labelling rules) for what the
