@@ -162,9 +162,26 @@ def test_sigint_while_looping_exits_cleanly_and_recorder_finalises(
     recorder.send_signal(signal.SIGINT)
     code, err = stop(recorder)
     assert code == 0, err
-    r = BagReader(out)  # a valid MCAP with a summary after Ctrl-C
+    # A valid MCAP with a summary after Ctrl-C, with /tf and /tf_static made from /odom and
+    # the mount (decoded by rosbags' typestore: rclpy here has no tf2_msgs).
+    r = BagReader(out, typestore_types=True)
     assert r.problems == []
-    assert set(r.topics) == {"/odom", "/clock"} and r.message_count > 20
+    assert set(r.topics) == {"/odom", "/clock", "/tf", "/tf_static"}
+    assert r.message_count > 20
+    odom_x, tf_x, static = {}, {}, []
+    for m in r.messages():
+        if m.topic == "/odom":
+            msg = r.deserialize(m)
+            odom_x[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg.pose.pose.position.x
+        elif m.topic in ("/tf", "/tf_static"):
+            ts = r.deserialize_typestore(m).transforms[0]
+            if m.topic == "/tf":
+                assert (ts.header.frame_id, ts.child_frame_id) == ("odom", "base_link")
+                tf_x[(ts.header.stamp.sec, ts.header.stamp.nanosec)] = ts.transform.translation.x
+            else:
+                static.append((ts.child_frame_id, ts.transform.translation.z))
+    assert tf_x == odom_x  # one /tf a recorded odometry message, the same pose
+    assert static == [("camera_optical_frame", pytest.approx(1.1))]
 
 
 def test_bad_bag_is_one_line_and_nonzero(tmp_path: Path, ros_domain: int) -> None:

@@ -183,8 +183,29 @@ def test_simulate_tool_writes_a_recording(tmp_path) -> None:
     out = tmp_path / "rec"
     counts = write_recording(out, scene="single_chair", seed=4, frames=3, rate_hz=2.0,
                              camera=SMALL)
-    assert counts == {"/clock": 5, "/odom": 5, "/camera/points": 3}
-    reader = BagReader(out)
+    assert counts == {"/clock": 5, "/odom": 5, "/camera/points": 3, "/tf": 5, "/tf_static": 1}
+    # The mount on /tf_static, the odometry on /tf (rosbags decodes tf2_msgs).
+    from chair_perception.io.tf_static import mount_from_recording
+
+    mount, notes = mount_from_recording(out, "base_link", "camera_optical_frame")
+    assert notes == [] and mount is not None
+    cfg = SimConfig()
+    # The very numbers of the parameters: detect gives the same chairs either way.
+    assert mount.xyz == tuple(cfg.camera_mount_xyz)
+    assert mount.rpy == tuple(cfg.camera_mount_rpy)
+    with BagReader(out, topics=["/tf", "/odom"], typestore_types=True) as tf_reader:
+        pairs = {}
+        for m in tf_reader.messages():
+            if m.topic == "/tf":
+                ts = tf_reader.deserialize_typestore(m).transforms[0]
+                assert (ts.header.frame_id, ts.child_frame_id) == ("odom", "base_link")
+                pairs.setdefault(m.stamp_ns, {})["tf"] = ts.transform.translation.x
+            else:
+                msg = tf_reader.deserialize(m)
+                pairs.setdefault(m.stamp_ns, {})["odom"] = msg.pose.pose.position.x
+        assert len(pairs) == 5
+        assert all(p["tf"] == pytest.approx(p["odom"]) for p in pairs.values())
+    reader = BagReader(out, topics=["/clock", "/odom", "/camera/points"])
     msgs = list(reader.messages())
     clouds = [m for m in msgs if m.topic == "/camera/points"]
     odom = [m.stamp_ns for m in msgs if m.topic == "/odom"]

@@ -11,6 +11,8 @@ Conventions (REP 103 / REP 105):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -82,6 +84,20 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
     ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
     return rz @ ry @ rx
+
+
+def matrix_to_rpy(rotation: ArrayLike) -> tuple[float, float, float]:
+    """Fixed-axis (roll, pitch, yaw) of a rotation matrix, the inverse of
+    :func:`rpy_to_matrix` (pitch in [-pi/2, pi/2]; at +-pi/2 the roll is taken as 0)."""
+    m = np.asarray(rotation, dtype=np.float64)
+    pitch = float(np.arcsin(np.clip(-m[2, 0], -1.0, 1.0)))
+    if abs(m[2, 0]) < 1.0 - 1e-9:
+        roll = float(np.arctan2(m[2, 1], m[2, 2]))
+        yaw = float(np.arctan2(m[1, 0], m[0, 0]))
+    else:  # gimbal lock: only roll - yaw (or roll + yaw) is defined
+        roll = 0.0
+        yaw = float(np.arctan2(-m[0, 1], m[1, 1]))
+    return roll, pitch, yaw
 
 
 def yaw_to_quat(yaw: float) -> NDArray[np.float64]:
@@ -159,3 +175,41 @@ def yaw_rotation(yaw: ArrayLike) -> NDArray[np.float64]:
     yaw = np.asarray(yaw, dtype=np.float64)
     c, s = np.cos(yaw), np.sin(yaw)
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def camera_mount_from_transform(t_base_optical: ArrayLike
+                                ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The ``(xyz, rpy)`` mount parameters of :func:`camera_mount_transform` that give the
+    optical-frame pose ``t_base_optical`` (4, 4) in base_link (its inverse)."""
+    t = np.asarray(t_base_optical, dtype=np.float64)
+    if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+        raise ValueError("t_base_optical must be a finite 4x4 transform")
+    rpy = matrix_to_rpy(t[:3, :3] @ R_BODY_OPTICAL.T)
+    xyz = (float(t[0, 3]), float(t[1, 3]), float(t[2, 3]))
+    return xyz, rpy
+
+
+def chain_transform(edges: Sequence[tuple[str, str, ArrayLike]], target: str, source: str
+                    ) -> NDArray[np.float64] | None:
+    """``T_target_source`` (4, 4) through a tree of transforms, or None if the frames are not
+    connected. ``edges``: (parent, child, ``T_parent_child``), as ``/tf_static`` holds them;
+    an edge may be walked either way; a later edge of the same child replaces an earlier."""
+    latest: dict[str, tuple[str, NDArray[np.float64]]] = {}
+    for parent, child, t in edges:
+        latest[str(child)] = (str(parent), np.asarray(t, dtype=np.float64))
+    links: dict[str, list[tuple[str, NDArray[np.float64]]]] = {}
+    for child, (parent, t) in latest.items():
+        links.setdefault(parent, []).append((child, t))
+        links.setdefault(child, []).append((parent, invert_transform(t)))
+    # Breadth-first from the target: T_target_frame for every frame reached.
+    reached: dict[str, NDArray[np.float64]] = {target: np.eye(4)}
+    queue = [target]
+    while queue:
+        frame = queue.pop(0)
+        if frame == source:
+            return reached[frame]
+        for other, t in links.get(frame, []):
+            if other not in reached:
+                reached[other] = reached[frame] @ t
+                queue.append(other)
+    return None

@@ -111,6 +111,18 @@ class PipelineConfig:
         filters = tuple(dataclasses.replace(f, feature_threads=n) for f in self.part_filters)
         return dataclasses.replace(self, preprocessor=pre, part_filters=filters)
 
+    def with_camera_mount(self, xyz: Sequence[float], rpy: Sequence[float]) -> PipelineConfig:
+        """The same configuration with another camera mount (the preprocessor's and the
+        chair map's, which must agree)."""
+        m_xyz = tuple(float(v) for v in xyz)
+        m_rpy = tuple(float(v) for v in rpy)
+        return dataclasses.replace(
+            self,
+            preprocessor=dataclasses.replace(self.preprocessor, camera_mount_xyz=m_xyz,
+                                             camera_mount_rpy=m_rpy),
+            chair_map=dataclasses.replace(self.chair_map, camera_mount_xyz=m_xyz,
+                                          camera_mount_rpy=m_rpy))
+
     @staticmethod
     def from_node_parameters(
         blocks: Mapping[str, Mapping[str, Any]], config_dir: str | Path = ""

@@ -683,14 +683,18 @@ class BagReader:
     """Read a rosbag2 folder (MCAP or sqlite3 storage) or a bare ``.mcap`` file.
 
     ``topics`` restricts reading to those topics (missing ones are noted in :attr:`problems`).
+    ``typestore_types``: topics whose type rosbags' Jazzy typestore knows are readable even
+    when rclpy lacks the type (``tf2_msgs``), decoded by :meth:`deserialize_typestore`.
     Raises ``BagError`` with a one-line message when the path is missing, is not a recording, or
     holds no readable message on the selected topics.
     """
 
-    def __init__(self, path: str | Path, *, topics: Sequence[str] | None = None) -> None:
+    def __init__(self, path: str | Path, *, topics: Sequence[str] | None = None,
+                 typestore_types: bool = False) -> None:
         self.path = Path(path)
         self.problems: list[str] = []
         self._sources: list[_Source] = []
+        self._typestore_types = bool(typestore_types)
         try:
             self._open()
             self._select(topics)
@@ -773,9 +777,7 @@ class BagReader:
             for cid, (topic, type_name) in src.channels.items():
                 if wanted is not None and topic not in wanted:
                     continue
-                try:
-                    message_class(type_name)
-                except BagError:
+                if not self._readable(type_name):
                     unknown[topic] = type_name or "(no schema)"
                     continue
                 known = self._topics.setdefault(topic, type_name)
@@ -800,6 +802,14 @@ class BagReader:
                 reason += f" on {', '.join(sorted(wanted))}"
             detail = f" ({self.problems[-1]})" if self.problems else ""
             raise BagError(f"{self.path}: {reason}{detail}")
+
+    def _readable(self, type_name: str) -> bool:
+        try:
+            message_class(type_name)
+            return True
+        except BagError:
+            return self._typestore_types and bool(type_name) \
+                and type_name in _typestore().types
 
     # -- information
 
@@ -861,6 +871,16 @@ class BagReader:
         except BagError:
             raise
         except Exception as exc:  # rclpy raises assorted errors for bad CDR
+            raise BagError(
+                f"{m.topic} at {m.stamp_ns} ns: cannot decode {m.type_name} ({_describe(exc)})"
+            ) from None
+
+    def deserialize_typestore(self, m: BagMessage) -> Any:
+        """A recorded message decoded by rosbags' typestore (its own message classes, for
+        types rclpy lacks); ``BagError`` if it does not decode."""
+        try:
+            return _typestore().deserialize_cdr(m.data, m.type_name)
+        except Exception as exc:  # rosbags raises assorted errors for bad CDR
             raise BagError(
                 f"{m.topic} at {m.stamp_ns} ns: cannot decode {m.type_name} ({_describe(exc)})"
             ) from None

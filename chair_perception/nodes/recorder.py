@@ -8,22 +8,39 @@ publishers' offered QoS profiles are recorded so that ``bag_player`` can offer t
 
 The MCAP is finalised (summary, CRCs, ``metadata.yaml``) in the shutdown path: Ctrl-C, SIGTERM,
 an external shutdown or the end of ``duration_s`` all leave a valid recording.
+
+With ``tf_from_odom`` (default), while no node of the graph publishes ``/tf`` itself, each
+recorded ``/odom`` message is also written as ``/tf`` (odom → base_link at the odometry's
+stamp) and the camera mount parameters once as ``/tf_static`` (base_link → the camera's
+optical frame): what rviz and Foxglove need to place the cloud among the markers (tf2 is not
+available to the nodes, so nothing else publishes them). Both are serialized with rosbags'
+``tf2_msgs`` definitions.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 from collections.abc import Sequence
 from typing import Any
 
+from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 from chair_perception.core.config import param, validate
+from chair_perception.core.geometry import (
+    camera_mount_transform,
+    is_unit_quaternion,
+    normalize_quaternion,
+    pose_to_transform,
+)
 from chair_perception.errors import BagError, ConfigError
+from chair_perception.io import tf_static as tf
 from chair_perception.io.bags import BagWriter, QosDict, message_class
 from chair_perception.nodes.common import Diagnostics, declare_config, run_node
 
@@ -74,6 +91,22 @@ class RecorderConfig:
         1 << 20, "MCAP chunk size: the most a crash can lose", low=4096, high=1 << 30,
         read_only=True,
     )
+    tf_from_odom: bool = param(
+        True, "also write /odom as /tf and the camera mount as /tf_static (while nothing "
+        "else publishes /tf)", read_only=True,
+    )
+    odom_topic: str = param("/odom", "odometry topic that /tf is made from", read_only=True)
+    camera_mount_xyz: tuple[float, ...] = param(
+        (0.0, 0.0, 1.1), "camera position in base_link, metres (as the voxel_preprocessor's)",
+        read_only=True,
+    )
+    camera_mount_rpy: tuple[float, ...] = param(
+        (0.0, 0.2618, 0.0), "camera body roll, pitch, yaw in base_link, radians",
+        read_only=True,
+    )
+    base_frame: str = param("base_link", "robot frame of the mount", read_only=True)
+    camera_frame: str = param("camera_optical_frame", "frame of /camera/points",
+                              read_only=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -81,6 +114,11 @@ class RecorderConfig:
             raise ConfigError("parameter 'output' is empty; allowed: a folder path to create")
         if not self.topics and not self.all_topics:
             raise ConfigError("parameter 'topics' is empty; allowed: topic names (or all_topics)")
+        for name in ("camera_mount_xyz", "camera_mount_rpy"):
+            values = getattr(self, name)
+            if len(values) != 3 or not all(math.isfinite(v) for v in values):
+                raise ConfigError(f"parameter '{name}' is {list(values)}; allowed: three "
+                                  "finite numbers")
 
 
 def _qos_dict(profile: QoSProfile) -> QosDict:
@@ -125,6 +163,9 @@ class Recorder(Node):
         self._wanted = {self.resolve_topic_name(t) for t in cfg.topics}
         self._subscribed: dict[str, str] = {}
         self._self_topics = {"/rosout", "/parameter_events"}
+        self._odom_topic = self.resolve_topic_name(cfg.odom_topic)
+        self._static_written = False
+        self._graph_tf = False
         self.diagnostics = Diagnostics(self)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._started = time.monotonic()
@@ -138,7 +179,10 @@ class Recorder(Node):
         if cfg.duration_s > 0 and time.monotonic() - self._started >= cfg.duration_s:
             self.finished = True
             return
-        for topic, types in self.get_topic_names_and_types():
+        graph = self.get_topic_names_and_types()
+        # /tf of the graph's own (a robot's tf publishers): no /tf made from /odom.
+        self._graph_tf = self._graph_tf or any(t == tf.TF_TOPIC for t, _ in graph)
+        for topic, types in graph:
             if topic in self._subscribed or not types:
                 continue
             if cfg.all_topics:
@@ -177,10 +221,43 @@ class Recorder(Node):
         stamp_ns = max(0, self.get_clock().now().nanoseconds)
         try:
             self.writer.write_raw(topic, type_name, data, stamp_ns)
+            if topic == self._odom_topic and self.config.tf_from_odom and not self._graph_tf:
+                self._write_tf(data, stamp_ns)
         except BagError:
             self.diagnostics.count("dropped_after_close")
             return
         self.diagnostics.tick(topic)
+
+    def _write_tf(self, odom_data: bytes, stamp_ns: int) -> None:
+        """/tf from one recorded odometry message (and /tf_static before the first)."""
+        try:
+            odom = deserialize_message(odom_data, Odometry)
+        except Exception:  # rclpy raises assorted errors for bad CDR
+            self.diagnostics.count("odom_not_decoded")
+            return
+        p, o = odom.pose.pose.position, odom.pose.pose.orientation
+        quat = (o.x, o.y, o.z, o.w)
+        if not is_unit_quaternion(quat, 0.01) or not all(
+                math.isfinite(v) for v in (p.x, p.y, p.z)):
+            self.diagnostics.count("odom_not_a_pose")
+            return
+        stamp = odom.header.stamp
+        msg_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        cfg = self.config
+        if not self._static_written:
+            self.writer.add_topic(tf.STATIC_TF_TOPIC, tf.TF_TYPE,
+                                  offered_qos=[tf.STATIC_TF_QOS_DICT])
+            mount = camera_mount_transform(cfg.camera_mount_xyz, cfg.camera_mount_rpy)
+            self.writer.write_raw(
+                tf.STATIC_TF_TOPIC, tf.TF_TYPE,
+                tf.tf_message_cdr([(cfg.base_frame, cfg.camera_frame, mount)], msg_ns), stamp_ns)
+            self.writer.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.TF_QOS_DICT])
+            self._static_written = True
+        parent = odom.header.frame_id or "odom"
+        child = odom.child_frame_id or cfg.base_frame
+        pose = pose_to_transform((p.x, p.y, p.z), normalize_quaternion(quat))
+        self.writer.write_raw(tf.TF_TOPIC, tf.TF_TYPE,
+                              tf.tf_message_cdr([(parent, child, pose)], msg_ns), stamp_ns)
 
     def close(self) -> None:
         """Finalise the recording (idempotent)."""

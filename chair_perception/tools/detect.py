@@ -139,8 +139,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after N processed clouds (0 = all)")
     parser.add_argument("--config-dir", type=Path, default=None,
                         help="folder of the nodes' parameter files (default: the package's)")
+    add_camera_mount_argument(parser)
     add_threads_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def add_camera_mount_argument(parser: argparse.ArgumentParser) -> None:
+    """``--camera-mount {recording,parameters}``: where the camera mount comes from."""
+    parser.add_argument("--camera-mount", choices=("recording", "parameters"),
+                        default="recording",
+                        help="recording (default): the recording's /tf_static from base_link "
+                             "to the clouds' frame when it has one, else the parameters; "
+                             "parameters: camera_mount_xyz/rpy of the parameter files")
+
+
+def recorded_mount(bag: Path, config: PipelineConfig, tool: str, *, quiet: bool = False
+                   ) -> PipelineConfig:
+    """``config`` with the camera mount of the recording's ``/tf_static`` when it has one
+    (see :mod:`chair_perception.io.tf_static`); notes on stderr."""
+    from chair_perception.io.tf_static import mount_from_recording
+
+    pre = config.preprocessor
+    mount, notes = mount_from_recording(bag, pre.base_frame, pre.camera_frame)
+    for note in notes:
+        print(f"{tool}: {note}", file=sys.stderr)
+    if mount is None:
+        return config
+    if not quiet:
+        print(f"{tool}: {mount.describe()}", file=sys.stderr)
+    return config.with_camera_mount(mount.xyz, mount.rpy)
 
 
 def add_threads_argument(parser: argparse.ArgumentParser) -> None:
@@ -201,6 +228,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"detect: {exc}", file=sys.stderr)
         return 2
     config = config.with_threads(args.threads)
+    if args.camera_mount == "recording":
+        config = recorded_mount(args.bag, config, "detect", quiet=args.quiet)
     progress = None if args.quiet else sys.stderr
     t0 = time.perf_counter()
     try:

@@ -149,7 +149,53 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
             NodeSpec("recorder", "recorder", [], {}, False,
                      ["-p", f"output:={out.resolve()}", *sim_time])
         )
+    if args.bag and getattr(args, "camera_mount", "recording") == "recording":
+        _use_recorded_mount(Path(args.bag), specs)
     return specs
+
+
+#: Nodes that use the camera mount (they must agree; the recorder writes it as /tf_static).
+MOUNT_NODES = ("voxel_preprocessor", "structure_verifier", "recorder")
+
+
+def _frame_parameter(spec: NodeSpec, name: str, default: str) -> str:
+    """A frame name from a node's parameter files (the last one that sets it)."""
+    value = default
+    for path in spec.params:
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except (OSError, yaml.YAMLError):
+            continue
+        for key in ("/**", spec.name):
+            block = data.get(key) if isinstance(data, dict) else None
+            params = block.get("ros__parameters") if isinstance(block, dict) else None
+            if isinstance(params, dict) and isinstance(params.get(name), str):
+                value = params[name]
+    return value
+
+
+def _use_recorded_mount(bag: Path, specs: list[NodeSpec]) -> None:
+    """Give the mount nodes the recording's camera mount (its ``/tf_static``), if it has one;
+    the parameter files' mount otherwise. Prints which."""
+    from chair_perception.io.tf_static import mount_from_recording
+
+    pre = next((s for s in specs if s.executable == "voxel_preprocessor"), None)
+    if pre is None:
+        return
+    mount, notes = mount_from_recording(
+        bag, _frame_parameter(pre, "base_frame", "base_link"),
+        _frame_parameter(pre, "camera_frame", "camera_optical_frame"))
+    for note in notes:
+        print(f"launch: {note}", file=sys.stderr)
+    if mount is None:
+        return
+    print(f"launch: {mount.describe()}", file=sys.stderr)
+    overrides = []
+    for name, values in mount.parameters().items():
+        overrides += ["-p", f"{name}:=[{', '.join(f'{v:.9f}' for v in values)}]"]
+    for s in specs:
+        if s.executable in MOUNT_NODES:
+            s.extra += overrides
 
 
 class _Process:
@@ -283,6 +329,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for every node (0-232)")
     parser.add_argument("--record", metavar="OUT", help="record what the graph publishes to MCAP")
+    parser.add_argument("--camera-mount", choices=("recording", "parameters"),
+                        default="recording",
+                        help="with --bag: the recording's /tf_static mount (default, when it "
+                             "has base_link -> the clouds' frame) or the parameter files'")
 
 
 def run(args: argparse.Namespace) -> int:

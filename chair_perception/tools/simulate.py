@@ -93,11 +93,14 @@ def write_simulator(
     frame_ids: tuple[str, str, str] = ("camera_optical_frame", "odom", "base_link"),
 ) -> dict[str, int]:
     """Write the first ``frames`` frames of a :class:`Simulator` (all by default) as a
-    recording — /clock, /odom and /camera/points with their offered QoS — and its
-    ``ground_truth.json``. ``frame_ids``: camera, odom and base frame names.
+    recording — /clock, /odom and /camera/points with their offered QoS, the camera mount on
+    /tf_static and the odometry as /tf (what rviz and Foxglove place the cloud with) — and
+    its ``ground_truth.json``. ``frame_ids``: camera, odom and base frame names.
 
     Returns the message count per topic.
     """
+    from chair_perception.core.geometry import camera_mount_transform, pose_to_transform
+    from chair_perception.io import tf_static as tf
     from chair_perception.io.bags import BagWriter, canonical_cdr
     from chair_perception.nodes.camera_sim import clock_message, cloud_message, odometry_message
 
@@ -108,7 +111,8 @@ def write_simulator(
         truth_path.unlink()  # else the bag writer refuses a folder with other files
     warmup()
     truths = []
-    counts = {"/clock": 0, "/odom": 0, "/camera/points": 0}
+    counts = {"/clock": 0, "/odom": 0, "/camera/points": 0, tf.TF_TOPIC: 0,
+              tf.STATIC_TF_TOPIC: 0}
     t0 = time.monotonic()
     clock_t, odom_t, cloud_t = ("rosgraph_msgs/msg/Clock", "nav_msgs/msg/Odometry",
                                 "sensor_msgs/msg/PointCloud2")
@@ -116,15 +120,27 @@ def write_simulator(
         bag.add_topic("/clock", clock_t, offered_qos=[CLOCK_QOS_DICT])
         bag.add_topic("/odom", odom_t, offered_qos=[ODOM_QOS_DICT])
         bag.add_topic("/camera/points", cloud_t, offered_qos=[SENSOR_QOS_DICT])
+        bag.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.TF_QOS_DICT])
+        bag.add_topic(tf.STATIC_TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.STATIC_TF_QOS_DICT])
+        mount = camera_mount_transform(sim.config.camera_mount_xyz, sim.config.camera_mount_rpy)
         for k in range(n_frames):
             for sample in sim.odometry_for_frame(k):
                 ns = round(sample.stamp_s * 1e9)
+                if counts[tf.STATIC_TF_TOPIC] == 0:
+                    bag.write_raw(tf.STATIC_TF_TOPIC, tf.TF_TYPE,
+                                  tf.tf_message_cdr([(base_frame, camera_frame, mount)], ns), ns)
+                    counts[tf.STATIC_TF_TOPIC] += 1
                 clock = clock_message(sample.stamp_s)
                 bag.write_raw("/clock", clock_t, canonical_cdr(clock, clock_t), ns)
                 odom = odometry_message(sample, odom_frame, base_frame)
                 bag.write_raw("/odom", odom_t, canonical_cdr(odom, odom_t), ns)
+                p, o = odom.pose.pose.position, odom.pose.pose.orientation
+                pose = pose_to_transform((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+                bag.write_raw(tf.TF_TOPIC, tf.TF_TYPE,
+                              tf.tf_message_cdr([(odom_frame, base_frame, pose)], ns), ns)
                 counts["/clock"] += 1
                 counts["/odom"] += 1
+                counts[tf.TF_TOPIC] += 1
             frame = sim.frame(k)
             cloud = cloud_message(frame, camera_frame)
             bag.write_raw("/camera/points", cloud_t, canonical_cdr(cloud, cloud_t),

@@ -1,0 +1,172 @@
+"""The camera mount from a recording's ``/tf_static``.
+
+A robot's recording usually carries its fixed frames on ``/tf_static``
+(``tf2_msgs/msg/TFMessage``): base_link → camera_link → camera_optical_frame, or the like.
+Without tf2 in the environment, the nodes take the mount as parameters (``camera_mount_xyz``,
+``camera_mount_rpy``); :func:`mount_from_recording` reads the recording's static transforms
+(decoded by rosbags' typestore), chains them from the base frame to the frame of the first
+cloud and returns the mount parameters that give that pose, so that ``detect`` and the
+launcher replaying a bag use the recording's own mount. The cloud's frame must be an optical
+frame (z forward, x right, y down: the topic contract), as the parameters assume.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from chair_perception.core.geometry import (
+    camera_mount_from_transform,
+    chain_transform,
+    make_transform,
+    quat_to_matrix,
+)
+from chair_perception.errors import BagError
+
+STATIC_TF_TOPIC = "/tf_static"
+TF_TOPIC = "/tf"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+#: Offered QoS of the two, as tf2's broadcasters offer them (rosbag2 names).
+STATIC_TF_QOS_DICT = {"history": "keep_last", "depth": 1, "reliability": "reliable",
+                      "durability": "transient_local"}
+TF_QOS_DICT = {"history": "keep_last", "depth": 100, "reliability": "reliable",
+               "durability": "volatile"}
+
+
+@dataclass(frozen=True)
+class RecordedMount:
+    """Mount parameters found in a recording, and the frames they join."""
+
+    xyz: tuple[float, float, float]
+    rpy: tuple[float, float, float]
+    base_frame: str
+    camera_frame: str
+
+    def describe(self) -> str:
+        deg = ", ".join(f"{math.degrees(a):.1f}" for a in self.rpy)
+        xyz = ", ".join(f"{v:.3f}" for v in self.xyz)
+        return (f"camera mount from {STATIC_TF_TOPIC} ({self.base_frame} -> "
+                f"{self.camera_frame}): xyz [{xyz}] m, rpy [{deg}] deg")
+
+    def parameters(self) -> dict[str, list[float]]:
+        """As the voxel_preprocessor's and structure_verifier's parameters."""
+        return {"camera_mount_xyz": [float(v) for v in self.xyz],
+                "camera_mount_rpy": [float(v) for v in self.rpy]}
+
+
+def tf_message_cdr(transforms: list[tuple[str, str, NDArray[np.float64]]],
+                   stamp_ns: int) -> bytes:
+    """CDR bytes of a ``tf2_msgs/msg/TFMessage`` of (parent, child, ``T_parent_child``), all
+    stamped ``stamp_ns`` (serialized by rosbags' typestore: rclpy may lack tf2_msgs)."""
+    from chair_perception.core.geometry import matrix_to_quat
+    from chair_perception.io.bags import _typestore
+
+    store = _typestore()
+    types = store.types
+    stamp = types["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 1_000_000_000),
+                                                 nanosec=int(stamp_ns % 1_000_000_000))
+    out = []
+    for parent, child, t in transforms:
+        t = np.asarray(t, dtype=np.float64)
+        q = matrix_to_quat(t[:3, :3])
+        out.append(types["geometry_msgs/msg/TransformStamped"](
+            header=types["std_msgs/msg/Header"](stamp=stamp, frame_id=parent),
+            child_frame_id=child,
+            transform=types["geometry_msgs/msg/Transform"](
+                translation=types["geometry_msgs/msg/Vector3"](
+                    x=float(t[0, 3]), y=float(t[1, 3]), z=float(t[2, 3])),
+                rotation=types["geometry_msgs/msg/Quaternion"](
+                    x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))))
+    return bytes(store.serialize_cdr(types[TF_TYPE](transforms=out), TF_TYPE))
+
+
+def _transform_of(t: Any) -> NDArray[np.float64] | None:
+    """4×4 of a geometry_msgs/Transform (rosbags class); None if not finite or not a
+    rotation (a zero or far from unit quaternion)."""
+    v, q = t.translation, t.rotation
+    xyz = np.array([v.x, v.y, v.z], dtype=np.float64)
+    quat = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+    if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(quat))):
+        return None
+    if abs(float(np.linalg.norm(quat)) - 1.0) > 0.01:
+        return None
+    return make_transform(quat_to_matrix(quat), xyz)
+
+
+def static_transforms(bag: str | Path) -> tuple[list[tuple[str, str, NDArray[np.float64]]],
+                                                list[str]]:
+    """Every transform on the recording's ``/tf_static``: (parent, child, ``T_parent_child``)
+    in log-time order, and what could not be read. No ``/tf_static``: ([], [])."""
+    from chair_perception.io.bags import BagReader
+
+    edges: list[tuple[str, str, NDArray[np.float64]]] = []
+    problems: list[str] = []
+    try:
+        reader = BagReader(bag, topics=[STATIC_TF_TOPIC], typestore_types=True)
+    except BagError:
+        return [], []  # no (readable) /tf_static
+    with reader:
+        for m in reader.messages():
+            try:
+                msg = reader.deserialize_typestore(m)
+            except BagError as exc:
+                problems.append(str(exc))
+                continue
+            for ts in getattr(msg, "transforms", []):
+                t = _transform_of(ts.transform)
+                parent = str(ts.header.frame_id).lstrip("/")
+                child = str(ts.child_frame_id).lstrip("/")
+                if t is None or not parent or not child:
+                    problems.append(f"{STATIC_TF_TOPIC}: transform {parent!r} -> {child!r} "
+                                    "is not a finite rigid transform; ignored")
+                    continue
+                edges.append((parent, child, t))
+    return edges, problems
+
+
+def first_cloud_frame(bag: str | Path, topic: str) -> str | None:
+    """``header.frame_id`` of the first readable cloud on ``topic`` (None if none)."""
+    from chair_perception.io.bags import BagReader
+
+    try:
+        reader = BagReader(bag, topics=[topic])
+    except BagError:
+        return None
+    with reader:
+        for m in reader.messages():
+            try:
+                msg: Any = reader.deserialize(m)
+            except BagError:
+                continue
+            return str(msg.header.frame_id).lstrip("/") or None
+    return None
+
+
+def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
+                         cloud_topic: str = "/camera/points"
+                         ) -> tuple[RecordedMount | None, list[str]]:
+    """The mount of the recording's camera: ``/tf_static`` chained from ``base_frame`` to the
+    first cloud's frame (``camera_frame`` when the clouds name none). (None, notes) when
+    the recording has no such chain; notes say why, or what was ignored."""
+    edges, problems = static_transforms(bag)
+    if not edges:
+        return None, problems
+    frame = first_cloud_frame(bag, cloud_topic) or camera_frame
+    base = base_frame.lstrip("/")
+    t = chain_transform(edges, base, frame)
+    if t is None:
+        frames = sorted({p for p, _, _ in edges} | {c for _, c, _ in edges})
+        problems.append(f"{STATIC_TF_TOPIC} does not connect {base} to the clouds' frame "
+                        f"{frame} (frames: {', '.join(frames)})")
+        return None, problems
+    xyz, rpy = camera_mount_from_transform(t)
+    # To the nanometre and nanoradian: the mount a recording was made with comes back as the
+    # very numbers of its parameters (the same voxels to the bit), not 1e-16 beside them.
+    xyz = (round(xyz[0], 9) + 0.0, round(xyz[1], 9) + 0.0, round(xyz[2], 9) + 0.0)
+    rpy = (round(rpy[0], 9) + 0.0, round(rpy[1], 9) + 0.0, round(rpy[2], 9) + 0.0)
+    return RecordedMount(xyz, rpy, base, frame), problems
