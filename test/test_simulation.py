@@ -220,3 +220,18 @@ def test_simulate_tool_writes_a_recording(tmp_path) -> None:
     assert read_fields(cloud, ["intensity"])["intensity"].shape == (72, 88)
     gt = load_ground_truth(out)
     assert [f.stamp_s for f in gt.frames] == [1.0, 1.5, 2.0]
+
+
+def test_simulated_mount_reaches_tf_static_and_the_cloud(tmp_path) -> None:
+    pytest.importorskip("rclpy")
+    from chair_perception.io.tf_static import mount_from_recording
+    from chair_perception.tools.simulate import write_recording
+
+    out = tmp_path / "low"
+    write_recording(out, scene="single_chair", seed=4, frames=2, rate_hz=2.0, camera=SMALL,
+                    mount_xyz=(0.0, 0.05, 0.8), mount_rpy=(0.0, 0.4363, 0.0))
+    mount, _ = mount_from_recording(out, "base_link", "camera_optical_frame")
+    assert mount is not None
+    assert mount.xyz == (0.0, 0.05, 0.8) and mount.rpy == (0.0, 0.4363, 0.0)
+    gt = load_ground_truth(out)
+    assert gt.mount_xyz == (0.0, 0.05, 0.8)

@@ -42,6 +42,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width", type=int, default=176, help="image width, pixels")
     parser.add_argument("--height", type=int, default=144, help="image height, pixels")
     parser.add_argument("--speed", type=float, default=None, help="robot speed, m/s")
+    parser.add_argument("--mount-xyz", type=float, nargs=3, default=None,
+                        metavar=("X", "Y", "Z"),
+                        help="camera position in base_link, m (default 0 0 1.1)")
+    parser.add_argument("--mount-rpy", type=float, nargs=3, default=None,
+                        metavar=("ROLL", "PITCH", "YAW"),
+                        help="camera body rotation in base_link, rad; pitch > 0 looks down "
+                             "(default 0 0.2618 0); written on /tf_static")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing recording at --output")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
@@ -60,6 +67,8 @@ def write_recording(
     robot: RobotConfig | None = None,
     overwrite: bool = False,
     progress: bool = False,
+    mount_xyz: tuple[float, ...] | None = None,
+    mount_rpy: tuple[float, ...] | None = None,
 ) -> dict[str, int]:
     """Simulate ``frames`` frames and write the recording and its ground truth.
 
@@ -71,8 +80,13 @@ def write_recording(
 
     if frames < 1:
         raise ConfigError(f"--frames is {frames}; allowed: >= 1")
+    mount: dict[str, tuple[float, ...]] = {}
+    if mount_xyz is not None:
+        mount["camera_mount_xyz"] = tuple(float(v) for v in mount_xyz)
+    if mount_rpy is not None:
+        mount["camera_mount_rpy"] = tuple(float(v) for v in mount_rpy)
     cfg = CameraSimConfig(scene=scene, seed=seed, designs=designs, frame_rate_hz=rate_hz,
-                          odom_rate_multiple=odom_multiple)
+                          odom_rate_multiple=odom_multiple, **mount)
     camera = camera or CameraModel()
     robot = robot or RobotConfig()
     duration_s = frames / rate_hz + 1e-6
@@ -167,5 +181,6 @@ def run(args: argparse.Namespace) -> int:
     write_recording(args.output, scene=args.scene, seed=args.seed, frames=args.frames,
                     rate_hz=args.rate, designs=args.designs, odom_multiple=args.odom_multiple,
                     camera=camera, robot=robot, overwrite=args.overwrite,
-                    progress=not args.quiet)
+                    progress=not args.quiet, mount_xyz=args.mount_xyz,
+                    mount_rpy=args.mount_rpy)
     return 0
