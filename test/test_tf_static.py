@@ -69,8 +69,10 @@ def _tf_message(transforms):
     return store.serialize_cdr(msg, "tf2_msgs/msg/TFMessage")
 
 
-def _copy_with_tf(out: Path, transforms, max_clouds: int = 12) -> Path:
-    """The sample recording's first clouds and their odometry, plus a /tf_static message."""
+def _copy_with_tf(out: Path, transforms, max_clouds: int = 12, *, odom_child: str = "",
+                  cloud_topic: str = "/camera/points") -> Path:
+    """The sample recording's first clouds and their odometry, plus a /tf_static message;
+    ``odom_child`` renames the odometry's child frame, ``cloud_topic`` the clouds' topic."""
     clouds = 0
     with BagReader(BAG) as reader, BagWriter(out) as writer:
         first = True
@@ -83,7 +85,13 @@ def _copy_with_tf(out: Path, transforms, max_clouds: int = 12) -> Path:
                 clouds += 1
                 if clouds > max_clouds:
                     break
-            writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+                writer.write_raw(cloud_topic, m.type_name, m.data, m.stamp_ns)
+            elif m.topic == "/odom" and odom_child:
+                odom = reader.deserialize(m)
+                odom.child_frame_id = odom_child
+                writer.write(m.topic, odom, m.stamp_ns)
+            else:
+                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
     return out
 
 
@@ -150,3 +158,31 @@ def test_launch_gives_the_mount_nodes_the_recorded_mount(tmp_path, capsys):
     assert "camera mount from /tf_static" in capsys.readouterr().err
     plain = launch.plan(parser.parse_args(["--bag", str(bag), "--camera-mount", "parameters"]))
     assert not any("camera_mount" in " ".join(s.command()) for s in plain)
+
+
+def test_the_odometry_frame_is_where_the_chain_starts(tmp_path):
+    """Odometry of base_footprint, the camera on base_link 0.1 m above it: the mount is the
+    camera's pose in base_footprint (the frame the poses are of)."""
+    edges = [("base_footprint", "base_link", (0.0, 0.0, 0.1), (0.0, 0.0, 0.0, 1.0)),
+             *_mount_edges((0.0, 0.0, 1.0), 0.2618)]
+    bag = _copy_with_tf(tmp_path / "rec", edges, 2, odom_child="base_footprint")
+    mount, notes = mount_from_recording(bag, "base_link", "camera_optical_frame")
+    assert notes == [] and mount is not None
+    assert mount.base_frame == "base_footprint"
+    np.testing.assert_allclose(mount.xyz, (0.0, 0.0, 1.1), atol=1e-9)
+    # Odometry of a frame /tf_static does not know: the chain starts at base_frame.
+    other = _copy_with_tf(tmp_path / "other", edges, 2, odom_child="chassis")
+    mount, _ = mount_from_recording(other, "base_link", "camera_optical_frame")
+    assert mount is not None and mount.base_frame == "base_link"
+    np.testing.assert_allclose(mount.xyz, (0.0, 0.0, 1.0), atol=1e-9)
+
+
+def test_detect_reads_clouds_from_another_topic(tmp_path, capsys):
+    bag = _copy_with_tf(tmp_path / "rec", _mount_edges((0.0, 0.0, 1.1), 0.2618), 6,
+                        cloud_topic="/depth/points")
+    out = tmp_path / "o.jsonl"
+    assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1"]) == 2
+    assert "no /camera/points topic" in capsys.readouterr().err
+    assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1",
+                     "--cloud-topic", "/depth/points"]) == 0
+    assert len(out.read_text().splitlines()) > 0

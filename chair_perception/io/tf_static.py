@@ -129,8 +129,9 @@ def static_transforms(bag: str | Path) -> tuple[list[tuple[str, str, NDArray[np.
     return edges, problems
 
 
-def first_cloud_frame(bag: str | Path, topic: str) -> str | None:
-    """``header.frame_id`` of the first readable cloud on ``topic`` (None if none)."""
+def _first_frame(bag: str | Path, topic: str, child: bool = False) -> str | None:
+    """``header.frame_id`` (``child_frame_id`` with ``child``) of the first readable message
+    on ``topic`` (None if none, or empty)."""
     from chair_perception.io.bags import BagReader
 
     try:
@@ -143,22 +144,32 @@ def first_cloud_frame(bag: str | Path, topic: str) -> str | None:
                 msg: Any = reader.deserialize(m)
             except BagError:
                 continue
-            return str(msg.header.frame_id).lstrip("/") or None
+            name = msg.child_frame_id if child else msg.header.frame_id
+            return str(name).lstrip("/") or None
     return None
 
 
 def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
-                         cloud_topic: str = "/camera/points"
+                         cloud_topic: str = "/camera/points", odom_topic: str = "/odom"
                          ) -> tuple[RecordedMount | None, list[str]]:
-    """The mount of the recording's camera: ``/tf_static`` chained from ``base_frame`` to the
-    first cloud's frame (``camera_frame`` when the clouds name none). (None, notes) when
-    the recording has no such chain; notes say why, or what was ignored."""
+    """The mount of the recording's camera: ``/tf_static`` chained from the robot frame to
+    the first cloud's frame (``camera_frame`` when the clouds name none). The robot frame is
+    the odometry's ``child_frame_id`` (the frame whose pose the odometry gives, e.g.
+    ``base_footprint``) when ``/tf_static`` reaches it, else ``base_frame``. (None, notes)
+    when the recording has no such chain; notes say why, or what was ignored."""
     edges, problems = static_transforms(bag)
     if not edges:
         return None, problems
-    frame = first_cloud_frame(bag, cloud_topic) or camera_frame
+    frame = _first_frame(bag, cloud_topic) or camera_frame
     base = base_frame.lstrip("/")
-    t = chain_transform(edges, base, frame)
+    odom_child = _first_frame(bag, odom_topic, child=True)
+    t = None
+    if odom_child and odom_child != base:
+        t = chain_transform(edges, odom_child, frame)
+        if t is not None:
+            base = odom_child
+    if t is None:
+        t = chain_transform(edges, base, frame)
     if t is None:
         frames = sorted({p for p, _, _ in edges} | {c for _, c, _ in edges})
         problems.append(f"{STATIC_TF_TOPIC} does not connect {base} to the clouds' frame "

@@ -139,6 +139,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after N processed clouds (0 = all)")
     parser.add_argument("--config-dir", type=Path, default=None,
                         help="folder of the nodes' parameter files (default: the package's)")
+    parser.add_argument("--cloud-topic", default="/camera/points", metavar="TOPIC",
+                        help="the recording's PointCloud2 topic (default /camera/points)")
+    parser.add_argument("--odom-topic", default="/odom", metavar="TOPIC",
+                        help="the recording's Odometry topic (default /odom)")
     add_camera_mount_argument(parser)
     add_threads_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -153,14 +157,16 @@ def add_camera_mount_argument(parser: argparse.ArgumentParser) -> None:
                              "parameters: camera_mount_xyz/rpy of the parameter files")
 
 
-def recorded_mount(bag: Path, config: PipelineConfig, tool: str, *, quiet: bool = False
+def recorded_mount(bag: Path, config: PipelineConfig, tool: str, *, quiet: bool = False,
+                   cloud_topic: str = "/camera/points", odom_topic: str = "/odom"
                    ) -> PipelineConfig:
     """``config`` with the camera mount of the recording's ``/tf_static`` when it has one
     (see :mod:`chair_perception.io.tf_static`); notes on stderr."""
     from chair_perception.io.tf_static import mount_from_recording
 
     pre = config.preprocessor
-    mount, notes = mount_from_recording(bag, pre.base_frame, pre.camera_frame)
+    mount, notes = mount_from_recording(bag, pre.base_frame, pre.camera_frame,
+                                        cloud_topic=cloud_topic, odom_topic=odom_topic)
     for note in notes:
         print(f"{tool}: {note}", file=sys.stderr)
     if mount is None:
@@ -196,6 +202,8 @@ def detect(
     *,
     max_frames: int = 0,
     progress: TextIO | None = None,
+    cloud_topic: str = "/camera/points",
+    odom_topic: str = "/odom",
 ) -> tuple[int, list[str], dict[str, int]]:
     """Run the pipeline over ``bag``, writing JSON lines to ``out``.
 
@@ -204,7 +212,8 @@ def detect(
     """
     from chair_perception.tools.frames import FrameRunner
 
-    runner = FrameRunner(bag, config, max_frames=max_frames)
+    runner = FrameRunner(bag, config, max_frames=max_frames, cloud_topic=cloud_topic,
+                         odom_topic=odom_topic)
     processed = 0
     t_start = time.perf_counter()
     for result, _ in runner:
@@ -229,14 +238,16 @@ def run(args: argparse.Namespace) -> int:
         return 2
     config = config.with_threads(args.threads)
     if args.camera_mount == "recording":
-        config = recorded_mount(args.bag, config, "detect", quiet=args.quiet)
+        config = recorded_mount(args.bag, config, "detect", quiet=args.quiet,
+                                cloud_topic=args.cloud_topic, odom_topic=args.odom_topic)
     progress = None if args.quiet else sys.stderr
     t0 = time.perf_counter()
     try:
         args.output.parent.mkdir(parents=True, exist_ok=True)
         with args.output.open("w", encoding="utf-8") as out:
             processed, problems, drops = detect(
-                args.bag, out, config, max_frames=args.max_frames, progress=progress
+                args.bag, out, config, max_frames=args.max_frames, progress=progress,
+                cloud_topic=args.cloud_topic, odom_topic=args.odom_topic,
             )
     except BagError as exc:
         print(f"detect: {' '.join(str(exc).split())}", file=sys.stderr)

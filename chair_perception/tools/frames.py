@@ -48,7 +48,8 @@ class FrameRunner:
     """Iterate the pipeline over one recording (see the module docstring).
 
     ``pipeline``: an existing :class:`Pipeline` (its state carries over), else a new one of
-    ``config``; ``run_pipeline=False`` yields ``(None, extras)`` for every registered cloud
+    ``config``; ``cloud_topic`` / ``odom_topic``: where the recording has the clouds and the
+    odometry; ``run_pipeline=False`` yields ``(None, extras)`` for every registered cloud
     without running it (what a different detector needs). After iteration ``drops``
     (reason -> count, as ``detect`` reports them) and ``problems`` (what the bag reader could
     not read) are set. Raises ``BagError`` when the
@@ -63,8 +64,12 @@ class FrameRunner:
         pipeline: Pipeline | None = None,
         max_frames: int = 0,
         run_pipeline: bool = True,
+        cloud_topic: str = CLOUD_TOPIC,
+        odom_topic: str = ODOM_TOPIC,
     ) -> None:
         self.bag = Path(bag)
+        self.cloud_topic = cloud_topic
+        self.odom_topic = odom_topic
         self.config = config
         self.run_pipeline = bool(run_pipeline)
         self.pipeline: Pipeline | None = None
@@ -88,9 +93,10 @@ class FrameRunner:
         processed = 0
         read_s = 0.0
         t_read = time.perf_counter()
-        with BagReader(self.bag, topics=[CLOUD_TOPIC, ODOM_TOPIC]) as reader:
+        cloud_topic, odom_topic = self.cloud_topic, self.odom_topic
+        with BagReader(self.bag, topics=[cloud_topic, odom_topic]) as reader:
             topics = reader.topics
-            for needed in (CLOUD_TOPIC, ODOM_TOPIC):
+            for needed in (cloud_topic, odom_topic):
                 if needed not in topics:
                     raise BagError(
                         f"{self.bag}: no {needed} topic (has {', '.join(sorted(topics))})"
@@ -103,7 +109,7 @@ class FrameRunner:
                 except BagError:
                     self._drop("undecodable")
                     continue
-                if m.topic == ODOM_TOPIC:
+                if m.topic == odom_topic:
                     try:
                         stamp_s, position, quat = odometry_to_pose(msg)
                         ready = registrar.add_odometry(stamp_s, position, quat, receive_s)
