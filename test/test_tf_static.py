@@ -155,6 +155,7 @@ def test_launch_gives_the_mount_nodes_the_recorded_mount(tmp_path, capsys):
         assert "camera_mount_xyz:=[0.000000000, 0.100000000, 0.900000000]" in cmd
         assert "camera_mount_rpy:=[0.000000000, 0.200000000, 0.000000000]" in cmd
     assert "camera_mount" not in " ".join(by_kind["part_filter"].command())
+    assert "camera_frame:=camera_optical_frame" in by_kind["recorder"].command()
     assert "camera mount from /tf_static" in capsys.readouterr().err
     plain = launch.plan(parser.parse_args(["--bag", str(bag), "--camera-mount", "parameters"]))
     assert not any("camera_mount" in " ".join(s.command()) for s in plain)

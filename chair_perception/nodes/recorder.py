@@ -104,7 +104,8 @@ class RecorderConfig:
         (0.0, 0.2618, 0.0), "camera body roll, pitch, yaw in base_link, radians",
         read_only=True,
     )
-    base_frame: str = param("base_link", "robot frame of the mount", read_only=True)
+    base_frame: str = param("base_link", "robot frame of the mount when /odom names no "
+                            "child frame (else the odometry's child frame)", read_only=True)
     camera_frame: str = param("camera_optical_frame", "frame of /camera/points",
                               read_only=True)
 
@@ -244,17 +245,17 @@ class Recorder(Node):
         stamp = odom.header.stamp
         msg_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
         cfg = self.config
+        parent = odom.header.frame_id or "odom"
+        child = odom.child_frame_id or cfg.base_frame
         if not self._static_written:
             self.writer.add_topic(tf.STATIC_TF_TOPIC, tf.TF_TYPE,
                                   offered_qos=[tf.STATIC_TF_QOS_DICT])
             mount = camera_mount_transform(cfg.camera_mount_xyz, cfg.camera_mount_rpy)
             self.writer.write_raw(
                 tf.STATIC_TF_TOPIC, tf.TF_TYPE,
-                tf.tf_message_cdr([(cfg.base_frame, cfg.camera_frame, mount)], msg_ns), stamp_ns)
+                tf.tf_message_cdr([(child, cfg.camera_frame, mount)], msg_ns), stamp_ns)
             self.writer.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.TF_QOS_DICT])
             self._static_written = True
-        parent = odom.header.frame_id or "odom"
-        child = odom.child_frame_id or cfg.base_frame
         pose = pose_to_transform((p.x, p.y, p.z), normalize_quaternion(quat))
         self.writer.write_raw(tf.TF_TOPIC, tf.TF_TYPE,
                               tf.tf_message_cdr([(parent, child, pose)], msg_ns), stamp_ns)

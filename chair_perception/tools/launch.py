@@ -196,6 +196,9 @@ def _use_recorded_mount(bag: Path, specs: list[NodeSpec]) -> None:
     for s in specs:
         if s.executable in MOUNT_NODES:
             s.extra += overrides
+        if s.executable == "recorder":  # its /tf_static names the frames the mount joins
+            s.extra += ["-p", f"base_frame:={mount.base_frame}",
+                        "-p", f"camera_frame:={mount.camera_frame}"]
 
 
 class _Process:
