@@ -152,8 +152,8 @@ def add_camera_mount_argument(parser: argparse.ArgumentParser) -> None:
     """``--camera-mount {recording,parameters}``: where the camera mount comes from."""
     parser.add_argument("--camera-mount", choices=("recording", "parameters"),
                         default="recording",
-                        help="recording (default): the recording's /tf_static from base_link "
-                             "to the clouds' frame when it has one, else the parameters; "
+                        help="recording (default): the recording's /tf_static from the robot "
+                             "frame to the clouds' frame when it has one, else the parameters; "
                              "parameters: camera_mount_xyz/rpy of the parameter files")
 
 
