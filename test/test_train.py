@@ -73,3 +73,20 @@ def test_parse_trees_one_count_or_per_type():
     for bad in ("arm=5", "leg=x", "many"):
         with pytest.raises(ValueError, match="--trees"):
             parse_trees(bad, types)
+
+
+def test_mounts_drawn_per_run_inside_the_range_and_repeatable():
+    from chair_perception.tools.train import plan_runs, with_mounts
+
+    runs, _ = plan_runs(True)
+    assert with_mounts(runs, None) == runs
+    assert all(r.mount() == {} for r in runs)
+    drawn = with_mounts(runs, (0.6, 1.4, 5.0, 25.0))
+    assert drawn == with_mounts(runs, (0.6, 1.4, 5.0, 25.0))
+    heights = [r.mount_xyz[2] for r in drawn]
+    pitches = [math.degrees(r.mount_rpy[1]) for r in drawn]
+    assert all(0.6 <= h <= 1.4 for h in heights) and len(set(heights)) > 1
+    assert all(4.99 <= p <= 25.01 for p in pitches)
+    assert [(r.scene, r.seed) for r in drawn] == [(r.scene, r.seed) for r in runs]
+    with pytest.raises(ValueError, match="--mount-range"):
+        with_mounts(runs, (1.4, 0.6, 5.0, 25.0))

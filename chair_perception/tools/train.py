@@ -45,6 +45,7 @@ import math
 import platform
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -297,6 +298,36 @@ class RunSpec:
     scene: str
     seed: int
     designs: str
+    #: Camera mount of the run (simulator and preprocessor); None: the papers' default.
+    mount_xyz: tuple[float, ...] | None = None
+    mount_rpy: tuple[float, ...] | None = None
+
+    def mount(self) -> dict[str, tuple[float, ...]]:
+        """The mount as SimConfig / PreprocessorConfig keyword arguments."""
+        out: dict[str, tuple[float, ...]] = {}
+        if self.mount_xyz is not None:
+            out["camera_mount_xyz"] = self.mount_xyz
+        if self.mount_rpy is not None:
+            out["camera_mount_rpy"] = self.mount_rpy
+        return out
+
+
+def with_mounts(runs: list[RunSpec], mount_range: Sequence[float] | None) -> list[RunSpec]:
+    """``runs`` with camera mounts drawn per run (from its seed) out of ``mount_range`` =
+    (height low, height high in m, pitch low, pitch high in degrees down); None: unchanged."""
+    if mount_range is None:
+        return runs
+    h_lo, h_hi, p_lo, p_hi = (float(v) for v in mount_range)
+    if not (0.1 <= h_lo <= h_hi <= 3.0 and -30.0 <= p_lo <= p_hi <= 80.0):
+        raise ValueError(f"--mount-range {list(mount_range)}: heights 0.1-3 m and pitches "
+                         "-30-80 deg, low <= high")
+    out = []
+    for run in runs:
+        rng = np.random.default_rng([run.seed, 11])
+        h = round(float(rng.uniform(h_lo, h_hi)), 3)
+        pitch = round(math.radians(float(rng.uniform(p_lo, p_hi))), 4)
+        out.append(dataclasses.replace(run, mount_xyz=(0.0, 0.0, h), mount_rpy=(0.0, pitch, 0.0)))
+    return out
 
 
 def plan_runs(quick: bool) -> tuple[list[RunSpec], list[RunSpec]]:
@@ -318,8 +349,8 @@ def run_frames(run: RunSpec, windows: int, duration_s: float) -> list[tuple[Voxe
     from chair_perception.core.simulation import SimConfig, Simulator
 
     sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs,
-                              config=SimConfig(duration_s=duration_s))
-    pcfg = PreprocessorConfig()
+                              config=SimConfig(duration_s=duration_s, **run.mount()))
+    pcfg = PreprocessorConfig(**run.mount())
     k = pcfg.accumulate_clouds
     n = sim.frame_count
     starts = np.linspace(0, max(n - k, 0), windows).astype(int)
@@ -389,8 +420,9 @@ def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
     for r, run in enumerate(runs):
         t0 = time.perf_counter()
         sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs,
-                                  config=SimConfig(duration_s=frames / 15.0 + 1.0))
-        pre = Preprocessor(PreprocessorConfig())
+                                  config=SimConfig(duration_s=frames / 15.0 + 1.0,
+                                                   **run.mount()))
+        pre = Preprocessor(PreprocessorConfig(**run.mount()))
         rng = np.random.default_rng([seed, run.seed, 3])
         filters = {t: make_part_filter(cfg, models[t], np.random.default_rng([seed, run.seed, i]))
                    for i, (t, cfg) in enumerate(cfgs.items())}
@@ -667,6 +699,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "runs, add the false parts they hold as negatives, retrain)")
     parser.add_argument("--mine-frames", type=int, default=60,
                         help="consecutive frames a mining run")
+    parser.add_argument("--mount-range", type=float, nargs=4, default=None,
+                        metavar=("H_LO", "H_HI", "PITCH_LO", "PITCH_HI"),
+                        help="training and mining runs with camera mounts drawn per run: "
+                             "height H_LO-H_HI m, pitch PITCH_LO-PITCH_HI degrees down "
+                             "(default: the papers' 1.1 m, 15 deg; evaluation runs keep it)")
 
 
 def parse_trees(text: str, types: tuple[str, ...]) -> dict[str, int]:
@@ -711,6 +748,11 @@ def run(args: argparse.Namespace) -> int:
     windows = args.windows or (5 if args.quick else 12)
     duration = 12.0 if args.quick else 20.0
     train_runs, eval_runs = plan_runs(args.quick)
+    try:
+        train_runs = with_mounts(train_runs, args.mount_range)
+    except ValueError as exc:
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     cache = Path(args.data) / "features.npz" if args.data else None
     if cache is not None and cache.exists():
@@ -749,7 +791,7 @@ def run(args: argparse.Namespace) -> int:
         log(f"train: {t}: AUC held-out {m['auc_heldout']:.4f} before mining")
         all_metrics[t] = m
     before_mining = {t: all_metrics[t]["auc_heldout"] for t in types}
-    mine = mining_runs(args.quick)
+    mine = with_mounts(mining_runs(args.quick), args.mount_range)
     hard: dict[str, list[NDArray[np.float64]]] = {t: [] for t in types}
     for rnd in range(max(0, args.mine_rounds)):
         log(f"train: hard-negative mining round {rnd + 1} on {len(mine)} runs")
