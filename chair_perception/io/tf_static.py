@@ -23,8 +23,9 @@ from numpy.typing import NDArray
 from chair_perception.core.geometry import (
     camera_mount_from_transform,
     chain_transform,
-    make_transform,
-    quat_to_matrix,
+    is_unit_quaternion,
+    matrix_to_quat,
+    pose_to_transform,
 )
 from chair_perception.errors import BagError
 
@@ -63,7 +64,6 @@ def tf_message_cdr(transforms: list[tuple[str, str, NDArray[np.float64]]],
                    stamp_ns: int) -> bytes:
     """CDR bytes of a ``tf2_msgs/msg/TFMessage`` of (parent, child, ``T_parent_child``), all
     stamped ``stamp_ns`` (serialized by rosbags' typestore: rclpy may lack tf2_msgs)."""
-    from chair_perception.core.geometry import matrix_to_quat
     from chair_perception.io.bags import _typestore
 
     store = _typestore()
@@ -85,17 +85,34 @@ def tf_message_cdr(transforms: list[tuple[str, str, NDArray[np.float64]]],
     return bytes(store.serialize_cdr(types[TF_TYPE](transforms=out), TF_TYPE))
 
 
+def odometry_tf_cdr(odom: Any, default_child: str = "base_link") -> bytes:
+    """CDR bytes of the ``/tf`` message of one ``nav_msgs/Odometry`` (header frame → child
+    frame at the odometry's stamp); ``OdometryError`` for a pose that is none (NaN, a zero or
+    far from unit quaternion), as :func:`~chair_perception.io.messages.odometry_to_pose`."""
+    from chair_perception.io.messages import odometry_to_pose
+
+    _, position, quat = odometry_to_pose(odom)
+    stamp = odom.header.stamp
+    stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    parent = odom.header.frame_id or "odom"
+    child = odom.child_frame_id or default_child
+    return tf_message_cdr([(parent, child, pose_to_transform(position, quat))], stamp_ns)
+
+
 def _transform_of(t: Any) -> NDArray[np.float64] | None:
     """4×4 of a geometry_msgs/Transform (rosbags class); None if not finite or not a
     rotation (a zero or far from unit quaternion)."""
     v, q = t.translation, t.rotation
     xyz = np.array([v.x, v.y, v.z], dtype=np.float64)
     quat = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
-    if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(quat))):
+    if not (np.all(np.isfinite(xyz)) and is_unit_quaternion(quat, 0.01)):
         return None
-    if abs(float(np.linalg.norm(quat)) - 1.0) > 0.01:
-        return None
-    return make_transform(quat_to_matrix(quat), xyz)
+    return pose_to_transform(xyz, quat)
+
+
+def _nano(values: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Rounded to 1e-9 (and -0.0 made 0.0)."""
+    return (round(values[0], 9) + 0.0, round(values[1], 9) + 0.0, round(values[2], 9) + 0.0)
 
 
 def static_transforms(bag: str | Path) -> tuple[list[tuple[str, str, NDArray[np.float64]]],
@@ -178,6 +195,4 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
     xyz, rpy = camera_mount_from_transform(t)
     # To the nanometre and nanoradian: the mount a recording was made with comes back as the
     # very numbers of its parameters (the same voxels to the bit), not 1e-16 beside them.
-    xyz = (round(xyz[0], 9) + 0.0, round(xyz[1], 9) + 0.0, round(xyz[2], 9) + 0.0)
-    rpy = (round(rpy[0], 9) + 0.0, round(rpy[1], 9) + 0.0, round(rpy[2], 9) + 0.0)
-    return RecordedMount(xyz, rpy, base, frame), problems
+    return RecordedMount(_nano(xyz), _nano(rpy), base, frame), problems

@@ -33,13 +33,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 
 from chair_perception.core.config import param, validate
-from chair_perception.core.geometry import (
-    camera_mount_transform,
-    is_unit_quaternion,
-    normalize_quaternion,
-    pose_to_transform,
-)
-from chair_perception.errors import BagError, ConfigError
+from chair_perception.core.geometry import camera_mount_transform
+from chair_perception.errors import BagError, ConfigError, OdometryError
 from chair_perception.io import tf_static as tf
 from chair_perception.io.bags import BagWriter, QosDict, message_class
 from chair_perception.nodes.common import Diagnostics, declare_config, run_node
@@ -231,34 +226,29 @@ class Recorder(Node):
 
     def _write_tf(self, odom_data: bytes, stamp_ns: int) -> None:
         """/tf from one recorded odometry message (and /tf_static before the first)."""
+        cfg = self.config
         try:
             odom = deserialize_message(odom_data, Odometry)
+            tf_data = tf.odometry_tf_cdr(odom, cfg.base_frame)
+        except OdometryError:
+            self.diagnostics.count("odom_not_a_pose")
+            return
         except Exception:  # rclpy raises assorted errors for bad CDR
             self.diagnostics.count("odom_not_decoded")
             return
-        p, o = odom.pose.pose.position, odom.pose.pose.orientation
-        quat = (o.x, o.y, o.z, o.w)
-        if not is_unit_quaternion(quat, 0.01) or not all(
-                math.isfinite(v) for v in (p.x, p.y, p.z)):
-            self.diagnostics.count("odom_not_a_pose")
-            return
-        stamp = odom.header.stamp
-        msg_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-        cfg = self.config
-        parent = odom.header.frame_id or "odom"
-        child = odom.child_frame_id or cfg.base_frame
         if not self._static_written:
+            stamp = odom.header.stamp
+            msg_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+            mount = camera_mount_transform(cfg.camera_mount_xyz, cfg.camera_mount_rpy)
+            robot = odom.child_frame_id or cfg.base_frame
             self.writer.add_topic(tf.STATIC_TF_TOPIC, tf.TF_TYPE,
                                   offered_qos=[tf.STATIC_TF_QOS_DICT])
-            mount = camera_mount_transform(cfg.camera_mount_xyz, cfg.camera_mount_rpy)
             self.writer.write_raw(
                 tf.STATIC_TF_TOPIC, tf.TF_TYPE,
-                tf.tf_message_cdr([(child, cfg.camera_frame, mount)], msg_ns), stamp_ns)
+                tf.tf_message_cdr([(robot, cfg.camera_frame, mount)], msg_ns), stamp_ns)
             self.writer.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.TF_QOS_DICT])
             self._static_written = True
-        pose = pose_to_transform((p.x, p.y, p.z), normalize_quaternion(quat))
-        self.writer.write_raw(tf.TF_TOPIC, tf.TF_TYPE,
-                              tf.tf_message_cdr([(parent, child, pose)], msg_ns), stamp_ns)
+        self.writer.write_raw(tf.TF_TOPIC, tf.TF_TYPE, tf_data, stamp_ns)
 
     def close(self) -> None:
         """Finalise the recording (idempotent)."""

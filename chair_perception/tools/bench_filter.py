@@ -121,14 +121,6 @@ def bench_filters(part_type: str, frames: list[Any], models: list[str | None], *
     return out
 
 
-def bench_filter(part_type: str, frames: list[Any], *, particles: int | None = None,
-                 max_parts: int | None = None, repeat: int = 1, seed: int = 0,
-                 paper: bool = False, threads: int = 1) -> dict[str, float]:
-    """Median / p95 step time (ms) of the ``part_type`` filter with its configured model."""
-    return bench_filters(part_type, frames, [None], particles=particles, max_parts=max_parts,
-                         repeat=repeat, seed=seed, paper=paper, threads=threads)[0]
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="single_chair", help="built-in scene")
     parser.add_argument("--seed", type=int, default=20001, help="scene seed")

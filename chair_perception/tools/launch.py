@@ -159,18 +159,18 @@ MOUNT_NODES = ("voxel_preprocessor", "structure_verifier", "recorder")
 
 
 def _frame_parameter(spec: NodeSpec, name: str, default: str) -> str:
-    """A frame name from a node's parameter files (the last one that sets it)."""
+    """A frame name from a node's parameter files (the last one that sets it); a file that
+    cannot be read is left to the node to report."""
+    from chair_perception.core.pipeline import node_parameters
+
     value = default
     for path in spec.params:
         try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except (OSError, yaml.YAMLError):
+            params = node_parameters(yaml.safe_load(path.read_text()), spec.name)
+        except (OSError, yaml.YAMLError, ConfigError):
             continue
-        for key in ("/**", spec.name):
-            block = data.get(key) if isinstance(data, dict) else None
-            params = block.get("ros__parameters") if isinstance(block, dict) else None
-            if isinstance(params, dict) and isinstance(params.get(name), str):
-                value = params[name]
+        if isinstance(params.get(name), str):
+            value = params[name]
     return value
 
 

@@ -113,7 +113,7 @@ def write_simulator(
 
     Returns the message count per topic.
     """
-    from chair_perception.core.geometry import camera_mount_transform, pose_to_transform
+    from chair_perception.core.geometry import camera_mount_transform
     from chair_perception.io import tf_static as tf
     from chair_perception.io.bags import BagWriter, canonical_cdr
     from chair_perception.nodes.camera_sim import clock_message, cloud_message, odometry_message
@@ -148,10 +148,7 @@ def write_simulator(
                 bag.write_raw("/clock", clock_t, canonical_cdr(clock, clock_t), ns)
                 odom = odometry_message(sample, odom_frame, base_frame)
                 bag.write_raw("/odom", odom_t, canonical_cdr(odom, odom_t), ns)
-                p, o = odom.pose.pose.position, odom.pose.pose.orientation
-                pose = pose_to_transform((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
-                bag.write_raw(tf.TF_TOPIC, tf.TF_TYPE,
-                              tf.tf_message_cdr([(odom_frame, base_frame, pose)], ns), ns)
+                bag.write_raw(tf.TF_TOPIC, tf.TF_TYPE, tf.odometry_tf_cdr(odom), ns)
                 counts["/clock"] += 1
                 counts["/odom"] += 1
                 counts[tf.TF_TOPIC] += 1

@@ -484,10 +484,6 @@ def _versions() -> dict[str, str]:
             "numba": numba.__version__}
 
 
-#: ``--trees`` by default.
-DEFAULT_TREES = "100"
-
-
 def training_filter_config(cfg: PartFilterConfig) -> PartFilterConfig:
     """The filter configuration that draws the training boxes and runs the mining: births
     at the drawn voxel, as the paper's (birth centering is a run-time choice of the filter;
@@ -513,6 +509,10 @@ class ModelChoice:
         if self.svm_c <= 0 or self.trees < 1 or self.tree_depth < 1 \
                 or not 0 < self.learning_rate <= 1:
             raise ValueError(f"bad model settings {self}")
+
+
+#: ``--trees`` by default: the model choice's.
+DEFAULT_TREES = str(ModelChoice.trees)
 
 
 def tree_ensemble(boosting: Any, n_features: int) -> tuple[TreeEnsemble, float]:
