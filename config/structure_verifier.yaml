@@ -57,6 +57,11 @@
     open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)
     open_below_cell_m: [0.03, 0.07]
     open_below_depth_m: 0.06
+    open_above_back_max_occupancy: 0.5  # the back ends: 5-35 cm over its top, in its plane, at
+    open_above_gap_m: 0.05              #   most half the cells occupied (a wall goes on: the
+    open_above_height_m: 0.3            #   shadow of a chair on a wall behind it has "legs"
+                                        #   and a "back"; 99 % of the true verifications on
+                                        #   the training recordings have under 0.25)
     # --- chair map (core.chair_map.ChairMapConfig)
     association_distance_m: 0.35
     merge_distance_m: 0.4               # two chairs' seat centres are never this close

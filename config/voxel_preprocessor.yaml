@@ -5,6 +5,9 @@
     accumulate_clouds: 5                  # K registered clouds per voxel set
     voxel_size_m: [0.015, 0.015, 0.07]    # elongated along z
     min_points_per_voxel: 3               # n
+    support_reference_range_m: 3.0        # r0: a point at range r > 3 m counts (r/r0)^2 towards n
+                                          #   (a far surface keeps its voxels; 0 = off, the
+                                          #   paper); measured: see README "Quality"
     window_voxels: [21, 21, 15]           # shape-factor window (odd); figure 3 uses [11, 11, 3]
     normalization: sum                    # sum (eq. 2) | max (eq. 1) | volume (eq. 3)
     camera_mount_xyz: [0.0, 0.0, 1.1]     # metres in base_link

@@ -35,6 +35,7 @@ import numpy as np
 
 from chair_perception.core.ground_truth import load_ground_truth
 from chair_perception.core.verification import (
+    above_back_share,
     below_back_share,
     room_to_sit_share,
     seat_support_share,
@@ -43,7 +44,8 @@ from chair_perception.tools.detect import load_pipeline_config
 from chair_perception.tools.frames import FrameRunner
 
 OFF = {"seat_support_min_share": 0.0, "seat_clearance_max_share": 1.0,
-       "seat_over_clearance_min": -1.0, "open_below_back_max_occupancy": 1.0}
+       "seat_over_clearance_min": -1.0, "open_below_back_max_occupancy": 1.0,
+       "open_above_back_max_occupancy": 1.0}
 
 
 def measure(bags: list[Path], params: list[str]
@@ -68,12 +70,14 @@ def measure(bags: list[Path], params: list[str]
                 backs = [q for q in ch.parts if q.part_type == "back"]
                 below = min((below_back_share(b.center_m, b.size_m, b.yaw_rad, p, occ, vcfg)
                              for b in backs), default=0.0)
+                above = min((above_back_share(b.center_m, b.size_m, b.yaw_rad, occ, vcfg)
+                             for b in backs), default=0.0)
                 legs = np.array([q.center_m for q in ch.parts if q.part_type == "leg"])
                 kinds.append("chair" if d_chair <= 0.3 else near.kind)
                 rows.append({"true": float(d_chair <= 0.3),
                              "support": seat_support_share(p, occ, vcfg),
                              "clear": room_to_sit_share(p, legs.reshape(-1, 3), occ, vcfg),
-                             "below": below})
+                             "below": below, "above": above})
     return rows, kinds
 
 
@@ -84,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--support", type=float, default=0.2)
     parser.add_argument("--clear", type=float, default=0.6)
     parser.add_argument("--below", type=float, default=0.35)
+    parser.add_argument("--above", type=float, default=1.0,
+                        help="open_above_back_max_occupancy (1 = no check)")
     parser.add_argument("--margin", type=float, default=-1.0,
                         help="seat_over_clearance_min: support - clearance at least this")
     parser.add_argument("--json", type=Path, default=None,
@@ -98,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     near = collections.Counter(k for k, r in zip(kinds, rows, strict=True) if not r["true"])
     print(f"{len(good)} true and {len(bad)} false verifications; false ones near: "
           f"{dict(near)}")
-    for key in ("support", "clear", "below"):
+    for key in ("support", "clear", "below", "above"):
         text = []
         for rs in (good, bad):
             v = np.percentile([float(r[key]) for r in rs], [10, 25, 50, 75, 90]) if rs else []
@@ -107,17 +113,19 @@ def main(argv: list[str] | None = None) -> int:
 
     def passes(r: dict[str, float]) -> bool:
         return (r["support"] >= args.support and r["clear"] <= args.clear
-                and r["below"] <= args.below and r["support"] - r["clear"] >= args.margin)
+                and r["below"] <= args.below and r["above"] <= args.above
+                and r["support"] - r["clear"] >= args.margin)
 
     kept_good = sum(passes(r) for r in good) / max(len(good), 1)
     kept_bad = sum(passes(r) for r in bad) / max(len(bad), 1)
     print(f"support >= {args.support}, clearance <= {args.clear}, below back <= {args.below}, "
+          f"above back <= {args.above}, "
           f"support - clearance >= {args.margin}: "
           f"{100 * kept_good:.1f} % of the true and {100 * kept_bad:.1f} % of the false pass")
     for r, k in zip(rows, kinds, strict=True):
         if not r["true"] and passes(r):
             print(f"  false, passes: near a {k}: support {r['support']:.2f}, clearance "
-                  f"{r['clear']:.2f}, below back {r['below']:.2f}")
+                  f"{r['clear']:.2f}, below back {r['below']:.2f}, above {r['above']:.2f}")
     return 0
 
 

@@ -16,6 +16,7 @@ from chair_perception.core.geometry import (
 from chair_perception.core.preprocess import (
     Preprocessor,
     PreprocessorConfig,
+    point_support,
     preprocess_clouds,
     register_points,
     smooth_ranges,
@@ -221,3 +222,34 @@ def test_config_validation():
     np.testing.assert_allclose(
         cfg.T_base_optical, camera_mount_transform((0.0, 0.0, 1.1), (0.0, 0.2618, 0.0))
     )
+
+
+def test_point_support_weights_far_points_by_the_spread_of_the_rays():
+    assert point_support([1.0, 5.0], 0.0) is None
+    np.testing.assert_allclose(point_support([1.0, 3.0, 4.0, 6.0], 3.0),
+                               [1.0, 1.0, 16 / 9, 4.0])
+
+
+def test_range_weighted_support_keeps_a_far_surface_and_leaves_near_ones_alone():
+    """A wall sampled as sparsely as a camera samples it at 6 m (one point in most voxels)
+    loses most voxels at n = 3; weighted from r0 = 3 m its points count 4 each and it stays.
+    A post at 1.5 m is the same either way."""
+    rng = np.random.default_rng(4)
+    pose = np.eye(4)
+    plain_cfg = PreprocessorConfig(accumulate_clouds=1)
+    cfg = PreprocessorConfig(accumulate_clouds=1, support_reference_range_m=3.0)
+    far = np.column_stack([np.full(600, 6.0), rng.uniform(-1.0, 1.0, 600),
+                           rng.uniform(0.2, 1.2, 600)])
+    near = post_points(rng, centre_xy=(1.5075, 0.0075), n=400)
+    for scene in (far, near):
+        cloud = to_optical(scene, pose, plain_cfg)
+        a = Preprocessor(plain_cfg).process(cloud, pose, 0.0)
+        b = Preprocessor(cfg).process(cloud, pose, 0.0)
+        if scene is near:
+            np.testing.assert_array_equal(a.ijk, b.ijk)
+            np.testing.assert_array_equal(a.counts, b.counts)
+        else:
+            assert len(b) > 3 * len(a)
+            assert np.all(b.counts >= 1) and np.all(a.counts >= 3)
+            pure = preprocess_clouds([(cloud, pose, 0.0)], cfg)
+            np.testing.assert_array_equal(pure.ijk, b.ijk)

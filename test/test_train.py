@@ -90,3 +90,38 @@ def test_mounts_drawn_per_run_inside_the_range_and_repeatable():
     assert [(r.scene, r.seed) for r in drawn] == [(r.scene, r.seed) for r in runs]
     with pytest.raises(ValueError, match="--mount-range"):
         with_mounts(runs, (1.4, 0.6, 5.0, 25.0))
+
+
+def test_train_makes_its_voxels_with_the_parameter_files_and_params(tmp_path, monkeypatch):
+    """`train --params` reaches the preprocessor of every training, evaluation and mining
+    run (at the run's own mount; the range-weighted support off), and the filters; a bad
+    file is refused with a message."""
+    import chair_perception.tools.train as train
+
+    seen: dict[str, object] = {}
+
+    def fake_collect(runs, cfgs, specs, windows, duration_s, seed, log, preprocessor=None):
+        seen.setdefault("collect", []).append(preprocessor)
+        seen["cfgs"] = cfgs
+        raise SystemExit(0)  # stop before fitting
+
+    monkeypatch.setattr(train, "collect", fake_collect)
+    params = tmp_path / "p.yaml"
+    params.write_text("voxel_preprocessor:\n  ros__parameters:\n"
+                      "    support_reference_range_m: 3.0\n    min_points_per_voxel: 4\n"
+                      "part_filter_leg:\n  ros__parameters:\n    num_particles: 77\n")
+    with pytest.raises(SystemExit):
+        train.main(["--quick", "--out", str(tmp_path / "m"), "--params", str(params)])
+    pre = seen["collect"][0]
+    assert pre.min_points_per_voxel == 4
+    assert pre.support_reference_range_m == 0.0  # a run-time choice: training counts points
+    assert seen["cfgs"]["leg"].num_particles == 77
+    run = train.RunSpec("single_chair", 1, "train", (0.0, 0.0, 0.8), (0.0, 0.4, 0.0))
+    at_mount = train.run_preprocessor(run, pre)
+    assert at_mount.camera_mount_xyz == (0.0, 0.0, 0.8)
+    assert at_mount.min_points_per_voxel == 4
+    assert train.run_preprocessor(train.RunSpec("single_chair", 1, "train"), None) == \
+        train.PreprocessorConfig()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("voxel_preprocessor:\n  ros__parameters:\n    min_points_per_voxel: -4\n")
+    assert train.main(["--quick", "--out", str(tmp_path / "m"), "--params", str(bad)]) == 2

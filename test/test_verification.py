@@ -13,6 +13,7 @@ from chair_perception.core.verification import (
     Chair,
     StructureVerifier,
     VerifierConfig,
+    above_back_share,
     seat_clearance_share,
     seat_support_share,
 )
@@ -368,6 +369,26 @@ def test_voxel_checks_seat_support_and_open_below_the_back() -> None:
     # Non-finite rows are ignored.
     bad = np.concatenate([chair, [[np.nan, 0.0, 0.0]]])
     assert len(verifier(**CHECKS).verify(parts, bad)) == 1
+
+
+def test_a_back_that_goes_on_above_is_a_wall() -> None:
+    """The shadow a chair casts on a wall behind it leaves wall strips that look like legs
+    and a back; the wall goes on above that "back", a chair's back ends."""
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    chair = _chair_voxels()
+    on = {**CHECKS, "open_above_back_max_occupancy": 0.5}
+    assert len(verifier(**on).verify(parts, chair)) == 1
+    wall = np.concatenate([chair, _grid((-0.23, -0.19), (-0.6, 0.6), (0.9, 1.6))])
+    assert verifier(**on).verify(parts, wall) == []
+    assert len(verifier(**CHECKS).verify(parts, wall)) == 1  # the check off (the default)
+    # The wall a hand's width behind the back is outside the back's plane: still a chair.
+    behind = np.concatenate([chair, _grid((-0.45, -0.41), (-0.6, 0.6), (0.0, 1.6))])
+    assert len(verifier(**on).verify(parts, behind)) == 1
+    [back] = parts["back"].centers_m
+    size, yaw = parts["back"].sizes_m[0], float(parts["back"].yaws_rad[0])
+    cfg = VerifierConfig(**on)
+    assert above_back_share(back, size, yaw, chair, cfg) == 0.0
+    assert above_back_share(back, size, yaw, wall, cfg) > 0.9
 
 
 def test_room_to_sit_is_also_checked_over_the_legs() -> None:

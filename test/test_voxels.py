@@ -122,3 +122,43 @@ def test_accumulator_with_empty_clouds():
     ijk, counts = acc.voxels()
     np.testing.assert_array_equal(ijk, [[0, 0, 0]])
     np.testing.assert_array_equal(counts, [1])
+
+
+def test_weighted_support_keeps_by_support_and_counts_points():
+    rng = np.random.default_rng(5)
+    clouds = [rng.uniform(-0.1, 0.1, size=(300, 3)) for _ in range(3)]
+    weights = [rng.uniform(0.5, 3.0, 300) for _ in range(3)]
+    acc = VoxelAccumulator(3, SIZE)
+    plain = VoxelAccumulator(3, SIZE)
+    for cloud, w in zip(clouds, weights, strict=True):
+        acc.add_points(cloud, w)
+        plain.add_points(cloud)
+    pts = np.concatenate(clouds)
+    w = np.concatenate(weights)
+    keys = np.floor(pts / np.asarray(SIZE)).astype(np.int64)
+    support: dict[tuple[int, ...], float] = {}
+    points: Counter[tuple[int, ...]] = Counter()
+    for k, wk in zip(map(tuple, keys), w, strict=True):
+        support[k] = support.get(k, 0.0) + wk
+        points[k] += 1
+    for m in (1, 2, 4):
+        ijk, counts = acc.voxels(m)
+        want = sorted(k for k, s in support.items() if s >= m - 1e-9)
+        np.testing.assert_array_equal(ijk, np.array(want, dtype=np.int32).reshape(-1, 3))
+        np.testing.assert_array_equal(counts, [points[k] for k in want])  # points, not support
+    # weights of one are the plain count
+    ones = VoxelAccumulator(3, SIZE)
+    for cloud in clouds:
+        ones.add_points(cloud, np.ones(len(cloud)))
+    for m in (1, 3):
+        for a, b in zip(ones.voxels(m), plain.voxels(m), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_weights_must_be_one_a_point_finite_and_positive():
+    acc = VoxelAccumulator(2, SIZE)
+    pts = np.zeros((3, 3))
+    for bad in (np.ones(2), np.array([1.0, np.nan, 1.0]), np.array([1.0, 0.0, 1.0])):
+        with pytest.raises(ValueError):
+            acc.add_points(pts, bad)
+    assert len(acc) == 0

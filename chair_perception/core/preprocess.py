@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from chair_perception.core import shape_factors as _sf
 from chair_perception.core.config import param, validate
 from chair_perception.core.geometry import camera_mount_transform
-from chair_perception.core.voxels import VoxelAccumulator, VoxelFrame, voxelize
+from chair_perception.core.voxels import VoxelAccumulator, VoxelFrame
 from chair_perception.errors import CloudFormatError, ConfigError
 
 
@@ -40,6 +40,13 @@ class PreprocessorConfig:
     )
     min_points_per_voxel: int = param(
         3, "voxels with fewer points over the K clouds are dropped (n)", low=1, high=100000
+    )
+    support_reference_range_m: float = param(
+        0.0,
+        "0: every point counts 1 towards min_points_per_voxel (the paper); r0 > 0: a point "
+        "measured at range r > r0 counts (r / r0)^2, the share of a near surface's points a "
+        "far one still gives a voxel (a camera's rays spread as r^2)",
+        low=0.0, high=100.0,
     )
     window_voxels: tuple[int, ...] = param(
         (21, 21, 15), "shape-factor window along x, y, z, in voxels (odd)",
@@ -216,6 +223,16 @@ def register_points(
 
     Raises ``CloudFormatError`` when the array is not (..., 3) numeric.
     """
+    return register_cloud(points_optical, T_odom_base, config)[0]
+
+
+def register_cloud(
+    points_optical: ArrayLike,
+    T_odom_base: ArrayLike,
+    config: PreprocessorConfig,
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """:func:`register_points` and the range (Q,) float32 at which each kept point was
+    measured (its distance from the camera, metres)."""
     pts = np.asarray(points_optical)
     if pts.ndim not in (2, 3) or pts.shape[-1] != 3 or not np.issubdtype(pts.dtype, np.number):
         raise CloudFormatError(f"cloud must be (H, W, 3) or (P, 3) numbers, got {pts.shape}")
@@ -230,12 +247,28 @@ def register_points(
             r2 <= np.float32(config.max_range_m) ** 2
         )
     p = p[keep]
+    r2 = r2[keep]
     out = p @ t[:3, :3].T.astype(np.float32) + t[:3, 3].astype(np.float32)
     z = out[:, 2]
     keep = (z >= config.z_min_m) & (z <= config.z_max_m)
     if config.floor_crop_m > 0.0:
         keep &= np.abs(z) >= config.floor_crop_m
-    return np.ascontiguousarray(out[keep])
+    return np.ascontiguousarray(out[keep]), np.sqrt(r2[keep])
+
+
+def point_support(range_m: ArrayLike, reference_range_m: float) -> NDArray[np.float64] | None:
+    """What each point counts towards ``min_points_per_voxel``: ``max(1, (r / r0)^2)``, or
+    None (every point 1) when ``reference_range_m`` is 0.
+
+    A camera's rays spread as r^2, so a surface at range r gives a voxel (r0 / r)^2 of the
+    points it gives at r0: weighted so, a far surface's voxels pass the same threshold as a
+    near one's instead of thinning out into scattered voxels (range noise at a few metres
+    spreads a surface over several voxels along the rays, each holding one or two points).
+    """
+    if reference_range_m <= 0.0:
+        return None
+    r = np.asarray(range_m, dtype=np.float64)
+    return np.maximum(1.0, (r / float(reference_range_m)) ** 2)
 
 
 class Preprocessor:
@@ -278,9 +311,10 @@ class Preprocessor:
         """
         cfg = self.config
         t0 = time.perf_counter()
-        pts = register_points(points_optical, T_odom_base, cfg)
+        pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
-        self._accumulator.add_points(pts)
+        weights = point_support(range_m, cfg.support_reference_range_m)
+        self._accumulator.add_points(pts, weights)
         ijk, counts = self._accumulator.voxels(cfg.min_points_per_voxel)
         t2 = time.perf_counter()
         factors = _sf.shape_factors(
@@ -310,10 +344,11 @@ def preprocess_clouds(
     if not clouds:
         raise ValueError("preprocess_clouds needs at least one cloud")
     recent = list(clouds)[-cfg.accumulate_clouds:]
-    pts = np.concatenate([register_points(p, t, cfg) for p, t, _ in recent])
-    ijk, counts = voxelize(pts, cfg.voxel_size_m)
-    keep = counts >= cfg.min_points_per_voxel
-    ijk, counts = ijk[keep], counts[keep]
+    acc = VoxelAccumulator(cfg.accumulate_clouds, cfg.voxel_size_m)
+    for p, t, _ in recent:
+        pts, range_m = register_cloud(p, t, cfg)
+        acc.add_points(pts, point_support(range_m, cfg.support_reference_range_m))
+    ijk, counts = acc.voxels(cfg.min_points_per_voxel)
     factors = _sf.shape_factors(ijk, cfg.voxel_size_m, cfg.window_voxels, cfg.normalization)
     return VoxelFrame(recent[-1][2], np.asarray(cfg.voxel_size_m), ijk, counts, factors)
 

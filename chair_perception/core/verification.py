@@ -237,6 +237,20 @@ class VerifierConfig:
         0.06, "half depth of that region in front of and behind the back's plane (m)",
         low=0.0, high=1.0,
     )
+    open_above_back_max_occupancy: float = param(
+        1.0, "a chair's back ends: above it, in its plane (the same depth as below) from "
+        "open_above_gap_m to open_above_gap_m + open_above_height_m over its top, at most "
+        "this share of the cells across its width may be occupied (a wall goes on: the "
+        "shadow a chair casts on a wall behind it looks like legs and a back); 1 = no check",
+        low=0.0, high=1.0,
+    )
+    open_above_gap_m: float = param(
+        0.05, "bottom of the region checked above the back, over the back's top (m)",
+        low=0.0, high=2.0,
+    )
+    open_above_height_m: float = param(
+        0.3, "height of the region checked above the back (m)", low=0.01, high=2.0,
+    )
     seat_support_min_share: float = param(
         0.0, "a chair has a seat to sit on: at least this share of the cells of a square of "
         "2 seat_support_half_m around the seat centre must hold a voxel within "
@@ -277,7 +291,8 @@ class VerifierConfig:
         """True when a voxel check is on (then ``verify`` wants the occupied voxels)."""
         return (self.seat_support_min_share > 0.0 or self.seat_clearance_max_share < 1.0
                 or self.seat_over_clearance_min > -1.0
-                or self.open_below_back_max_occupancy < 1.0)
+                or self.open_below_back_max_occupancy < 1.0
+                or self.open_above_back_max_occupancy < 1.0)
 
     def __post_init__(self) -> None:
         # A ROS parameter file cannot hold an empty array: [""] stands for "none".
@@ -866,11 +881,17 @@ class StructureVerifier:
         if support - clearance < cfg.seat_over_clearance_min:
             return False
         backs = members[votes.of_type("back")[members]]
-        if not backs.size or cfg.open_below_back_max_occupancy >= 1.0:
+        if not backs.size:
             return True
-        return min(below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
-                                    centre, occupied, cfg)
-                   for i in backs) <= cfg.open_below_back_max_occupancy
+        if cfg.open_below_back_max_occupancy < 1.0 and min(
+                below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
+                                 centre, occupied, cfg)
+                for i in backs) > cfg.open_below_back_max_occupancy:
+            return False
+        return cfg.open_above_back_max_occupancy >= 1.0 or min(
+            above_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]), occupied,
+                             cfg)
+            for i in backs) <= cfg.open_above_back_max_occupancy
 
     def _verify_hypothesis(
         self, votes: _Votes, centre: NDArray[np.float64], taken: NDArray[np.bool_],
@@ -933,6 +954,28 @@ def below_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.flo
     longer horizontal side, |v| across it within half its depth + ``open_below_depth_m``, z
     from ``open_below_floor_m`` to ``open_below_seat_gap_m`` under the seat centre
     ``centre``. A chair's back stands on two posts; a wall or a cabinet front is solid."""
+    z_lo = cfg.open_below_floor_m
+    return _back_plane_share(back_center, back_size, back_yaw, occupied, cfg, z_lo,
+                             float(centre[2]) - cfg.open_below_seat_gap_m)
+
+
+def above_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
+                     back_yaw: float, occupied: NDArray[np.float64],
+                     cfg: VerifierConfig) -> float:
+    """Share of the cells of the back's plane (as :func:`below_back_share`) occupied from
+    ``open_above_gap_m`` to ``open_above_gap_m + open_above_height_m`` over the back's top.
+    A chair's back ends there; a wall, a cabinet or a shelf goes on."""
+    top = float(back_center[2]) + 0.5 * float(back_size[2]) + cfg.open_above_gap_m
+    return _back_plane_share(back_center, back_size, back_yaw, occupied, cfg, top,
+                             top + cfg.open_above_height_m)
+
+
+def _back_plane_share(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
+                      back_yaw: float, occupied: NDArray[np.float64], cfg: VerifierConfig,
+                      z_lo: float, z_hi: float) -> float:
+    """Share of the (u, z) cells (``open_below_cell_m``) holding a voxel between heights
+    z_lo and z_hi: u along the back's longer horizontal side over its width, within half
+    its depth + ``open_below_depth_m`` of its plane."""
     width, depth = float(max(back_size[0], back_size[1])), float(min(back_size[0],
                                                                     back_size[1]))
     axis = back_yaw + (0.5 * math.pi if back_size[1] > back_size[0] else 0.0)
@@ -941,9 +984,8 @@ def below_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.flo
     u = d[:, 0] * cu + d[:, 1] * su
     v = -d[:, 0] * su + d[:, 1] * cu
     cell_u, cell_z = cfg.open_below_cell_m
-    z_lo = cfg.open_below_floor_m
     nu = max(1, math.ceil(width / cell_u))
-    nz = math.floor((float(centre[2]) - cfg.open_below_seat_gap_m - z_lo) / cell_z)
+    nz = math.floor((z_hi - z_lo) / cell_z)
     if nz < 1:
         return 0.0
     z = occupied[:, 2]

@@ -133,7 +133,7 @@ def warmup() -> None:
     acc = VoxelAccumulator(2, (0.1, 0.1, 0.1))
     pts = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.3]])
     acc.add_points(pts)
-    acc.add_points(pts.astype(np.float32))
+    acc.add_points(pts.astype(np.float32), np.array([1.0, 2.0]))
     acc.voxels(1)
 
 
@@ -202,9 +202,10 @@ def _run_lengths(sorted_keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDA
 
 @numba.njit(cache=True)
 def _merge_counts(
-    ka: NDArray[np.int64], ca: NDArray[np.int64], kb: NDArray[np.int64], cb: NDArray[np.int64]
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Union of two sorted unique key arrays, summing the counts of common keys.
+    ka: NDArray[np.int64], ca: NDArray[np.int64], sa: NDArray[np.float64],
+    kb: NDArray[np.int64], cb: NDArray[np.int64], sb: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Union of two sorted unique key arrays, summing the counts and supports of common keys.
 
     Branch-free merge (the comparisons are unpredictable): an index advances by the truth
     value of "its key is the smallest", with a sentinel key (and count 0) past each end.
@@ -222,8 +223,13 @@ def _merge_counts(
     wa[:na] = ca
     wb = np.zeros(nb + 1, np.int64)
     wb[:nb] = cb
+    ua = np.zeros(na + 1, np.float64)
+    ua[:na] = sa
+    ub = np.zeros(nb + 1, np.float64)
+    ub[:nb] = sb
     keys = np.empty(na + nb, np.int64)
     counts = np.empty(na + nb, np.int64)
+    support = np.empty(na + nb, np.float64)
     i = 0
     j = 0
     m = 0
@@ -237,10 +243,26 @@ def _merge_counts(
         tb = 1 if y == key else 0
         keys[m] = key
         counts[m] = ta * wa[i] + tb * wb[j]
+        support[m] = ta * ua[i] + tb * ub[j]
         i += ta
         j += tb
         m += 1
-    return keys[:m], counts[:m]
+    return keys[:m], counts[:m], support[:m]
+
+
+@numba.njit(cache=True)
+def _run_sums(sorted_keys: NDArray[np.int64], weights: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Sum of ``weights`` over each run of equal keys of a sorted key array."""
+    n = sorted_keys.shape[0]
+    out = np.empty(n, np.float64)
+    m = -1
+    for p in range(n):
+        if m < 0 or sorted_keys[p] != sorted_keys[p - 1]:
+            m += 1
+            out[m] = weights[p]
+        else:
+            out[m] += weights[p]
+    return out[: m + 1].copy()
 
 
 def voxel_keys(points_m: ArrayLike, voxel_size_m: ArrayLike) -> NDArray[np.int64]:
@@ -265,13 +287,15 @@ def _unique_counts(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[
     return _run_lengths(np.sort(keys))
 
 
-def _merge_all(
-    clouds: Sequence[tuple[NDArray[np.int64], NDArray[np.int64]]],
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Union of sorted unique (keys, counts) pairs, counts summed (pairwise merges)."""
+_Cloud = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]
+
+
+def _merge_all(clouds: Sequence[_Cloud]) -> _Cloud:
+    """Union of sorted unique (keys, counts, support) triples, counts and support summed
+    (pairwise merges)."""
     parts = list(clouds)
     if not parts:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64)
     while len(parts) > 1:  # balanced: each level halves the number of arrays
         merged = [_merge_counts(*parts[i], *parts[i + 1]) for i in range(0, len(parts) - 1, 2)]
         if len(parts) % 2:
@@ -300,8 +324,11 @@ def voxelize(
 class VoxelAccumulator:
     """Voxel counts of the last ``accumulate_clouds`` clouds (first paper, section III).
 
-    Only each cloud's unique voxel keys and counts are kept, never raw points, so memory is
-    bounded by K times the voxels of one cloud whatever the run length.
+    Only each cloud's unique voxel keys, counts and supports are kept, never raw points, so
+    memory is bounded by K times the voxels of one cloud whatever the run length. A voxel's
+    support is the sum of its points' weights (1 each unless weights are given, see
+    :func:`chair_perception.core.preprocess.point_support`); :meth:`voxels` keeps the voxels
+    whose support reaches the threshold.
     """
 
     def __init__(self, accumulate_clouds: int, voxel_size_m: ArrayLike) -> None:
@@ -311,7 +338,7 @@ class VoxelAccumulator:
             raise ValueError(f"accumulate_clouds must be >= 1, got {accumulate_clouds}")
         self._k = int(accumulate_clouds)
         self._size = _as_voxel_size(voxel_size_m)
-        self._clouds: deque[tuple[NDArray[np.int64], NDArray[np.int64]]] = deque(maxlen=self._k)
+        self._clouds: deque[_Cloud] = deque(maxlen=self._k)
 
     @property
     def accumulate_clouds(self) -> int:
@@ -328,10 +355,26 @@ class VoxelAccumulator:
     def clear(self) -> None:
         self._clouds.clear()
 
-    def add_points(self, points_m: ArrayLike) -> None:
-        """Add one registered cloud (P, 3) finite points in odom, metres; drops the oldest."""
-        keys, counts = _unique_counts(voxel_keys(points_m, self._size))
-        self._clouds.append((keys, counts))
+    def add_points(self, points_m: ArrayLike, weights: ArrayLike | None = None) -> None:
+        """Add one registered cloud (P, 3) finite points in odom, metres; drops the oldest.
+
+        ``weights`` (P,) finite, positive: what each point adds to its voxel's support
+        (None: 1 each, the support is the point count).
+        """
+        keys = voxel_keys(points_m, self._size)
+        if weights is None:
+            uniq, counts = _unique_counts(keys)
+            self._clouds.append((uniq, counts, counts.astype(np.float64)))
+            return
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        if w.shape != keys.shape:
+            raise ValueError(f"weights must be one a point ({keys.size}), got {w.size}")
+        if not np.all(np.isfinite(w) & (w > 0.0)):
+            raise ValueError("weights must be finite and positive")
+        order = np.argsort(keys, kind="stable")
+        sorted_keys = keys[order]
+        uniq, counts = _run_lengths(sorted_keys)
+        self._clouds.append((uniq, counts, _run_sums(sorted_keys, w[order])))
 
     def add_voxels(self, ijk: ArrayLike, counts: ArrayLike) -> None:
         """Add one cloud already voxelised with this accumulator's voxel size."""
@@ -341,16 +384,19 @@ class VoxelAccumulator:
             raise ValueError("ijk and counts must have the same number of rows")
         order = np.argsort(keys, kind="stable")
         uniq, inverse = np.unique(keys[order], return_inverse=True)
-        summed = np.bincount(inverse.reshape(-1), weights=cnt[order], minlength=uniq.size)
-        self._clouds.append((uniq.astype(np.int64), np.rint(summed).astype(np.int64)))
+        summed = np.rint(np.bincount(inverse.reshape(-1), weights=cnt[order],
+                                     minlength=uniq.size)).astype(np.int64)
+        self._clouds.append((uniq.astype(np.int64), summed, summed.astype(np.float64)))
 
     def voxels(self, min_points_per_voxel: int = 1) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
-        """Merged voxels of the held clouds with at least ``min_points_per_voxel`` points.
+        """Merged voxels of the held clouds whose support (the point count unless points
+        were weighted) reaches ``min_points_per_voxel``.
 
-        Returns ijk (V, 3) int32 sorted by (i, j, k) and counts (V,) int32.
+        Returns ijk (V, 3) int32 sorted by (i, j, k) and counts (V,) int32 (points).
         """
         if not self._clouds:
             return np.zeros((0, 3), np.int32), np.zeros(0, np.int32)
-        keys, counts = _merge_all(self._clouds)
-        keep = counts >= min_points_per_voxel
+        keys, counts, support = _merge_all(self._clouds)
+        # a small tolerance: weights summed in another order must not flip a voxel
+        keep = support >= min_points_per_voxel - 1e-9
         return unpack_keys(keys[keep]), counts[keep].astype(np.int32)

@@ -58,6 +58,7 @@ from chair_perception.core.classifier import PartClassifier, TreeEnsemble, fit_p
 from chair_perception.core.config import from_mapping
 from chair_perception.core.features import FeatureSpec, VoxelIndex, box_features, feature_names
 from chair_perception.core.particle_filter import PartFilterConfig, birth_proposal
+from chair_perception.core.preprocess import PreprocessorConfig
 from chair_perception.core.voxels import VoxelFrame
 
 PART_TYPES = ("leg", "seat", "back")
@@ -343,14 +344,23 @@ def plan_runs(quick: bool) -> tuple[list[RunSpec], list[RunSpec]]:
     return train, evaluation
 
 
-def run_frames(run: RunSpec, windows: int, duration_s: float) -> list[tuple[VoxelFrame, Any]]:
+def run_preprocessor(run: RunSpec, preprocessor: PreprocessorConfig | None
+                     ) -> PreprocessorConfig:
+    """The preprocessor of a run: ``preprocessor`` (default: the defaults) at the run's
+    camera mount."""
+    base = preprocessor if preprocessor is not None else PreprocessorConfig()
+    return dataclasses.replace(base, **run.mount())
+
+
+def run_frames(run: RunSpec, windows: int, duration_s: float,
+               preprocessor: PreprocessorConfig | None = None) -> list[tuple[VoxelFrame, Any]]:
     """Voxel frames (world frame, true poses) of ``windows`` windows spread over one run."""
-    from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig
+    from chair_perception.core.preprocess import Preprocessor
     from chair_perception.core.simulation import SimConfig, Simulator
 
     sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs,
                               config=SimConfig(duration_s=duration_s, **run.mount()))
-    pcfg = PreprocessorConfig(**run.mount())
+    pcfg = run_preprocessor(run, preprocessor)
     k = pcfg.accumulate_clouds
     n = sim.frame_count
     starts = np.linspace(0, max(n - k, 0), windows).astype(int)
@@ -368,13 +378,15 @@ def run_frames(run: RunSpec, windows: int, duration_s: float) -> list[tuple[Voxe
 
 
 def collect(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
-            specs: dict[str, FeatureSpec], windows: int, duration_s: float, seed: int, log: Any
+            specs: dict[str, FeatureSpec], windows: int, duration_s: float, seed: int, log: Any,
+            preprocessor: PreprocessorConfig | None = None,
             ) -> dict[str, list[tuple[NDArray[np.float64], NDArray[np.int64]]]]:
-    """Per part type, per run: (features, labels)."""
+    """Per part type, per run: (features, labels); voxels made by ``preprocessor`` (default:
+    the defaults) at each run's mount."""
     data: dict[str, list[tuple[NDArray[np.float64], NDArray[np.int64]]]] = {t: [] for t in cfgs}
     for r, run in enumerate(runs):
         t0 = time.perf_counter()
-        frames = run_frames(run, windows, duration_s)
+        frames = run_frames(run, windows, duration_s, preprocessor)
         rng = np.random.default_rng([seed, run.seed])
         for t, cfg in cfgs.items():
             xs, ys = [], []
@@ -401,7 +413,8 @@ def mining_runs(quick: bool) -> list[RunSpec]:
 
 def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
                         models: dict[str, PartClassifier], frames: int, seed: int, log: Any,
-                        n_jitter: int = 2) -> dict[str, list[NDArray[np.float64]]]:
+                        n_jitter: int = 2, preprocessor: PreprocessorConfig | None = None,
+                        ) -> dict[str, list[NDArray[np.float64]]]:
     """Features of the boxes the filters hold that match no true part (hard negatives).
 
     Each run is simulated frame by frame (consecutive clouds through the preprocessor at the
@@ -412,7 +425,7 @@ def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
     negatives) gives its features and those of ``n_jitter`` slightly moved
     copies. Returns, per part type, one (B, F) array a run.
     """
-    from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig
+    from chair_perception.core.preprocess import Preprocessor
     from chair_perception.core.simulation import SimConfig, Simulator
     from chair_perception.core.tiled_filter import make_part_filter
 
@@ -422,7 +435,7 @@ def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
         sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs,
                                   config=SimConfig(duration_s=frames / 15.0 + 1.0,
                                                    **run.mount()))
-        pre = Preprocessor(PreprocessorConfig(**run.mount()))
+        pre = Preprocessor(run_preprocessor(run, preprocessor))
         rng = np.random.default_rng([seed, run.seed, 3])
         filters = {t: make_part_filter(cfg, models[t], np.random.default_rng([seed, run.seed, i]))
                    for i, (t, cfg) in enumerate(cfgs.items())}
@@ -490,6 +503,14 @@ def training_filter_config(cfg: PartFilterConfig) -> PartFilterConfig:
     classifiers trained on centred births held more false backs: chair precision 0.88
     against 0.995 on the training-design recordings, centring on at run time in both)."""
     return dataclasses.replace(cfg, birth_centering_iterations=0, birth_yaw_from_voxels=False)
+
+
+def training_preprocessor_config(cfg: PreprocessorConfig) -> PreprocessorConfig:
+    """The preprocessor that makes the training and mining voxels: every point counts 1, as
+    the paper's (the range-weighted support is a run-time choice: models trained on voxels
+    weighted from 3.2 m grew stricter at range, chair recall 0.37 against 0.59 on the
+    training-design recordings, two seed sets, weighting on at run time in both)."""
+    return dataclasses.replace(cfg, support_reference_range_m=0.0)
 
 
 @dataclass(frozen=True)
@@ -699,6 +720,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "runs, add the false parts they hold as negatives, retrain)")
     parser.add_argument("--mine-frames", type=int, default=60,
                         help="consecutive frames a mining run")
+    parser.add_argument("--params", action="append", default=[], metavar="FILE",
+                        help="parameter YAML overriding the nodes' files (repeatable, as "
+                             "detect takes them): the voxel preprocessor's and the part "
+                             "filters' parameters the models are trained with")
     parser.add_argument("--mount-range", type=float, nargs=4, default=None,
                         metavar=("H_LO", "H_HI", "PITCH_LO", "PITCH_HI"),
                         help="training and mining runs with camera mounts drawn per run: "
@@ -730,13 +755,20 @@ def run(args: argparse.Namespace) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     types = tuple(t.strip() for t in str(args.types).split(",") if t.strip())
+    from chair_perception.tools.detect import load_pipeline_config
+
     config_dir = _config_dir()
     out = Path(args.out) if args.out else config_dir / "models"
     try:
-        cfgs = {t: training_filter_config(load_filter_config(t, config_dir)) for t in types}
-    except (ValueError, OSError) as exc:
+        pipeline = load_pipeline_config(args.params or [], config_dir)
+        filters = {f.part_type: f for f in pipeline.part_filters}
+        cfgs = {t: training_filter_config(filters[t] if t in filters
+                                          else load_filter_config(t, config_dir))
+                for t in types}
+    except (ValueError, OSError) as exc:  # ConfigError is a ValueError
         print(f"train: {exc}", file=sys.stderr)
         return 2
+    preprocessor = training_preprocessor_config(pipeline.preprocessor)
     specs = {t: feature_spec_for(t) for t in types}
     try:
         trees = parse_trees(args.trees, types)
@@ -765,8 +797,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         log(f"train: {len(train_runs)} training runs (train designs), {len(eval_runs)} "
             "evaluation runs (held-out designs)")
-        train_data = collect(train_runs, cfgs, specs, windows, duration, args.seed, log)
-        eval_data = collect(eval_runs, cfgs, specs, windows, duration, args.seed + 1, log)
+        train_data = collect(train_runs, cfgs, specs, windows, duration, args.seed, log,
+                             preprocessor)
+        eval_data = collect(eval_runs, cfgs, specs, windows, duration, args.seed + 1, log,
+                            preprocessor)
         if cache is not None:
             cache.parent.mkdir(parents=True, exist_ok=True)
             arrays: dict[str, Any] = {}
@@ -796,7 +830,7 @@ def run(args: argparse.Namespace) -> int:
     for rnd in range(max(0, args.mine_rounds)):
         log(f"train: hard-negative mining round {rnd + 1} on {len(mine)} runs")
         found = mine_hard_negatives(mine, cfgs, models, args.mine_frames,
-                                    args.seed + 10 * rnd, log)
+                                    args.seed + 10 * rnd, log, preprocessor=preprocessor)
         last = rnd == args.mine_rounds - 1
         for t in types:
             if hard[t]:
