@@ -8,6 +8,9 @@
     support_reference_range_m: 3.0        # r0: a point at range r > 3 m counts (r/r0)^2 towards n
                                           #   (a far surface keeps its voxels; 0 = off, the
                                           #   paper); measured: see README "Quality"
+    support_reference_focal_px: 200.0     # r0 is for this camera (sqrt(fx fy), px: 176x144 over
+                                          #   47.5x39.6 deg); a cloud's own focal length, read
+                                          #   from its rays, scales r0 (0 = r0 as it is)
     window_voxels: [21, 21, 15]           # shape-factor window (odd); figure 3 uses [11, 11, 3]
     normalization: sum                    # sum (eq. 2) | max (eq. 1) | volume (eq. 3)
     camera_mount_xyz: [0.0, 0.0, 1.1]     # metres in base_link

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -16,10 +18,12 @@ from chair_perception.core.geometry import (
 from chair_perception.core.preprocess import (
     Preprocessor,
     PreprocessorConfig,
+    cloud_focal_px,
     point_support,
     preprocess_clouds,
     register_points,
     smooth_ranges,
+    support_range_m,
 )
 from chair_perception.core.shape_factors import shape_factors
 from chair_perception.errors import CloudFormatError, ConfigError
@@ -253,3 +257,28 @@ def test_range_weighted_support_keeps_a_far_surface_and_leaves_near_ones_alone()
             assert np.all(b.counts >= 1) and np.all(a.counts >= 3)
             pure = preprocess_clouds([(cloud, pose, 0.0)], cfg)
             np.testing.assert_array_equal(pure.ijk, b.ijk)
+
+
+@pytest.mark.parametrize("width,height", [(176, 144), (352, 288), (160, 124)])
+def test_focal_length_read_from_the_rays_of_an_organised_cloud(width, height):
+    """Noise, flying pixels and outliers move a point along its ray: the cloud's own rays
+    give its camera's focal length, and so the range weighting of another camera."""
+    from chair_perception.core.camera import CameraModel
+    from chair_perception.core.simulation import Simulator
+
+    cam = CameraModel(width=width, height=height)
+    cloud = Simulator.from_seed("cafeteria", 3, camera=cam).frame(10).points_optical
+    assert cloud_focal_px(cloud) == pytest.approx(math.sqrt(cam.fx * cam.fy), rel=1e-4)
+    cfg = PreprocessorConfig(support_reference_range_m=3.0, support_reference_focal_px=200.0)
+    want = 3.0 * round(math.sqrt(cam.fx * cam.fy) / 200.0, 2)
+    assert support_range_m(cfg, cloud) == pytest.approx(want)
+    # The SR-3000-like camera is the reference: r0 exactly as configured.
+    if width == 176:
+        assert support_range_m(cfg, cloud) == 3.0
+    # Unorganised or nearly empty clouds, or the scaling off: r0 as it is.
+    assert cloud_focal_px(cloud.reshape(-1, 3)) is None
+    empty = np.full_like(cloud, np.nan)
+    empty[0, 0] = [0.0, 0.0, 1.0]
+    assert cloud_focal_px(empty) is None and support_range_m(cfg, empty) == 3.0
+    off = PreprocessorConfig(support_reference_range_m=3.0)
+    assert support_range_m(off, cloud) == 3.0

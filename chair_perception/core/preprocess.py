@@ -48,6 +48,14 @@ class PreprocessorConfig:
         "far one still gives a voxel (a camera's rays spread as r^2)",
         low=0.0, high=100.0,
     )
+    support_reference_focal_px: float = param(
+        0.0,
+        "the camera support_reference_range_m is for, as its focal length sqrt(fx fy) in "
+        "pixels (the SR-3000-like 176x144 camera: 200); an organised cloud's own focal length "
+        "(read from its rays) scales r0, a camera with twice the pixels a radian giving a "
+        "surface four times the points; 0 = r0 as it is",
+        low=0.0, high=100000.0,
+    )
     window_voxels: tuple[int, ...] = param(
         (21, 21, 15), "shape-factor window along x, y, z, in voxels (odd)",
         low=1, high=201, length=3, odd=True,
@@ -256,6 +264,45 @@ def register_cloud(
     return np.ascontiguousarray(out[keep]), np.sqrt(r2[keep])
 
 
+def cloud_focal_px(points_optical: ArrayLike, min_pairs: int = 50) -> float | None:
+    """The focal length sqrt(fx fy), pixels, of the pinhole camera that made an organised
+    cloud (H, W, 3), or None (unorganised, or fewer than ``min_pairs`` pairs of valid
+    neighbours along a row or a column).
+
+    A pixel's point lies on its ray whatever its range (noise, flying pixels and outliers
+    move it along the ray), so x/z grows by exactly 1/fx from a pixel to its right-hand
+    neighbour and y/z by 1/fy from a pixel to the one below: the medians of those steps over
+    valid neighbours (every eighth row or column) give fx and fy.
+    """
+    p = np.asarray(points_optical)
+    if p.ndim != 3 or min(p.shape[:2]) < 2 or p.shape[2] != 3:
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rows = p[::8].astype(np.float64)
+        cols = p[:, ::8].astype(np.float64)
+        tx = rows[..., 0] / rows[..., 2]
+        ty = cols[..., 1] / cols[..., 2]
+        dx = np.diff(tx, axis=1)
+        dy = np.diff(ty, axis=0)
+    dx = dx[np.isfinite(dx) & (dx > 0.0)]
+    dy = dy[np.isfinite(dy) & (dy > 0.0)]
+    if dx.size < min_pairs or dy.size < min_pairs:
+        return None
+    return float(1.0 / math.sqrt(float(np.median(dx)) * float(np.median(dy))))
+
+
+def support_range_m(config: PreprocessorConfig, points_optical: ArrayLike) -> float:
+    """``support_reference_range_m`` for this cloud: scaled by the cloud's focal length over
+    ``support_reference_focal_px`` (the ratio rounded to 0.01) when both are known."""
+    r0 = config.support_reference_range_m
+    if r0 <= 0.0 or config.support_reference_focal_px <= 0.0:
+        return r0
+    focal = cloud_focal_px(points_optical)
+    if focal is None:
+        return r0
+    return r0 * round(focal / config.support_reference_focal_px, 2)
+
+
 def point_support(range_m: ArrayLike, reference_range_m: float) -> NDArray[np.float64] | None:
     """What each point counts towards ``min_points_per_voxel``: ``max(1, (r / r0)^2)``, or
     None (every point 1) when ``reference_range_m`` is 0.
@@ -313,7 +360,7 @@ class Preprocessor:
         t0 = time.perf_counter()
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
-        weights = point_support(range_m, cfg.support_reference_range_m)
+        weights = point_support(range_m, support_range_m(cfg, points_optical))
         self._accumulator.add_points(pts, weights)
         ijk, counts = self._accumulator.voxels(cfg.min_points_per_voxel)
         t2 = time.perf_counter()
@@ -347,7 +394,7 @@ def preprocess_clouds(
     acc = VoxelAccumulator(cfg.accumulate_clouds, cfg.voxel_size_m)
     for p, t, _ in recent:
         pts, range_m = register_cloud(p, t, cfg)
-        acc.add_points(pts, point_support(range_m, cfg.support_reference_range_m))
+        acc.add_points(pts, point_support(range_m, support_range_m(cfg, p)))
     ijk, counts = acc.voxels(cfg.min_points_per_voxel)
     factors = _sf.shape_factors(ijk, cfg.voxel_size_m, cfg.window_voxels, cfg.normalization)
     return VoxelFrame(recent[-1][2], np.asarray(cfg.voxel_size_m), ijk, counts, factors)
