@@ -294,13 +294,17 @@ def cloud_focal_px(points_optical: ArrayLike, min_pairs: int = 50) -> float | No
 def support_range_m(config: PreprocessorConfig, points_optical: ArrayLike) -> float:
     """``support_reference_range_m`` for this cloud: scaled by the cloud's focal length over
     ``support_reference_focal_px`` (the ratio rounded to 0.01) when both are known."""
-    r0 = config.support_reference_range_m
-    if r0 <= 0.0 or config.support_reference_focal_px <= 0.0:
-        return r0
+    if config.support_reference_range_m <= 0.0 or config.support_reference_focal_px <= 0.0:
+        return config.support_reference_range_m
     focal = cloud_focal_px(points_optical)
     if focal is None:
-        return r0
-    return r0 * round(focal / config.support_reference_focal_px, 2)
+        return config.support_reference_range_m
+    return _scaled_support_range(config, focal)
+
+
+def _scaled_support_range(config: PreprocessorConfig, focal_px: float) -> float:
+    return config.support_reference_range_m * round(
+        focal_px / config.support_reference_focal_px, 2)
 
 
 def point_support(range_m: ArrayLike, reference_range_m: float) -> NDArray[np.float64] | None:
@@ -331,10 +335,26 @@ class Preprocessor:
             self.config.accumulate_clouds, self.config.voxel_size_m
         )
         self.last_timings_ms: dict[str, float] = {}
+        # support range a cloud shape (H, W): the camera's focal length is read once
+        self._support_range: dict[tuple[int, ...], float] = {}
 
     def reset(self) -> None:
         """Forget the accumulated clouds."""
         self._accumulator.clear()
+
+    def _support_range_m(self, points_optical: ArrayLike) -> float:
+        """:func:`support_range_m`, the focal length read once a cloud shape (a camera's rays
+        do not change; a cloud that cannot tell leaves it to the next one)."""
+        cfg = self.config
+        if cfg.support_reference_range_m <= 0.0 or cfg.support_reference_focal_px <= 0.0:
+            return cfg.support_reference_range_m
+        shape = tuple(np.shape(points_optical)[:-1])
+        if shape not in self._support_range:
+            focal = cloud_focal_px(points_optical)
+            if focal is None:
+                return cfg.support_reference_range_m
+            self._support_range[shape] = _scaled_support_range(cfg, focal)
+        return self._support_range[shape]
 
     @property
     def clouds_held(self) -> int:
@@ -360,7 +380,7 @@ class Preprocessor:
         t0 = time.perf_counter()
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
-        weights = point_support(range_m, support_range_m(cfg, points_optical))
+        weights = point_support(range_m, self._support_range_m(points_optical))
         self._accumulator.add_points(pts, weights)
         ijk, counts = self._accumulator.voxels(cfg.min_points_per_voxel)
         t2 = time.perf_counter()

@@ -881,17 +881,21 @@ class StructureVerifier:
         if support - clearance < cfg.seat_over_clearance_min:
             return False
         backs = members[votes.of_type("back")[members]]
-        if not backs.size:
-            return True
-        if cfg.open_below_back_max_occupancy < 1.0 and min(
-                below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
-                                 centre, occupied, cfg)
-                for i in backs) > cfg.open_below_back_max_occupancy:
-            return False
-        return cfg.open_above_back_max_occupancy >= 1.0 or min(
-            above_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]), occupied,
-                             cfg)
-            for i in backs) <= cfg.open_above_back_max_occupancy
+
+        def below(i: int) -> float:
+            return below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
+                                    centre, occupied, cfg)
+
+        def above(i: int) -> float:
+            return above_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
+                                    occupied, cfg)
+
+        # The best-placed back decides each check (one back of the chair is enough).
+        for limit, share in ((cfg.open_below_back_max_occupancy, below),
+                             (cfg.open_above_back_max_occupancy, above)):
+            if backs.size and limit < 1.0 and min(share(int(i)) for i in backs) > limit:
+                return False
+        return True
 
     def _verify_hypothesis(
         self, votes: _Votes, centre: NDArray[np.float64], taken: NDArray[np.bool_],
