@@ -113,3 +113,45 @@ def test_float32_multiarray() -> None:
     back = deserialize_message(serialize_message(msg), Float32MultiArray)
     np.testing.assert_allclose(np.asarray(back.data), [0.1, 0.2, 0.7], rtol=1e-6)
     assert back.layout.dim[0].size == 3 and back.layout.dim[0].label == "r"
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 5000])
+@pytest.mark.parametrize("ns,frame", [("voxels", "odom"), ("leg_particles", "map"), ("v", "")])
+def test_list_markers_serialized_from_numpy_read_back_as_built(n, ns, frame):
+    """The bytes written from numpy are the message the Point objects would give, for cube
+    and sphere lists, alone or after other markers, whatever the strings' lengths."""
+    from chair_perception.io.messages import (
+        box_marker,
+        cube_list_marker,
+        serialized_list_marker_array,
+        sphere_list_marker,
+    )
+
+    rng = np.random.default_rng(n)
+    xyz, rgb = rng.normal(size=(n, 3)), rng.random((n, 3))
+    stamp = Time(sec=12, nanosec=345)
+    cubes = serialized_list_marker_array(Marker.CUBE_LIST, ns, 0, xyz, (0.015, 0.015, 0.07),
+                                         rgb, frame, stamp)
+    want = m.marker_array([cube_list_marker(ns, 0, xyz, (0.015, 0.015, 0.07), rgb, frame,
+                                          stamp)], delete_all=True)
+    assert deserialize_message(cubes, MarkerArray) == _round_trip(want)
+    boxes = [box_marker("leg_parts", i, [i, 0.0, 0.2], [0.03, 0.03, 0.4], 0.1 * i,
+                        (1.0, 0.0, 0.0, 0.6), frame, stamp) for i in range(n % 4)]
+    spheres = serialized_list_marker_array(Marker.SPHERE_LIST, ns, 7, xyz, 0.015,
+                                           (0.2, 0.4, 0.6, 1.0), frame, stamp, before=boxes)
+    want = m.marker_array([*boxes, sphere_list_marker(ns, 7, xyz, 0.015, (0.2, 0.4, 0.6, 1.0),
+                                                    frame, stamp)], delete_all=True)
+    assert deserialize_message(spheres, MarkerArray) == _round_trip(want)
+
+
+def _round_trip(msg: MarkerArray) -> MarkerArray:
+    """As a subscriber gets it (float32 colours)."""
+    return deserialize_message(serialize_message(msg), MarkerArray)
+
+
+def test_list_marker_colours_must_match_the_points():
+    from chair_perception.io.messages import serialized_list_marker_array
+
+    with pytest.raises(ValueError, match="colours"):
+        serialized_list_marker_array(Marker.CUBE_LIST, "v", 0, np.zeros((4, 3)), 0.1,
+                                     np.zeros((3, 4)), "odom", Time())

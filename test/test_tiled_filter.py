@@ -8,6 +8,7 @@ from chair_perception.core.particle_filter import PartFilter, PartFilterConfig
 from chair_perception.core.parts import PartEstimates
 from chair_perception.core.tiled_filter import (
     TiledPartFilter,
+    _TileBand,
     convolve_counts,
     deduplicate,
     make_part_filter,
@@ -108,6 +109,25 @@ def test_empty_frames_and_max_tiles():
     assert len(pf.tiles) == 2
     with pytest.raises(ValueError, match="voxel_size_m"):
         pf.step(VoxelFrame.empty(1.0, (0.02, 0.02, 0.07)))
+
+
+def test_tile_band_groups_voxels_by_tile_on_both_sides_of_the_origin():
+    """Voxels of tiles with negative and positive indices: the tiles sorted as (ix, iy)
+    pairs, each voxel in its own tile, the counts those of a direct grouping."""
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(-3.5, 3.5, (400, 2))
+    ijk = np.column_stack([np.floor(xy / SIZE[:2]), np.full(400, 3)]).astype(np.int32)
+    ijk = np.unique(ijk, axis=0)
+    frame = VoxelFrame(0.0, SIZE, ijk, np.full(len(ijk), 3), np.full((len(ijk), 3), 1 / 3))
+    band = _TileBand.of(frame, TILED)
+    keys = np.floor(frame.centers_m[band.voxels, 0:2] / TILED.tile_size_m).astype(int)
+    want = sorted({(int(i), int(j)) for i, j in keys})
+    assert band.tiles == want and any(i < 0 for i, _ in want) and any(j > 0 for _, j in want)
+    for v, t in zip(band.voxels, band.tile_of_voxel, strict=True):
+        assert tuple(np.floor(frame.centers_m[v, 0:2] / TILED.tile_size_m).astype(int)) \
+            == band.tiles[t]
+    np.testing.assert_array_equal(band.counts, [sum(1 for k in keys if tuple(k) == t)
+                                                for t in want])
 
 
 def test_convolve_counts():

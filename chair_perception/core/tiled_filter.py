@@ -49,6 +49,10 @@ from chair_perception.core.voxels import VoxelFrame
 
 Tile = tuple[int, int]
 
+#: Tile indices are packed as ix · span + (iy + span / 2): exact for |ix|, |iy| < 2^31
+#: (a 1 m tile: two million kilometres).
+_TILE_KEY_SPAN = 2**32
+
 
 def make_part_filter(config: PartFilterConfig, classifier: Any,
                      rng: np.random.Generator) -> PartFilter | TiledPartFilter:
@@ -103,9 +107,13 @@ class _TileBand:
     def of(frame: VoxelFrame, config: PartFilterConfig) -> _TileBand:
         voxels = birth_voxels(frame, config)
         keys = np.floor(frame.centers_m[voxels, 0:2] / config.tile_size_m).astype(np.int64)
-        uniq, inverse, counts = np.unique(keys.reshape(-1, 2), axis=0, return_inverse=True,
-                                          return_counts=True)
-        return _TileBand(voxels, [(int(i), int(j)) for i, j in uniq],
+        # One int64 a tile, ordered as (ix, iy) are: np.unique on it is a plain sort, many
+        # times faster than np.unique(axis=0) on the pairs (which sorts them as raw bytes).
+        packed = keys[:, 0] * _TILE_KEY_SPAN + (keys[:, 1] + _TILE_KEY_SPAN // 2)
+        uniq, inverse, counts = np.unique(packed, return_inverse=True, return_counts=True)
+        ix = uniq // _TILE_KEY_SPAN
+        iy = uniq - ix * _TILE_KEY_SPAN - _TILE_KEY_SPAN // 2
+        return _TileBand(voxels, [(int(i), int(j)) for i, j in zip(ix, iy, strict=True)],
                          inverse.reshape(-1), counts)
 
     def voxels_of(self, tile: Tile) -> NDArray[np.int64]:

@@ -271,7 +271,8 @@ def _points(xyz: ArrayLike) -> list[Point]:
     return [Point(x=x, y=y, z=z) for x, y, z in arr.tolist()]
 
 
-def _colors(rgba: ArrayLike, n: int) -> list[ColorRGBA]:
+def _rgba(rgba: ArrayLike, n: int) -> NDArray[np.float64]:
+    """(n, 4) colours in [0, 1] from (4,), (n, 3) (opaque) or (n, 4)."""
     c = np.clip(np.asarray(rgba, dtype=np.float64), 0.0, 1.0)
     if c.ndim == 1:
         c = np.broadcast_to(c, (n, c.size))
@@ -279,7 +280,11 @@ def _colors(rgba: ArrayLike, n: int) -> list[ColorRGBA]:
         c = np.concatenate([c, np.ones((len(c), 1))], axis=1)
     if c.shape != (n, 4):
         raise ValueError(f"colours must be (4,), ({n}, 3) or ({n}, 4), got {c.shape}")
-    return [ColorRGBA(r=r, g=g, b=b, a=a) for r, g, b, a in c.tolist()]
+    return c
+
+
+def _colors(rgba: ArrayLike, n: int) -> list[ColorRGBA]:
+    return [ColorRGBA(r=r, g=g, b=b, a=a) for r, g, b, a in _rgba(rgba, n).tolist()]
 
 
 def _list_marker(
@@ -312,6 +317,63 @@ def cube_list_marker(
 ) -> Marker:
     """A CUBE_LIST marker: cube centres (N, 3) m, one size (3,) m, colours (N, 4) or (4,)."""
     return _list_marker(Marker.CUBE_LIST, ns, marker_id, centers, scale, colors, frame_id, stamp)
+
+
+def serialized_list_marker_array(
+    kind: int,
+    ns: str,
+    marker_id: int,
+    centers: ArrayLike,
+    scale: ArrayLike,
+    colors: ArrayLike,
+    frame_id: str,
+    stamp: Stamp,
+    *,
+    before: Sequence[Marker] = (),
+) -> bytes:
+    """``marker_array([*before, list marker], delete_all=True)`` serialized (CDR), where the
+    list marker is what ``cube_list_marker`` / ``sphere_list_marker`` give for ``kind``
+    (``Marker.CUBE_LIST``, ``Marker.SPHERE_LIST``): the message ``deserialize_message``
+    reads back, for a publisher's ``publish(bytes)``.
+
+    A message of tens of thousands of ``Point`` / ``ColorRGBA`` objects takes a quarter of a
+    second to build and serialize in Python (43k voxels: ~0.26 s); here the message is
+    serialized once without them, and the two arrays are written into it from numpy. Colours
+    as the list markers take them ((N, 4), (N, 3) or (4,); clipped to [0, 1]).
+    """
+    from rclpy.serialization import serialize_message
+
+    pts = np.ascontiguousarray(np.asarray(centers, dtype=np.float64).reshape(-1, 3))
+    n = len(pts)
+    c = _rgba(colors, n)
+    real_scale = np.broadcast_to(np.asarray(scale, dtype=np.float64).ravel(), (3,))
+    # Serialized without points and colours, with a scale no other field holds: the scale's
+    # 24 bytes locate the fields after it (Marker.msg: scale, color, lifetime, frame_locked,
+    # points, colors, ...), whatever the header and namespace strings before.
+    template = _list_marker(int(kind), ns, marker_id, np.zeros((0, 3)), _SENTINEL_SCALE,
+                            np.zeros((0, 4)), frame_id, stamp)
+    raw = bytes(serialize_message(marker_array([*before, template], delete_all=True)))
+    key = _SENTINEL_SCALE.tobytes()
+    at = raw.find(key)
+    if at < 0 or raw.find(key, at + 1) >= 0:
+        raise RuntimeError("unexpected Marker serialization (scale not found once)")
+    # After the scale: color (4 float32), lifetime (int32 + uint32), frame_locked (1 byte),
+    # then the points' count aligned on 4 (offsets count from the payload, after 4 bytes).
+    count_at = at + 24 + 16 + 8 + 1
+    count_at += (-(count_at - 4)) % 4
+    if raw[count_at:count_at + 8] != bytes(8):
+        raise RuntimeError("unexpected Marker serialization (no empty points and colours)")
+    head = raw[:at] + real_scale.tobytes() + raw[at + 24:count_at]
+    if n == 0:
+        return head + raw[count_at:]
+    pad = (-(count_at + 4 - 4)) % 8  # float64 aligned on 8 from the payload
+    count = np.uint32(n).tobytes()
+    return b"".join((head, count, bytes(pad), pts.tobytes(), count,
+                     c.astype(np.float32).tobytes(), raw[count_at + 8:]))
+
+
+#: A scale no Marker field holds by chance (three distinct subnormal-free tiny values).
+_SENTINEL_SCALE = np.array([1.234567890123e-150, 2.345678901234e-151, 3.456789012345e-152])
 
 
 def sphere_list_marker(

@@ -23,17 +23,13 @@ from nav_msgs.msg import Odometry
 from numpy.typing import NDArray
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from visualization_msgs.msg import MarkerArray
+from visualization_msgs.msg import Marker, MarkerArray
 
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig, warmup
 from chair_perception.core.voxels import VoxelFrame
 from chair_perception.errors import CloudFormatError
-from chair_perception.io.messages import (
-    cube_list_marker,
-    make_header,
-    marker_array,
-)
+from chair_perception.io.messages import make_header, serialized_list_marker_array
 from chair_perception.io.pointcloud import make_cloud, read_xyz
 from chair_perception.nodes.common import (
     ODOM_QOS,
@@ -234,11 +230,11 @@ class VoxelPreprocessorNode(Node):
             "linear": sf[:, 0], "planar": sf[:, 1], "spherical": sf[:, 2],
         }, header))
         if cfg.publish_markers and self._marker_pub.get_subscription_count() > 0:
-            colours = np.concatenate([sf, np.ones((len(sf), 1), np.float32)], axis=1)
-            marker = cube_list_marker(
-                "voxels", 0, centres, frame.voxel_size_m, colours, cfg.odom_frame, stamp
-            )
-            self._marker_pub.publish(marker_array([marker], delete_all=True))
+            # Serialized from numpy: tens of thousands of voxels as Point objects would cost
+            # the node a quarter of a second a frame whenever rviz or a recorder listens.
+            self._marker_pub.publish(serialized_list_marker_array(
+                Marker.CUBE_LIST, "voxels", 0, centres, frame.voxel_size_m, sf, cfg.odom_frame,
+                stamp))
 
 
 def main(args: Sequence[str] | None = None) -> int:
