@@ -8,6 +8,9 @@
     support_reference_range_m: 3.0        # r0: a point at range r > 3 m counts (r/r0)^2 towards n
                                           #   (a far surface keeps its voxels; 0 = off, the
                                           #   paper); measured: see README "Quality"
+    support_max_weight: 0.0               # the most a point counts (0 = no bound); 2.78 (the
+                                          #   weight of 5 m): a lone far point never makes a
+                                          #   voxel, 1.7x the speed (config/realtime.yaml)
     support_reference_focal_px: 200.0     # r0 is for this camera (sqrt(fx fy), px: 176x144 over
                                           #   47.5x39.6 deg); a cloud's own focal length, read
                                           #   from its rays, scales r0 (0 = r0 as it is)

@@ -141,6 +141,24 @@ def test_plays_recorded_stamps_in_order_with_clock(sample_bag: Path, listener: L
     assert 10.0 < step_ms < 40.0, step_ms
 
 
+def test_waits_for_the_named_nodes_to_subscribe(sample_bag: Path, listener: Listener) -> None:
+    """Every topic has a subscriber (the listener) at once; the player still waits for the
+    node it is told to wait for (a node warming up), and plays once that node subscribes."""
+    proc = start("bag_player", f"bag:={sample_bag}", "wait_for_subscribers_s:=30.0",
+                 "wait_for_nodes:=[late_node]")
+    try:
+        listener.spin_until(lambda: False, 4.0)
+        assert listener.odom == [] and proc.poll() is None
+        late = Node("late_node", context=listener.context)
+        late.create_subscription(Clock, "/unrelated", lambda _m: None, 1)
+        listener.executor.add_node(late)
+        assert listener.spin_until(lambda: len(listener.odom) > 5, 20.0)
+    finally:
+        listener.spin_while(proc, 20.0)
+        code, err = stop(proc)
+    assert code == 0, err
+
+
 def test_sigint_while_looping_exits_cleanly_and_recorder_finalises(
     sample_bag: Path, listener: Listener, tmp_path: Path
 ) -> None:

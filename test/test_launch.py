@@ -37,6 +37,7 @@ def test_bag_replaces_the_simulator_and_turns_on_sim_time(tmp_path):
     assert specs[0].executable == "bag_player"
     assert "camera_sim" not in {s.executable for s in specs}
     assert f"bag:={bag.resolve()}" in specs[0].command()
+    assert f"wait_for_subscribers_s:={launch.BAG_WAIT_S}" in specs[0].command()
     for s in specs[1:]:
         assert "use_sim_time:=true" in s.command()
 
@@ -53,6 +54,30 @@ def test_every_node_gets_its_parameter_file_and_name():
         cmd = s.command()
         assert f"__node:={s.name}" in cmd
         assert all(str(p) in cmd for p in s.params)
+
+
+def test_params_files_reach_every_node_after_its_own(tmp_path):
+    extra = tmp_path / "faster.yaml"
+    extra.write_text("/**:\n  ros__parameters:\n    support_max_weight: 2.78\n")
+    specs = launch.plan(_args(scene="cafeteria", record=str(tmp_path / "out"),
+                              params=[str(extra)]))
+    for s in specs:
+        cmd = s.command()
+        files = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--params-file"]
+        assert files[-1] == str(extra), s.name
+        assert files[:-1] == [str(p) for p in s.params[:-1]]
+    with pytest.raises(ConfigError, match=r"missing\.yaml"):
+        launch.plan(_args(params=[str(tmp_path / "missing.yaml")]))
+
+
+def test_the_realtime_file_bounds_the_support_and_nothing_else():
+    from chair_perception.tools.detect import load_pipeline_config
+
+    shipped = load_pipeline_config([])
+    fast = load_pipeline_config([str(launch.config_dir() / "realtime.yaml")])
+    assert shipped.preprocessor.support_max_weight == 0.0
+    assert fast.preprocessor.support_max_weight == pytest.approx(2.78)
+    assert fast.part_filters == shipped.part_filters and fast.verifier == shipped.verifier
 
 
 @pytest.mark.parametrize(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -232,6 +233,33 @@ def test_point_support_weights_far_points_by_the_spread_of_the_rays():
     assert point_support([1.0, 5.0], 0.0) is None
     np.testing.assert_allclose(point_support([1.0, 3.0, 4.0, 6.0], 3.0),
                                [1.0, 1.0, 16 / 9, 4.0])
+
+
+def test_point_support_bounded_by_max_weight():
+    np.testing.assert_allclose(point_support([1.0, 4.0, 5.0, 7.5], 3.0, 25 / 9),
+                               [1.0, 16 / 9, 25 / 9, 25 / 9])
+    np.testing.assert_allclose(point_support([7.5], 3.0, 0.0), [6.25])  # 0: no bound
+    assert point_support([7.5], 0.0, 2.0) is None
+    with pytest.raises(ConfigError, match="support_max_weight"):
+        PreprocessorConfig(support_max_weight=0.5)
+
+
+def test_bounded_support_needs_two_far_points_a_voxel():
+    """At 7 m a point counts (7/3)^2 = 5.4 >= n = 3 alone; bounded below n (2.78: the
+    weight of 5 m) a voxel of one far point is dropped and one of two is kept."""
+    pose = np.eye(4)
+    plain = PreprocessorConfig(accumulate_clouds=1, support_reference_range_m=3.0)
+    bounded = dataclasses.replace(plain, support_max_weight=2.78)
+    vs = np.asarray(plain.voxel_size_m)
+    lone = (np.array([[7.0, 0.0, 0.5], [7.0, 0.3, 0.5], [7.0, 0.6, 0.5]]) // vs + 0.5) * vs
+    paired = np.repeat(lone + np.array([0.0, 1.0, 0.0]), 2, axis=0)
+    cloud = to_optical(np.vstack([lone, paired]), pose, plain)
+    a = Preprocessor(plain).process(cloud, pose, 0.0)
+    b = Preprocessor(bounded).process(cloud, pose, 0.0)
+    assert len(a) == 6
+    assert len(b) == 3 and np.all(b.counts == 2)
+    np.testing.assert_array_equal(
+        preprocess_clouds([(cloud, pose, 0.0)], bounded).ijk, b.ijk)
 
 
 def test_range_weighted_support_keeps_a_far_surface_and_leaves_near_ones_alone():

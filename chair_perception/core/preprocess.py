@@ -56,6 +56,13 @@ class PreprocessorConfig:
         "surface four times the points; 0 = r0 as it is",
         low=0.0, high=100000.0,
     )
+    support_max_weight: float = param(
+        0.0,
+        "the most a point counts towards min_points_per_voxel (0 = no bound); below n, a "
+        "single far point never makes a voxel on its own (with r0 = 3 m, 2.78 stops the "
+        "weight growing at 5 m), and a far wall costs a fraction of the voxels",
+        low=0.0, high=100000.0,
+    )
     window_voxels: tuple[int, ...] = param(
         (21, 21, 15), "shape-factor window along x, y, z, in voxels (odd)",
         low=1, high=201, length=3, odd=True,
@@ -142,6 +149,11 @@ class PreprocessorConfig:
         if self.z_min_m >= self.z_max_m:
             raise ConfigError(
                 f"parameter 'z_min_m' ({self.z_min_m}) must be below 'z_max_m' ({self.z_max_m})"
+            )
+        if 0.0 < self.support_max_weight < 1.0:
+            raise ConfigError(
+                f"parameter 'support_max_weight' ({self.support_max_weight}) must be 0 (no "
+                "bound) or at least 1 (a point counts at least once)"
             )
 
     @property
@@ -307,9 +319,11 @@ def _scaled_support_range(config: PreprocessorConfig, focal_px: float) -> float:
         focal_px / config.support_reference_focal_px, 2)
 
 
-def point_support(range_m: ArrayLike, reference_range_m: float) -> NDArray[np.float64] | None:
-    """What each point counts towards ``min_points_per_voxel``: ``max(1, (r / r0)^2)``, or
-    None (every point 1) when ``reference_range_m`` is 0.
+def point_support(range_m: ArrayLike, reference_range_m: float, max_weight: float = 0.0
+                  ) -> NDArray[np.float64] | None:
+    """What each point counts towards ``min_points_per_voxel``: ``max(1, (r / r0)^2)``, at
+    most ``max_weight`` when that is > 0, or None (every point 1) when ``reference_range_m``
+    is 0.
 
     A camera's rays spread as r^2, so a surface at range r gives a voxel (r0 / r)^2 of the
     points it gives at r0: weighted so, a far surface's voxels pass the same threshold as a
@@ -319,7 +333,10 @@ def point_support(range_m: ArrayLike, reference_range_m: float) -> NDArray[np.fl
     if reference_range_m <= 0.0:
         return None
     r = np.asarray(range_m, dtype=np.float64)
-    return np.maximum(1.0, (r / float(reference_range_m)) ** 2)
+    w = np.maximum(1.0, (r / float(reference_range_m)) ** 2)
+    if max_weight > 0.0:
+        np.minimum(w, float(max_weight), out=w)
+    return w
 
 
 class Preprocessor:
@@ -380,7 +397,8 @@ class Preprocessor:
         t0 = time.perf_counter()
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
-        weights = point_support(range_m, self._support_range_m(points_optical))
+        weights = point_support(range_m, self._support_range_m(points_optical),
+                                cfg.support_max_weight)
         self._accumulator.add_points(pts, weights)
         ijk, counts = self._accumulator.voxels(cfg.min_points_per_voxel)
         t2 = time.perf_counter()
@@ -414,7 +432,8 @@ def preprocess_clouds(
     acc = VoxelAccumulator(cfg.accumulate_clouds, cfg.voxel_size_m)
     for p, t, _ in recent:
         pts, range_m = register_cloud(p, t, cfg)
-        acc.add_points(pts, point_support(range_m, support_range_m(cfg, p)))
+        acc.add_points(pts, point_support(range_m, support_range_m(cfg, p),
+                                          cfg.support_max_weight))
     ijk, counts = acc.voxels(cfg.min_points_per_voxel)
     factors = _sf.shape_factors(ijk, cfg.voxel_size_m, cfg.window_voxels, cfg.normalization)
     return VoxelFrame(recent[-1][2], np.asarray(cfg.voxel_size_m), ijk, counts, factors)

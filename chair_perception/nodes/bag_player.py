@@ -25,7 +25,7 @@ from collections.abc import Iterator, Sequence
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.node import Node, NodeNameNonExistentError
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -73,6 +73,11 @@ class BagPlayerConfig:
     wait_for_subscribers_s: float = param(
         0.0, "wait up to this long for a subscriber on every topic before playing; 0 = no wait",
         low=0.0, high=3600.0, read_only=True,
+    )
+    wait_for_nodes: tuple[str, ...] = param(
+        (), "with wait_for_subscribers_s: also wait until each of these nodes (names, as "
+        "'voxel_preprocessor' or '/ns/name') subscribes to something (nodes subscribe once "
+        "warmed up); empty = none", read_only=True,
     )
     exit_on_end: bool = param(True, "exit (code 0) when the recording ends and loop is off")
 
@@ -208,7 +213,17 @@ class BagPlayer(Node):
 
     def _subscribers_ready(self) -> bool:
         pubs = list(self._topic_pubs.values())
-        return all(p.get_subscription_count() > 0 for p in pubs)
+        if not all(p.get_subscription_count() > 0 for p in pubs):
+            return False
+        return all(self._node_subscribes(n) for n in self.config.wait_for_nodes)
+
+    def _node_subscribes(self, name: str) -> bool:
+        """True once node ``name`` (``name`` or ``/ns/name``) has any subscription."""
+        ns, _, base = name.rpartition("/")
+        try:
+            return bool(self.get_subscriber_names_and_types_by_node(base, ns or "/"))
+        except NodeNameNonExistentError:  # not discovered yet
+            return False
 
     def _tick(self) -> None:
         now = time.monotonic()
@@ -218,8 +233,12 @@ class BagPlayer(Node):
             return
         if self._state == "waiting":
             waited = now - self._waiting_since
-            if not self._subscribers_ready() and waited < self.config.wait_for_subscribers_s:
+            ready = self._subscribers_ready()
+            if not ready and waited < self.config.wait_for_subscribers_s:
                 return
+            self.get_logger().info(
+                f"starting after {waited:.1f} s" + ("" if ready else
+                                                    ": not every subscriber is there yet"))
             self._state = "starting"
         if self._state == "starting":
             self._restart(now)

@@ -287,14 +287,12 @@ def run_graph_bench(args: argparse.Namespace) -> int:
     bag = getattr(args, "bag", None)
     ns = argparse.Namespace(graph=None, bag=str(bag) if bag else None,
                             scene=None if bag else args.scene, seed=None, rate=1.0,
-                            loop=False, record=None)
+                            loop=False, record=None, params=list(args.params))
     specs = launch.plan(ns)
     run_s = STARTUP_BUDGET_S + SETTLE_S + args.duration + 10.0
     for s in specs:
-        if s.source and bag:
-            # Give the graph time to start (numba warm-up) before the recording plays.
-            s.extra += ["-p", "wait_for_subscribers_s:=20.0"]
-        elif s.source:
+        # (with a bag, the plan has the player wait for the nodes' warm-up)
+        if s.source and not bag:
             s.extra += ["-p", f"frame_rate_hz:={float(args.rate)}",
                         "-p", f"duration_s:={run_s + 30.0}", "-p", "markers_period_s:=0.0"]
     from rclpy.signals import SignalHandlerOptions

@@ -15,7 +15,9 @@ name, parameter files (relative to the graph file) and remappings::
         remappings: {}        # from: to
 
 Every node is started as ``python -m chair_perception.nodes.<executable> --ros-args -r
-__node:=<name> --params-file ...`` with its output prefixed by its name. The run ends on
+__node:=<name> --params-file ...`` (its own files, then any ``--params`` files: a ``/**``
+block reaches every node, a block named after a node that node alone) with its output
+prefixed by its name. The run ends on
 Ctrl-C, at ``--duration``, when the source ends (end of the bag or of the simulated frames),
 or when a node dies; then every node gets SIGINT and a grace period. A node that dies ends the
 run with a message naming it and a non-zero exit code.
@@ -40,6 +42,8 @@ from chair_perception.errors import ConfigError
 
 PACKAGE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 _STOP_GRACE_S = 10.0
+#: With --bag: the longest the player waits for the nodes to subscribe before it plays.
+BAG_WAIT_S = 20.0
 _DRAIN_S = 3.0
 
 
@@ -127,9 +131,17 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
             raise ConfigError(f"bag {bag} does not exist")
         specs = [s for s in specs if not s.source]
         player_params = [p for p in [graph.parent / "bag_player.yaml"] if p.is_file()]
-        extra = ["-p", f"bag:={bag.resolve()}", "-p", f"rate:={float(args.rate)}"]
+        # The nodes load their compiled kernels before they subscribe; the player starts
+        # once every node of the graph subscribes to something and every recorded topic has
+        # a subscriber (at most BAG_WAIT_S), not into the warm-up.
+        extra = ["-p", f"bag:={bag.resolve()}", "-p", f"rate:={float(args.rate)}",
+                 "-p", f"wait_for_subscribers_s:={BAG_WAIT_S}"]
         if args.loop:
             extra += ["-p", "loop:=true"]
+        nodes = [s.name for s in specs]  # the player waits for these, and the recorder
+        if args.record:
+            nodes.append("recorder")
+        extra += ["-p", f"wait_for_nodes:=[{','.join(nodes)}]"]
         specs.insert(0, NodeSpec("bag_player", "bag_player", player_params, {}, True, extra))
     else:
         for s in specs:
@@ -149,6 +161,12 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
             NodeSpec("recorder", "recorder", [], {}, False,
                      ["-p", f"output:={out.resolve()}", *sim_time])
         )
+    overrides = [Path(p) for p in getattr(args, "params", None) or []]
+    for path in overrides:
+        if not path.is_file():
+            raise ConfigError(f"parameter file {path} does not exist")
+    for s in specs:
+        s.params += overrides  # after the node's own files: later files win
     if args.bag and getattr(args, "camera_mount", "recording") == "recording":
         _use_recorded_mount(Path(args.bag), specs)
     return specs
@@ -332,6 +350,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for every node (0-232)")
     parser.add_argument("--record", metavar="OUT", help="record what the graph publishes to MCAP")
+    parser.add_argument("--params", action="append", default=[], metavar="FILE",
+                        help="parameter YAML given to every node after its own files, as "
+                             "detect --params takes it (repeatable)")
     parser.add_argument("--camera-mount", choices=("recording", "parameters"),
                         default="recording",
                         help="with --bag: the recording's /tf_static mount (default, when it "
