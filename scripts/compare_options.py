@@ -67,25 +67,33 @@ def configure(files: list[str], seed_set: int) -> Any:
     return cfg
 
 
-def score_recording(job: tuple[str, list[str], int, str]) -> tuple[str, int, Any]:
-    """(option, seed set, the recording's SceneScore): one detect + evaluate."""
+def score_recording(job: tuple[str, list[str], int, str, str | None]
+                    ) -> tuple[str, int, Any]:
+    """(option, seed set, the recording's SceneScore): one detect + evaluate; the detections
+    are written to ``DIR/<option>/<seed set>/<recording>.jsonl`` when a DIR is given."""
     from chair_perception.core.ground_truth import load_ground_truth
     from chair_perception.tools.detect import frame_to_json
     from chair_perception.tools.evaluate import evaluate_scene
     from chair_perception.tools.frames import FrameRunner
 
-    name, files, seed_set, bag = job
+    name, files, seed_set, bag, out_dir = job
     lines = [frame_to_json(res) for res, _ in FrameRunner(bag, configure(files, seed_set))]
+    if out_dir is not None:
+        out = Path(out_dir) / name / str(seed_set) / f"{Path(bag).name}.jsonl"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text("".join(json.dumps(line) + "\n" for line in lines))
     return name, seed_set, evaluate_scene(Path(bag).name, lines, load_ground_truth(bag))
 
 
 def compare(bags: list[str], options: list[tuple[str, list[str]]], seed_sets: list[int],
-            jobs: int = 1) -> dict[str, dict[int, dict[str, Any]]]:
-    """option -> seed set -> the pooled summary (``evaluate``'s overall figures)."""
+            jobs: int = 1, *, shipped: bool = True, detections: str | None = None
+            ) -> dict[str, dict[int, dict[str, Any]]]:
+    """option -> seed set -> the pooled summary (``evaluate``'s overall figures); the shipped
+    files first unless ``shipped`` is False."""
     from chair_perception.tools.evaluate import SceneScore
 
-    runs = [(SHIPPED, []), *options]
-    tasks = [(n, f, s, b) for n, f in runs for s in seed_sets for b in bags]
+    runs = [(SHIPPED, []), *options] if shipped else list(options)
+    tasks = [(n, f, s, b, detections) for n, f in runs for s in seed_sets for b in bags]
     for _, files in runs:  # bad files fail here, once, not in every worker
         configure(files, 0)
     if jobs > 1:
@@ -129,16 +137,24 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma-separated seed sets (default 0: the files' seeds)")
     parser.add_argument("--jobs", type=int, default=1, help="processes (one numba thread each)")
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
+    parser.add_argument("--no-shipped", action="store_true",
+                        help="only the options (the shipped files' figures known already)")
+    parser.add_argument("--detections", type=Path, default=None, metavar="DIR",
+                        help="keep each run's detect lines in DIR/<option>/<seed set>/")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
     names = [n for n, _ in args.option]
+    if args.no_shipped and not names:
+        parser.error("--no-shipped needs at least one --option")
     if len(set(names)) != len(names):
         parser.error("option names must differ")
     from chair_perception.errors import ChairPerceptionError
 
     try:
-        results = compare(list(args.recordings), list(args.option), args.seed_sets, args.jobs)
+        results = compare(list(args.recordings), list(args.option), args.seed_sets, args.jobs,
+                          shipped=not args.no_shipped,
+                          detections=None if args.detections is None else str(args.detections))
     except (ChairPerceptionError, OSError, ValueError) as exc:
         print(f"compare_options: {exc}", file=sys.stderr)
         return 2

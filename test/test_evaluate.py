@@ -26,6 +26,18 @@ def truth(frames: int = 20) -> GroundTruth:
     return GroundTruth("s", 0, {}, (0, 0, 1.1), (0, 0.26, 0), (chair, table), fr)
 
 
+def _saved_truth(folder: Path) -> Path:
+    """``truth()`` written as a recording's ground_truth.json; the folder."""
+    from chair_perception.core.ground_truth import save_ground_truth
+
+    gt = truth()
+    folder.mkdir()
+    save_ground_truth(folder / "ground_truth.json", scene=gt.scene, seed=0, camera={},
+                      mount_xyz=gt.mount_xyz, mount_rpy=gt.mount_rpy, objects=gt.objects,
+                      frames=gt.frames)
+    return folder
+
+
 def line(stamp: float, chairs: list[dict]) -> dict:
     return {"stamp": stamp, "chairs": chairs}
 
@@ -60,15 +72,9 @@ def test_scores() -> None:
 
 
 def test_cli_on_files(tmp_path: Path) -> None:
-    from chair_perception.core.ground_truth import save_ground_truth
     from chair_perception.tools.cli import main
 
-    gt = truth()
-    rec = tmp_path / "rec"
-    rec.mkdir()
-    save_ground_truth(rec / "ground_truth.json", scene=gt.scene, seed=0, camera={},
-                      mount_xyz=gt.mount_xyz, mount_rpy=gt.mount_rpy, objects=gt.objects,
-                      frames=gt.frames)
+    rec = _saved_truth(tmp_path / "rec")
     (rec / "detections.jsonl").write_text(
         "\n".join(json.dumps(line(1.0 + 0.1 * k, [])) for k in range(20)) + "\n")
     out = tmp_path / "e.json"
@@ -76,3 +82,47 @@ def test_cli_on_files(tmp_path: Path) -> None:
     data = json.loads(out.read_text())
     assert data["overall"]["in_view_recall"] == 0.0
     assert main(["evaluate", str(rec / "detections.jsonl")]) == 2  # no --truth
+
+
+def test_a_recording_of_chairs_scores_as_its_lines(tmp_path: Path) -> None:
+    """/chairs of a graph recording (PoseArray, odom) gives the figures its JSON lines give,
+    without the parts (a PoseArray has none); a recording without /chairs is a clear error."""
+    from chair_perception.io.bags import BagWriter
+    from chair_perception.io.messages import pose_array
+    from chair_perception.tools.cli import main
+    from chair_perception.tools.evaluate import read_detections
+
+    rec = _saved_truth(tmp_path / "truth")
+    lines = []
+    for k in range(20):
+        chairs = [{"position": [2.12, 0.01, 0.45], "yaw": 0.5 + math.radians(10 + k)}]
+        if k == 15:
+            chairs.append({"position": [4.1, 1.0, 0.7], "yaw": -2.0})
+        lines.append(line(1.0 + 0.1 * k, chairs if k >= 10 else []))
+    graph = tmp_path / "graph"
+    with BagWriter(graph) as w:
+        w.add_topic("/chairs", "geometry_msgs/msg/PoseArray")
+        for d in lines:
+            msg = pose_array([c["position"] for c in d["chairs"]],
+                             [c["yaw"] for c in d["chairs"]], "odom", d["stamp"])
+            w.write("/chairs", msg, int(d["stamp"] * 1e9))
+    back = read_detections(graph)
+    assert [d["stamp"] for d in back] == pytest.approx([d["stamp"] for d in lines])
+    for got, want in zip(back, lines, strict=True):
+        assert len(got["chairs"]) == len(want["chairs"])
+        for g, c in zip(got["chairs"], want["chairs"], strict=True):
+            np.testing.assert_allclose(g["position"], c["position"])
+            assert math.remainder(g["yaw"] - c["yaw"], 2 * math.pi) == pytest.approx(0, abs=1e-9)
+    jsonl = tmp_path / "lines.jsonl"
+    jsonl.write_text("".join(json.dumps(d) + "\n" for d in lines))
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    assert main(["evaluate", str(graph), "--truth", str(rec), "--json", str(a)]) == 0
+    assert main(["evaluate", str(jsonl), "--truth", str(rec), "--json", str(b)]) == 0
+    fa, fb = json.loads(a.read_text())["overall"], json.loads(b.read_text())["overall"]
+    assert fa["in_view_recall"] == fb["in_view_recall"] == pytest.approx(10 / 13)
+    assert fa["false_chairs_per_frame"] == fb["false_chairs_per_frame"] == pytest.approx(1 / 20)
+    assert fa["yaw_error_deg_median"] == pytest.approx(fb["yaw_error_deg_median"])
+    empty = tmp_path / "empty"
+    with BagWriter(empty) as w:
+        w.add_topic("/odom", "nav_msgs/msg/Odometry")
+    assert main(["evaluate", str(empty), "--truth", str(rec)]) == 2

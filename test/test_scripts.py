@@ -39,6 +39,21 @@ def test_an_option_is_scored_beside_the_shipped_files(tmp_path, capsys):
         assert figures["never"][s]["counts"]["reported"] == 0
 
 
+def test_options_alone_with_their_detections_kept(tmp_path, capsys):
+    mod = _load()
+    never = tmp_path / "never.yaml"
+    never.write_text("structure_verifier:\n  ros__parameters:\n    vote_threshold: 100.0\n")
+    out = tmp_path / "figures.json"
+    kept = tmp_path / "det"
+    assert mod.main([str(BAG), "--option", f"never={never}", "--no-shipped", "--json", str(out),
+                     "--detections", str(kept)]) == 0
+    assert set(json.loads(out.read_text())) == {"never"}
+    lines = (kept / "never" / "0" / f"{BAG.name}.jsonl").read_text().splitlines()
+    assert lines and all(json.loads(line)["chairs"] == [] for line in lines)
+    with pytest.raises(SystemExit):
+        mod.main([str(BAG), "--no-shipped"])
+
+
 def test_seed_sets_give_the_filters_their_seeds():
     mod = _load()
     cfg = mod.configure([], 100)

@@ -3,7 +3,10 @@
 ``chair-perception evaluate DETECTIONS.jsonl --truth RECORDING/ground_truth.json [--json OUT]``;
 several pairs (``evaluate A.jsonl B.jsonl --truth A/ --truth B/``) or a folder of recordings
 (``evaluate DIR``: every sub-folder with a ``ground_truth.json`` and its detections, either
-``<sub>/detections.jsonl`` or ``DIR/<sub>.jsonl``).
+``<sub>/detections.jsonl`` or ``DIR/<sub>.jsonl``). A detections argument may also be a
+recording of the graph (a rosbag2 folder or ``.mcap`` file with ``/chairs``, as ``launch
+--record`` writes it): each ``/chairs`` message is one line, its header stamp and each pose's
+position and yaw (a PoseArray carries no score and no parts, so the part figures are empty).
 
 Every detection line (the chair map after one cloud, odom frame) is compared with the ground
 truth of the frame with that stamp, moved into odom with the frame's ``T_odom_world``. Reported
@@ -130,8 +133,44 @@ class SceneScore:
         }
 
 
+def is_recording(path: Path) -> bool:
+    """A rosbag2 folder or an ``.mcap`` file (not a JSON lines file)."""
+    return path.is_dir() or path.suffix == ".mcap"
+
+
+def detections_from_recording(path: Path, topic: str = "/chairs") -> list[dict[str, Any]]:
+    """Detection lines of a recording of the graph: one a ``topic`` message (PoseArray, odom
+    frame), with its header stamp and each pose's position and yaw about z. Raises
+    ``ValueError`` when the recording cannot be read or has no such message."""
+    from chair_perception.errors import BagError
+    from chair_perception.io.bags import BagReader
+
+    out: list[dict[str, Any]] = []
+    try:
+        with BagReader(path, topics=[topic]) as reader:
+            for m in reader.messages():
+                msg: Any = reader.deserialize(m)
+                stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+                chairs = []
+                for pose in msg.poses:
+                    q = pose.orientation
+                    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y),
+                                     1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+                    chairs.append({"position": [pose.position.x, pose.position.y,
+                                                pose.position.z], "yaw": yaw})
+                out.append({"stamp": stamp, "chairs": chairs})
+    except BagError as exc:
+        raise ValueError(str(exc)) from exc
+    if not out:
+        raise ValueError(f"{path}: no {topic} message")
+    return out
+
+
 def read_detections(path: Path) -> list[dict[str, Any]]:
-    """The JSON lines of ``detect`` (``ValueError`` naming the line when malformed)."""
+    """The JSON lines of ``detect`` (``ValueError`` naming the line when malformed), or the
+    lines of a recording's ``/chairs`` (:func:`detections_from_recording`)."""
+    if is_recording(path):
+        return detections_from_recording(path)
     out = []
     with path.open(encoding="utf-8") as f:
         for n, line in enumerate(f, 1):
@@ -299,8 +338,8 @@ def table(summaries: Sequence[dict[str, Any]]) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("detections", nargs="+", type=Path,
-                        help="detection JSON lines files (from detect), or one folder of "
-                        "recordings")
+                        help="detection JSON lines files (from detect) or recordings of the "
+                        "graph with /chairs (launch --record), or one folder of recordings")
     parser.add_argument("--truth", action="append", type=Path, default=[],
                         help="ground_truth.json (or its recording folder), one per detections "
                         "file, in the same order")
@@ -312,7 +351,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _pairs(args: argparse.Namespace) -> list[tuple[str, Path, Path]]:
-    if len(args.detections) == 1 and args.detections[0].is_dir() and not args.truth:
+    if len(args.detections) == 1 and args.detections[0].is_dir() and not args.truth \
+            and not (args.detections[0] / "metadata.yaml").is_file():
         root = args.detections[0]
         out = []
         for sub in sorted(p for p in root.iterdir() if (p / "ground_truth.json").is_file()):
