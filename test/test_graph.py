@@ -44,9 +44,9 @@ def test_launch_runs_the_graph_and_stops_cleanly(tmp_path, ros_domain):
     assert types["/chairs"] == "geometry_msgs/msg/PoseArray"
     assert types["/voxels"] == "sensor_msgs/msg/PointCloud2"
     # Outputs copy the input stamp: /parts/leg stamps are /voxels stamps (from the first
-    # /voxels the recorder saw: it subscribes to topics as they appear; on a loaded machine it
-    # misses some of the large /voxels clouds of the range-weighted support, so allow them).
-    # A node stamping with its own clock would match none.
+    # /voxels the recorder saw: it subscribes to topics as they appear). A node stamping with
+    # its own clock would match none. (With the voxel markers built as objects the recorder
+    # missed up to a sixth of the /voxels clouds on two loaded cores; none since.)
     with BagReader(out, topics=["/voxels", "/parts/leg"]) as reader:
         stamps: dict[str, set[int]] = {"/voxels": set(), "/parts/leg": set()}
         for m in reader.messages():
@@ -55,4 +55,4 @@ def test_launch_runs_the_graph_and_stops_cleanly(tmp_path, ros_domain):
     first = min(stamps["/voxels"])
     parts = {s for s in stamps["/parts/leg"] if s >= first}
     assert parts
-    assert len(parts & stamps["/voxels"]) >= 0.5 * len(parts)
+    assert len(parts & stamps["/voxels"]) >= 0.9 * len(parts)
