@@ -123,22 +123,26 @@ def test_list_markers_serialized_from_numpy_read_back_as_built(n, ns, frame):
     from chair_perception.io.messages import (
         box_marker,
         cube_list_marker,
-        serialized_list_marker_array,
+        serialize_with_points,
         sphere_list_marker,
     )
+
+    none3, none4 = np.zeros((0, 3)), np.zeros((0, 4))
 
     rng = np.random.default_rng(n)
     xyz, rgb = rng.normal(size=(n, 3)), rng.random((n, 3))
     stamp = Time(sec=12, nanosec=345)
-    cubes = serialized_list_marker_array(Marker.CUBE_LIST, ns, 0, xyz, (0.015, 0.015, 0.07),
-                                         rgb, frame, stamp)
+    cubes = serialize_with_points(m.marker_array(
+        [cube_list_marker(ns, 0, none3, (0.015, 0.015, 0.07), none4, frame, stamp)],
+        delete_all=True), xyz, rgb)
     want = m.marker_array([cube_list_marker(ns, 0, xyz, (0.015, 0.015, 0.07), rgb, frame,
                                           stamp)], delete_all=True)
     assert deserialize_message(cubes, MarkerArray) == _round_trip(want)
     boxes = [box_marker("leg_parts", i, [i, 0.0, 0.2], [0.03, 0.03, 0.4], 0.1 * i,
                         (1.0, 0.0, 0.0, 0.6), frame, stamp) for i in range(n % 4)]
-    spheres = serialized_list_marker_array(Marker.SPHERE_LIST, ns, 7, xyz, 0.015,
-                                           (0.2, 0.4, 0.6, 1.0), frame, stamp, before=boxes)
+    spheres = serialize_with_points(m.marker_array(
+        [*boxes, sphere_list_marker(ns, 7, none3, 0.015, none4, frame, stamp)],
+        delete_all=True), xyz, (0.2, 0.4, 0.6, 1.0))
     want = m.marker_array([*boxes, sphere_list_marker(ns, 7, xyz, 0.015, (0.2, 0.4, 0.6, 1.0),
                                                     frame, stamp)], delete_all=True)
     assert deserialize_message(spheres, MarkerArray) == _round_trip(want)
@@ -150,8 +154,8 @@ def _round_trip(msg: MarkerArray) -> MarkerArray:
 
 
 def test_list_marker_colours_must_match_the_points():
-    from chair_perception.io.messages import serialized_list_marker_array
+    from chair_perception.io.messages import cube_list_marker, serialize_with_points
 
+    empty = cube_list_marker("v", 0, np.zeros((0, 3)), 0.1, np.zeros((0, 4)), "odom", Time())
     with pytest.raises(ValueError, match="colours"):
-        serialized_list_marker_array(Marker.CUBE_LIST, "v", 0, np.zeros((4, 3)), 0.1,
-                                     np.zeros((3, 4)), "odom", Time())
+        serialize_with_points(m.marker_array([empty]), np.zeros((4, 3)), np.zeros((3, 4)))

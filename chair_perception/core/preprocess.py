@@ -303,20 +303,36 @@ def cloud_focal_px(points_optical: ArrayLike, min_pairs: int = 50) -> float | No
     return float(1.0 / math.sqrt(float(np.median(dx)) * float(np.median(dy))))
 
 
-def support_range_m(config: PreprocessorConfig, points_optical: ArrayLike) -> float:
+def support_range_m(config: PreprocessorConfig, points_optical: ArrayLike,
+                    cache: dict[tuple[int, ...], float] | None = None) -> float:
     """``support_reference_range_m`` for this cloud: scaled by the cloud's focal length over
-    ``support_reference_focal_px`` (the ratio rounded to 0.01) when both are known."""
-    if config.support_reference_range_m <= 0.0 or config.support_reference_focal_px <= 0.0:
-        return config.support_reference_range_m
+    ``support_reference_focal_px`` (the ratio rounded to 0.01) when both are known.
+
+    ``cache`` (cloud shape (H, W) -> range) keeps the result once a shape's focal length has
+    been read: a camera's rays do not change, and a cloud that cannot tell leaves it to the
+    next one."""
+    r0 = config.support_reference_range_m
+    if r0 <= 0.0 or config.support_reference_focal_px <= 0.0:
+        return r0
+    shape = tuple(np.shape(points_optical)[:-1])
+    if cache is not None and shape in cache:
+        return cache[shape]
     focal = cloud_focal_px(points_optical)
     if focal is None:
-        return config.support_reference_range_m
-    return _scaled_support_range(config, focal)
+        return r0
+    scaled = r0 * round(focal / config.support_reference_focal_px, 2)
+    if cache is not None:
+        cache[shape] = scaled
+    return scaled
 
 
-def _scaled_support_range(config: PreprocessorConfig, focal_px: float) -> float:
-    return config.support_reference_range_m * round(
-        focal_px / config.support_reference_focal_px, 2)
+def cloud_point_support(config: PreprocessorConfig, points_optical: ArrayLike,
+                        range_m: ArrayLike, cache: dict[tuple[int, ...], float] | None = None
+                        ) -> NDArray[np.float64] | None:
+    """:func:`point_support` of a registered cloud's points (``range_m`` from
+    :func:`register_cloud`) with ``config``'s range (:func:`support_range_m`) and bound."""
+    return point_support(range_m, support_range_m(config, points_optical, cache),
+                         config.support_max_weight)
 
 
 def point_support(range_m: ArrayLike, reference_range_m: float, max_weight: float = 0.0
@@ -359,20 +375,6 @@ class Preprocessor:
         """Forget the accumulated clouds."""
         self._accumulator.clear()
 
-    def _support_range_m(self, points_optical: ArrayLike) -> float:
-        """:func:`support_range_m`, the focal length read once a cloud shape (a camera's rays
-        do not change; a cloud that cannot tell leaves it to the next one)."""
-        cfg = self.config
-        if cfg.support_reference_range_m <= 0.0 or cfg.support_reference_focal_px <= 0.0:
-            return cfg.support_reference_range_m
-        shape = tuple(np.shape(points_optical)[:-1])
-        if shape not in self._support_range:
-            focal = cloud_focal_px(points_optical)
-            if focal is None:
-                return cfg.support_reference_range_m
-            self._support_range[shape] = _scaled_support_range(cfg, focal)
-        return self._support_range[shape]
-
     @property
     def clouds_held(self) -> int:
         return len(self._accumulator)
@@ -397,9 +399,8 @@ class Preprocessor:
         t0 = time.perf_counter()
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
-        weights = point_support(range_m, self._support_range_m(points_optical),
-                                cfg.support_max_weight)
-        self._accumulator.add_points(pts, weights)
+        self._accumulator.add_points(
+            pts, cloud_point_support(cfg, points_optical, range_m, self._support_range))
         ijk, counts = self._accumulator.voxels(cfg.min_points_per_voxel)
         t2 = time.perf_counter()
         factors = _sf.shape_factors(
@@ -432,8 +433,7 @@ def preprocess_clouds(
     acc = VoxelAccumulator(cfg.accumulate_clouds, cfg.voxel_size_m)
     for p, t, _ in recent:
         pts, range_m = register_cloud(p, t, cfg)
-        acc.add_points(pts, point_support(range_m, support_range_m(cfg, p),
-                                          cfg.support_max_weight))
+        acc.add_points(pts, cloud_point_support(cfg, p, range_m))
     ijk, counts = acc.voxels(cfg.min_points_per_voxel)
     factors = _sf.shape_factors(ijk, cfg.voxel_size_m, cfg.window_voxels, cfg.normalization)
     return VoxelFrame(recent[-1][2], np.asarray(cfg.voxel_size_m), ijk, counts, factors)

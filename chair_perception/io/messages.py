@@ -319,22 +319,11 @@ def cube_list_marker(
     return _list_marker(Marker.CUBE_LIST, ns, marker_id, centers, scale, colors, frame_id, stamp)
 
 
-def serialized_list_marker_array(
-    kind: int,
-    ns: str,
-    marker_id: int,
-    centers: ArrayLike,
-    scale: ArrayLike,
-    colors: ArrayLike,
-    frame_id: str,
-    stamp: Stamp,
-    *,
-    before: Sequence[Marker] = (),
-) -> bytes:
-    """``marker_array([*before, list marker], delete_all=True)`` serialized (CDR), where the
-    list marker is what ``cube_list_marker`` / ``sphere_list_marker`` give for ``kind``
-    (``Marker.CUBE_LIST``, ``Marker.SPHERE_LIST``): the message ``deserialize_message``
-    reads back, for a publisher's ``publish(bytes)``.
+def serialize_with_points(array: MarkerArray, centers: ArrayLike, colors: ArrayLike) -> bytes:
+    """``array`` serialized (CDR) with ``centers`` (N, 3) and ``colors`` as the points and
+    colours of its last marker, a list marker built without them (``cube_list_marker`` or
+    ``sphere_list_marker`` of ``np.zeros((0, 3))`` and ``np.zeros((0, 4))``): the message
+    ``deserialize_message`` reads back, for a publisher's ``publish(bytes)``.
 
     A message of tens of thousands of ``Point`` / ``ColorRGBA`` objects takes a quarter of a
     second to build and serialize in Python (43k voxels: ~0.26 s); here the message is
@@ -346,13 +335,20 @@ def serialized_list_marker_array(
     pts = np.ascontiguousarray(np.asarray(centers, dtype=np.float64).reshape(-1, 3))
     n = len(pts)
     c = _rgba(colors, n)
-    real_scale = np.broadcast_to(np.asarray(scale, dtype=np.float64).ravel(), (3,))
-    # Serialized without points and colours, with a scale no other field holds: the scale's
-    # 24 bytes locate the fields after it (Marker.msg: scale, color, lifetime, frame_locked,
-    # points, colors, ...), whatever the header and namespace strings before.
-    template = _list_marker(int(kind), ns, marker_id, np.zeros((0, 3)), _SENTINEL_SCALE,
-                            np.zeros((0, 4)), frame_id, stamp)
-    raw = bytes(serialize_message(marker_array([*before, template], delete_all=True)))
+    last = array.markers[-1] if array.markers else None
+    if last is None or last.points or last.colors:
+        raise ValueError("the last marker must be a list marker without points or colours")
+    # Serialized with a scale no other field holds: the scale's 24 bytes locate the fields
+    # after it (Marker.msg: scale, color, lifetime, frame_locked, points, colors, ...),
+    # whatever the strings before.
+    scale = last.scale
+    real_scale = np.array([scale.x, scale.y, scale.z], dtype=np.float64)
+    last.scale = Vector3(x=float(_SENTINEL_SCALE[0]), y=float(_SENTINEL_SCALE[1]),
+                         z=float(_SENTINEL_SCALE[2]))
+    try:
+        raw = bytes(serialize_message(array))
+    finally:
+        last.scale = scale
     key = _SENTINEL_SCALE.tobytes()
     at = raw.find(key)
     if at < 0 or raw.find(key, at + 1) >= 0:

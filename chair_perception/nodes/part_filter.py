@@ -24,7 +24,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from chair_perception.core.classifier import PartClassifier
 from chair_perception.core.particle_filter import PartFilterConfig, warmup
@@ -37,7 +37,8 @@ from chair_perception.io.messages import (
     delete_all_marker,
     float32_multiarray,
     make_header,
-    serialized_list_marker_array,
+    serialize_with_points,
+    sphere_list_marker,
 )
 from chair_perception.io.pointcloud import make_cloud, read_table
 from chair_perception.nodes.common import (
@@ -192,8 +193,8 @@ class PartFilterNode(Node):
                    for i in range(len(est))]
         boxes, counts, _ = self._filter.particles()
         n = min(len(counts), cfg.max_marker_particles)
-        pts = np.zeros((0, 3))
-        colours = np.zeros((0, 4))
+        msg = MarkerArray()
+        msg.markers = [delete_all_marker(cfg.frame_id, stamp), *markers]
         if n:
             # One point a particle part, coloured by the particle's part count (figure 5).
             idx = np.linspace(0, len(counts) - 1, n).astype(int)
@@ -202,14 +203,13 @@ class PartFilterNode(Node):
             pts = b[valid][:, 0:3]
             rr = np.broadcast_to(r[:, None], valid.shape)[valid]
             colours = COUNT_COLOURS[np.minimum(rr, len(COUNT_COLOURS) - 1)]
-        if len(pts):
-            # The particles' spheres serialized from numpy (thousands of Point objects are slow).
-            self._marker_pub.publish(serialized_list_marker_array(
-                Marker.SPHERE_LIST, f"{cfg.part_type}_particles", 0, pts, 0.015, colours,
-                cfg.frame_id, stamp, before=markers))
-            return
-        msg = MarkerArray()
-        msg.markers = [delete_all_marker(cfg.frame_id, stamp), *markers]
+            if len(pts):
+                # Written from numpy: thousands of Point objects are slow to build.
+                msg.markers.append(sphere_list_marker(
+                    f"{cfg.part_type}_particles", 0, np.zeros((0, 3)), 0.015, np.zeros((0, 4)),
+                    cfg.frame_id, stamp))
+                self._marker_pub.publish(serialize_with_points(msg, pts, colours))
+                return
         self._marker_pub.publish(msg)
 
 

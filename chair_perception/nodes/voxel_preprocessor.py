@@ -23,13 +23,18 @@ from nav_msgs.msg import Odometry
 from numpy.typing import NDArray
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig, warmup
 from chair_perception.core.voxels import VoxelFrame
 from chair_perception.errors import CloudFormatError
-from chair_perception.io.messages import make_header, serialized_list_marker_array
+from chair_perception.io.messages import (
+    cube_list_marker,
+    make_header,
+    marker_array,
+    serialize_with_points,
+)
 from chair_perception.io.pointcloud import make_cloud, read_xyz
 from chair_perception.nodes.common import (
     ODOM_QOS,
@@ -232,9 +237,10 @@ class VoxelPreprocessorNode(Node):
         if cfg.publish_markers and self._marker_pub.get_subscription_count() > 0:
             # Serialized from numpy: tens of thousands of voxels as Point objects would cost
             # the node a quarter of a second a frame whenever rviz or a recorder listens.
-            self._marker_pub.publish(serialized_list_marker_array(
-                Marker.CUBE_LIST, "voxels", 0, centres, frame.voxel_size_m, sf, cfg.odom_frame,
-                stamp))
+            empty = cube_list_marker("voxels", 0, np.zeros((0, 3)), frame.voxel_size_m,
+                                     np.zeros((0, 4)), cfg.odom_frame, stamp)
+            self._marker_pub.publish(serialize_with_points(
+                marker_array([empty], delete_all=True), centres, sf))
 
 
 def main(args: Sequence[str] | None = None) -> int:
