@@ -91,6 +91,8 @@
     view_margin_rad: 0.05
     # --- node plumbing (nodes.structure_verifier.VerifierNodeConfig)
     sync_timeout_s: 0.5
+    hold_parts_s: 0.5                   # a filter that skipped a stamp (it published a later
+                                        #   one): its nearest table within 0.5 s stands in
     publish_map: true                   # /chairs: all chairs of the map (false: verified now)
     odom_buffer_s: 5.0
     max_interpolation_gap_s: 0.2

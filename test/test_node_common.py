@@ -14,6 +14,7 @@ SCRIPT = textwrap.dedent("""
     from chair_perception.nodes.common import run_node
 
     SHUT_DOWN_FIRST = sys.argv[1] == "shutdown"
+    PYBIND = sys.argv[2] == "pybind"
 
     class Racing(Node):
         def __init__(self):
@@ -25,15 +26,18 @@ SCRIPT = textwrap.dedent("""
             # down under it and rcl refuses the invalid context.
             if SHUT_DOWN_FIRST:
                 rclpy.shutdown()
+            if PYBIND:  # ... or while it turns a message into Python objects
+                raise RuntimeError("Unable to convert call argument '0' to Python object")
             raise _rclpy.RCLError("failed to initialize wait set: the given context is not valid")
 
     sys.exit(run_node(Racing, [], name="racing"))
 """)
 
 
+@pytest.mark.parametrize("error", ["rcl", "pybind"])
 @pytest.mark.parametrize("case, code", [("shutdown", 0), ("valid", 1)])
-def test_rcl_error_after_shutdown_is_a_clean_stop(case, code):
-    out = subprocess.run([sys.executable, "-c", SCRIPT, case], capture_output=True, text=True,
-                         timeout=60)
+def test_rcl_error_after_shutdown_is_a_clean_stop(case, code, error):
+    out = subprocess.run([sys.executable, "-c", SCRIPT, case, error], capture_output=True,
+                         text=True, timeout=60)
     assert out.returncode == code, out.stderr
     assert ("Traceback" in out.stderr) == (code != 0)

@@ -420,9 +420,11 @@ def run_node(
         code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
-    except _rclpy.RCLError:
+    except (_rclpy.RCLError, RuntimeError):
         # Ctrl-C shuts the context down (rclpy's signal handler); a spin that was building its
-        # wait set just then fails on the invalid context: a clean stop too.
+        # wait set just then fails on the invalid context, and one that was turning a message
+        # into Python objects fails in pybind11 ("Unable to convert call argument"), the
+        # interrupt lost on the way: a clean stop too, once the context is down.
         if rclpy.ok():
             raise
         code = 0

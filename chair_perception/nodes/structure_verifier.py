@@ -4,12 +4,15 @@ Structure verification (second paper, DESIGN 2.7) is
 :class:`chair_perception.core.verification.StructureVerifier`, the memory of chairs
 :class:`chair_perception.core.chair_map.ChairMap`; this file is plumbing.
 
-Synchronisation: the part filters publish the same stamp for the same voxel frame. Part tables
-are collected per stamp; a stamp is processed as soon as every configured part type has arrived,
-or, when some type is missing, once a newer stamp has been seen and ``sync_timeout_s`` has
-passed since the stamp's first table (then with the types that came; counted as
-``incomplete``). Stamps are processed in order; an incomplete stamp overtaken by a complete newer
-one is dropped (``superseded``).
+Synchronisation (:class:`chair_perception.core.part_sync.PartSync`): the part filters publish
+the same stamp for the same voxel frame. Part tables are collected per stamp; a stamp is
+processed as soon as every configured part type has arrived. A filter that falls behind skips
+frames, each filter its own: a type that has published a later stamp will not come for this
+one, and the stamp takes that type's table nearest in time within ``hold_parts_s`` (counted
+as ``held_parts``). When some type is missing otherwise, the stamp is processed once a newer
+stamp has been seen and ``sync_timeout_s`` has passed since its first table (then with the
+types that came; counted as ``incomplete``). Stamps are processed in order; an incomplete
+stamp overtaken by a complete newer one is dropped (``superseded``).
 
 Outputs, with the input stamp, in ``frame_id`` (odom):
 
@@ -49,6 +52,7 @@ from visualization_msgs.msg import MarkerArray
 from chair_perception.core.chair_map import ChairMap, ChairMapConfig
 from chair_perception.core.config import param, validate
 from chair_perception.core.odometry import OdometryBuffer
+from chair_perception.core.part_sync import PartSync, SyncedStamp
 from chair_perception.core.parts import PartEstimates
 from chair_perception.core.verification import (
     Chair,
@@ -93,6 +97,11 @@ class VerifierNodeConfig:
         0.5, "a stamp missing a part type is processed without it this long after its first "
         "table, once a newer stamp arrived (s)", low=0.0, high=10.0,
     )
+    hold_parts_s: float = param(
+        0.5, "a part type whose filter skipped a stamp (it published a later one) is taken "
+        "from its table nearest in time within this many seconds (0: processed without it)",
+        low=0.0, high=10.0,
+    )
     publish_map: bool = param(
         True, "/chairs carries every chair of the map (true) or only the chairs verified at "
         "this stamp (false)"
@@ -133,14 +142,6 @@ def parts_from_table(part_type: str, stamp_s: float, columns: dict[str, Any]) ->
     )
 
 
-@dataclass
-class _Stamp:
-    stamp: TimeMsg
-    stamp_s: float
-    first_seen_s: float
-    parts: dict[str, PartEstimates]
-
-
 class StructureVerifierNode(Node):
     """Thin wrapper around :class:`StructureVerifier` + :class:`ChairMap` (module docstring)."""
 
@@ -158,8 +159,7 @@ class StructureVerifierNode(Node):
         self._map = ChairMap(self._mcfg)
         self._odom = self._make_odometry()
         self._diag = Diagnostics(self)
-        self._pending: dict[int, _Stamp] = {}
-        self._last_done_ns: int | None = None
+        self._sync = self._make_sync()
         self._part_guards = {t: StampGuard() for t in self._vcfg.part_types}
         self._odom_guard = StampGuard()
         self._reported: set[int] = set()
@@ -187,6 +187,11 @@ class StructureVerifierNode(Node):
         c = self._ncfg
         return OdometryBuffer(c.odom_buffer_s, c.max_interpolation_gap_s, c.max_extrapolation_s)
 
+    def _make_sync(self) -> PartSync:
+        c = self._ncfg
+        return PartSync(self._vcfg.part_types, sync_timeout_s=c.sync_timeout_s,
+                        hold_parts_s=c.hold_parts_s, max_pending=c.max_pending_stamps)
+
     def _set_verifier_config(self, cfg: VerifierConfig) -> None:
         self._verifier.set_config(cfg)
         self._vcfg = cfg
@@ -202,10 +207,9 @@ class StructureVerifierNode(Node):
 
     def _reset(self, why: str) -> None:
         self._map.reset()
-        self._pending.clear()
+        self._sync.reset()
         self._voxels.clear()
         self._odom.clear()
-        self._last_done_ns = None
         self._reported.clear()
         for g in self._part_guards.values():
             g.reset()
@@ -249,58 +253,32 @@ class StructureVerifierNode(Node):
             self._reset(f"parts/{part_type} time jumped back")
             self._part_guards[part_type].check(stamp_s)
         key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        if self._last_done_ns is not None and key <= self._last_done_ns:
-            self._diag.count("late_parts")
-            return
-        entry = self._pending.get(key)
-        if entry is None:
-            entry = _Stamp(msg.header.stamp, stamp_s, self._now_s(), {})
-            self._pending[key] = entry
-            while len(self._pending) > self._ncfg.max_pending_stamps:
-                del self._pending[min(self._pending)]
-                self._diag.count("overrun")
-        entry.parts[part_type] = est
+        for event in self._sync.add(part_type, key, stamp_s, est, self._now_s()):
+            self._diag.count("late_parts" if event == "late" else event)
         self._flush()
 
     def _flush(self) -> None:
-        """Process waiting stamps in order: complete ones, and incomplete ones whose time is up
-        once a newer stamp exists."""
+        """Process the stamps that are ready, in order (see the module docstring)."""
         now = self._now_s()
         age = self._odom.age_s(now)
         self._diag.set("odometry_age_s", "none" if age is None else f"{age:.3f}")
-        wanted = set(self._vcfg.part_types)
-        while self._pending:
-            keys = sorted(self._pending)
-            complete = [k for k in keys if wanted <= set(self._pending[k].parts)]
-            oldest = keys[0]
-            entry = self._pending[oldest]
-            if complete and complete[0] != oldest:
-                # A newer stamp is complete: older incomplete ones can only be dropped now.
-                for k in keys:
-                    if k >= complete[0]:
-                        break
-                    del self._pending[k]
-                    self._diag.count("superseded")
-                continue
-            if oldest in complete:
-                self._process(oldest, self._pending.pop(oldest))
-                continue
-            timed_out = now - entry.first_seen_s > self._ncfg.sync_timeout_s or \
-                now < entry.first_seen_s
-            if len(keys) > 1 and timed_out:
+        ready, events = self._sync.ready(now)
+        for event in events:
+            self._diag.count(event)
+        for entry in ready:
+            if entry.held:
+                self._diag.count("held_parts")
+            if entry.missing:
                 self._diag.count("incomplete")
-                missing = sorted(wanted - set(entry.parts))
-                self._diag.warn(f"no {', '.join(missing)} parts at {entry.stamp_s:.3f} s; "
+                self._diag.warn(f"no {', '.join(entry.missing)} parts at {entry.stamp_s:.3f} s; "
                                 "verified without them", key="incomplete")
-                self._process(oldest, self._pending.pop(oldest))
-                continue
-            break
+            self._process(entry)
 
     # ------------------------------------------------------------------ processing
 
-    def _process(self, key: int, entry: _Stamp) -> None:
+    def _process(self, entry: SyncedStamp) -> None:
         t0 = time.perf_counter()
-        self._last_done_ns = key
+        key = entry.key_ns
         occupied = self._voxels.get(key)
         for k in [k for k in self._voxels if k <= key]:
             del self._voxels[k]
@@ -313,7 +291,8 @@ class StructureVerifierNode(Node):
                             key="no_odometry")
             self._diag.count("no_odometry")
         chairs = self._map.update_from_base(verified, entry.stamp_s, pose, occupied)
-        self._publish(verified, chairs, entry.stamp)
+        stamp = TimeMsg(sec=key // 1_000_000_000, nanosec=key % 1_000_000_000)
+        self._publish(verified, chairs, stamp)
         self._diag.timing(1e3 * (time.perf_counter() - t0))
         self._diag.count("processed")
         self._diag.set("chairs_known", len(chairs))
