@@ -53,8 +53,8 @@ class PartSync:
     def reset(self) -> None:
         """Forget every table and the last released stamp."""
         self._pending: dict[int, SyncedStamp] = {}
+        # Each type's newest tables (key -> table); the newest key is always among them.
         self._recent: dict[str, dict[int, PartEstimates]] = {t: {} for t in self.part_types}
-        self._newest: dict[str, int] = {}
         self.last_done_ns: int | None = None
 
     @property
@@ -71,7 +71,6 @@ class PartSync:
         recent[key_ns] = parts
         while len(recent) > self.max_pending:
             del recent[min(recent)]
-        self._newest[part_type] = max(key_ns, self._newest.get(part_type, key_ns))
         if self.last_done_ns is not None and key_ns <= self.last_done_ns:
             return ["late"]
         events = []
@@ -91,9 +90,9 @@ class PartSync:
         out: list[SyncedStamp] = []
         events: list[str] = []
         wanted = set(self.part_types)
+        for entry in self._pending.values():
+            self._hold(entry, wanted)
         while self._pending:
-            for entry in self._pending.values():
-                self._hold(entry, wanted)
             keys = sorted(self._pending)
             complete = [k for k in keys if wanted <= set(self._pending[k].parts)]
             oldest = keys[0]
@@ -122,11 +121,9 @@ class PartSync:
         if self.hold_ns <= 0:
             return
         for t in wanted - set(entry.parts):
-            if self._newest.get(t, entry.key_ns) <= entry.key_ns:
-                continue  # its table may still come
             recent = self._recent[t]
-            if not recent:
-                continue
+            if max(recent, default=entry.key_ns) <= entry.key_ns:
+                continue  # its table may still come
             k = min(recent, key=lambda k: (abs(k - entry.key_ns), k))
             if abs(k - entry.key_ns) <= self.hold_ns:
                 entry.parts[t] = recent[k]

@@ -74,7 +74,16 @@ def stamp_to_seconds(stamp: TimeMsg) -> float:
 
 def seconds_to_stamp(seconds: float) -> TimeMsg:
     """Float seconds (>= 0) as ``builtin_interfaces/Time``."""
-    ns = max(0, round(seconds * 1e9))
+    return ns_to_stamp(max(0, round(seconds * 1e9)))
+
+
+def stamp_to_ns(stamp: TimeMsg) -> int:
+    """``builtin_interfaces/Time`` as integer nanoseconds (exact: a key for the stamp)."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> TimeMsg:
+    """Integer nanoseconds (>= 0) as ``builtin_interfaces/Time`` (:func:`stamp_to_ns` back)."""
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 

@@ -191,26 +191,30 @@ class PartFilterNode(Node):
         markers = [box_marker(f"{cfg.part_type}_parts", i, est.centers_m[i], est.sizes_m[i],
                               float(est.yaws_rad[i]), colour, cfg.frame_id, stamp)
                    for i in range(len(est))]
-        boxes, counts, _ = self._filter.particles()
-        n = min(len(counts), cfg.max_marker_particles)
         msg = MarkerArray()
         msg.markers = [delete_all_marker(cfg.frame_id, stamp), *markers]
-        if n:
-            # One point a particle part, coloured by the particle's part count (figure 5).
-            idx = np.linspace(0, len(counts) - 1, n).astype(int)
-            b, r = boxes[idx], counts[idx]
-            valid = np.arange(b.shape[1])[None, :] < r[:, None]
-            pts = b[valid][:, 0:3]
-            rr = np.broadcast_to(r[:, None], valid.shape)[valid]
-            colours = COUNT_COLOURS[np.minimum(rr, len(COUNT_COLOURS) - 1)]
-            if len(pts):
-                # Written from numpy: thousands of Point objects are slow to build.
-                msg.markers.append(sphere_list_marker(
-                    f"{cfg.part_type}_particles", 0, np.zeros((0, 3)), 0.015, np.zeros((0, 4)),
-                    cfg.frame_id, stamp))
-                self._marker_pub.publish(serialize_with_points(msg, pts, colours))
-                return
-        self._marker_pub.publish(msg)
+        pts, colours = self._particle_points()
+        if not len(pts):
+            self._marker_pub.publish(msg)
+            return
+        # Written from numpy: thousands of Point objects are slow to build.
+        msg.markers.append(sphere_list_marker(
+            f"{cfg.part_type}_particles", 0, np.zeros((0, 3)), 0.015, np.zeros((0, 4)),
+            cfg.frame_id, stamp))
+        self._marker_pub.publish(serialize_with_points(msg, pts, colours))
+
+    def _particle_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """One point a part of up to ``max_marker_particles`` particles (P, 3), coloured by
+        the particle's part count (P, 4) (first paper, figure 5)."""
+        boxes, counts, _ = self._filter.particles()
+        n = min(len(counts), self._config.max_marker_particles)
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros((0, 4))
+        idx = np.linspace(0, len(counts) - 1, n).astype(int)
+        b, r = boxes[idx], counts[idx]
+        valid = np.arange(b.shape[1])[None, :] < r[:, None]
+        rr = np.broadcast_to(r[:, None], valid.shape)[valid]
+        return b[valid][:, 0:3], COUNT_COLOURS[np.minimum(rr, len(COUNT_COLOURS) - 1)]
 
 
 def main(args: Sequence[str] | None = None) -> int:

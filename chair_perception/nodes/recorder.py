@@ -37,7 +37,7 @@ from chair_perception.core.geometry import camera_mount_transform
 from chair_perception.errors import BagError, ConfigError, OdometryError
 from chair_perception.io import tf_static as tf
 from chair_perception.io.bags import BagWriter, QosDict, message_class
-from chair_perception.nodes.common import Diagnostics, declare_config, run_node
+from chair_perception.nodes.common import Diagnostics, declare_config, run_node, stamp_to_ns
 
 NODE_NAME = "recorder"
 
@@ -237,8 +237,7 @@ class Recorder(Node):
             self.diagnostics.count("odom_not_decoded")
             return
         if not self._static_written:
-            stamp = odom.header.stamp
-            msg_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+            msg_ns = stamp_to_ns(odom.header.stamp)
             mount = camera_mount_transform(cfg.camera_mount_xyz, cfg.camera_mount_rpy)
             robot = odom.child_frame_id or cfg.base_frame
             self.writer.add_topic(tf.STATIC_TF_TOPIC, tf.TF_TYPE,

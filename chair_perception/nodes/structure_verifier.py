@@ -75,7 +75,9 @@ from chair_perception.nodes.common import (
     Diagnostics,
     StampGuard,
     declare_config,
+    ns_to_stamp,
     run_node,
+    stamp_to_ns,
     stamp_to_seconds,
     take_odometry,
     watch_config,
@@ -229,7 +231,7 @@ class StructureVerifierNode(Node):
             self._diag.count("bad_voxels")
             self._diag.warn(f"malformed voxels dropped: {exc}", key="bad_voxels")
             return
-        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        key = stamp_to_ns(msg.header.stamp)
         xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
         self._voxels[key] = xyz[np.isfinite(xyz).all(axis=1)]
         while len(self._voxels) > self._ncfg.max_pending_stamps:
@@ -252,7 +254,7 @@ class StructureVerifierNode(Node):
         if check == "jump":
             self._reset(f"parts/{part_type} time jumped back")
             self._part_guards[part_type].check(stamp_s)
-        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        key = stamp_to_ns(msg.header.stamp)
         for event in self._sync.add(part_type, key, stamp_s, est, self._now_s()):
             self._diag.count("late_parts" if event == "late" else event)
         self._flush()
@@ -291,8 +293,7 @@ class StructureVerifierNode(Node):
                             key="no_odometry")
             self._diag.count("no_odometry")
         chairs = self._map.update_from_base(verified, entry.stamp_s, pose, occupied)
-        stamp = TimeMsg(sec=key // 1_000_000_000, nanosec=key % 1_000_000_000)
-        self._publish(verified, chairs, stamp)
+        self._publish(verified, chairs, ns_to_stamp(key))
         self._diag.timing(1e3 * (time.perf_counter() - t0))
         self._diag.count("processed")
         self._diag.set("chairs_known", len(chairs))
