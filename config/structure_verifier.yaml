@@ -52,6 +52,12 @@
                                         #   around the seat centre and the matched legs' centre
     seat_over_clearance_min: -1.0       # off; -0.1 (seat share at most 0.1 below the clearance
                                         #   share) with birth centering for backs, see README
+    seatless_over_clearance_min: -0.1   # that margin when no seat estimate is among the parts:
+    seat_part_type: seat                #   a table's leg and apron, a stool's legs and frame
+                                        #   (voxel_check_measures on data/tune, the checks
+                                        #   as here: seatless, 63 of the 64 true and 2 of
+                                        #   3 false pass; with max_tiles 32, 77 of 83 and 4
+                                        #   of 7, no table or stool; see README)
     open_below_back_max_occupancy: 0.35 # under the back, floor to 10 cm under the seat: at most
     open_below_floor_m: 0.08            #   35 % of the (3 cm x 7 cm) cells occupied (a wall or
     open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)

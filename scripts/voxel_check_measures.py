@@ -44,7 +44,8 @@ from chair_perception.tools.detect import load_pipeline_config
 from chair_perception.tools.frames import FrameRunner
 
 OFF = {"seat_support_min_share": 0.0, "seat_clearance_max_share": 1.0,
-       "seat_over_clearance_min": -1.0, "open_below_back_max_occupancy": 1.0,
+       "seat_over_clearance_min": -1.0, "seatless_over_clearance_min": -1.0,
+       "open_below_back_max_occupancy": 1.0,
        "open_above_back_max_occupancy": 1.0}
 
 
@@ -74,7 +75,8 @@ def measure(bags: list[Path], params: list[str]
                              for b in backs), default=0.0)
                 legs = np.array([q.center_m for q in ch.parts if q.part_type == "leg"])
                 kinds.append("chair" if d_chair <= 0.3 else near.kind)
-                rows.append({"true": float(d_chair <= 0.3),
+                seated = any(q.part_type == vcfg.seat_part_type for q in ch.parts)
+                rows.append({"true": float(d_chair <= 0.3), "seated": float(seated),
                              "support": seat_support_share(p, occ, vcfg),
                              "clear": room_to_sit_share(p, legs.reshape(-1, 3), occ, vcfg),
                              "below": below, "above": above})
@@ -92,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="open_above_back_max_occupancy (1 = no check)")
     parser.add_argument("--margin", type=float, default=-1.0,
                         help="seat_over_clearance_min: support - clearance at least this")
+    parser.add_argument("--seatless-margin", type=float, default=-1.0,
+                        help="seatless_over_clearance_min: the margin for a verification "
+                        "without a seat estimate (the stricter of the two applies)")
     parser.add_argument("--json", type=Path, default=None,
                         help="write every verification's measures and kind here")
     args = parser.parse_args(argv)
@@ -114,14 +119,25 @@ def main(argv: list[str] | None = None) -> int:
     def passes(r: dict[str, float]) -> bool:
         return (r["support"] >= args.support and r["clear"] <= args.clear
                 and r["below"] <= args.below and r["above"] <= args.above
-                and r["support"] - r["clear"] >= args.margin)
+                and r["support"] - r["clear"] >= margin(r))
+
+    def margin(r: dict[str, float]) -> float:
+        return args.margin if r["seated"] else max(args.margin, args.seatless_margin)
 
     kept_good = sum(passes(r) for r in good) / max(len(good), 1)
     kept_bad = sum(passes(r) for r in bad) / max(len(bad), 1)
     print(f"support >= {args.support}, clearance <= {args.clear}, below back <= {args.below}, "
           f"above back <= {args.above}, "
-          f"support - clearance >= {args.margin}: "
+          f"support - clearance >= {args.margin} ({args.seatless_margin} without a seat): "
           f"{100 * kept_good:.1f} % of the true and {100 * kept_bad:.1f} % of the false pass")
+    for seated, name in ((1.0, "with a seat estimate"), (0.0, "without")):
+        g = [r for r in good if r["seated"] == seated]
+        b = [(r, k) for r, k in zip(rows, kinds, strict=True)
+             if not r["true"] and r["seated"] == seated]
+        print(f"  {name}: {sum(passes(r) for r in g)} of {len(g)} true pass, "
+              f"{sum(passes(r) for r, _ in b)} of {len(b)} false "
+              f"({dict(collections.Counter(k for r, k in b if passes(r)))} of "
+              f"{dict(collections.Counter(k for _, k in b))})")
     for r, k in zip(rows, kinds, strict=True):
         if not r["true"] and passes(r):
             print(f"  false, passes: near a {k}: support {r['support']:.2f}, clearance "

@@ -428,6 +428,35 @@ def test_little_to_sit_on_and_much_above_is_no_chair() -> None:
         parts, _chair_voxels())) == 1
 
 
+def test_without_a_seat_estimate_the_margin_rule_is_stricter() -> None:
+    """The same voxels (little to sit on, a plate over half of it): with a seat estimate
+    among the matched parts only seat_over_clearance_min applies; without one,
+    seatless_over_clearance_min too (a table's leg and apron, a stool's frame)."""
+    legs = [_grid((sx * 0.19 - 0.01, sx * 0.19 + 0.01), (sy * 0.19 - 0.01, sy * 0.19 + 0.01),
+                  (0.0, 0.44)) for sx in (-1, 1) for sy in (-1, 1)]
+    back = _grid((-0.22, -0.20), (-0.2, 0.2), (0.55, 0.95))
+    bar = _grid((-0.2, 0.2), (-0.15, -0.09), (0.44, 0.46))
+    top = _grid((-0.2, 0.2), (0.035, 0.2), (0.74, 0.76), 0.02)
+    occupied = np.concatenate([*legs, back, bar, top])  # support 0.2, clearance 0.4
+    seated = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    bare = chair_parts(0.0, 0.0, 0.0)
+    bare["seat"] = []
+    seatless = as_estimates([bare])
+    back_only = {**CHECKS, "required_part_types": ("back",)}  # as config/ has it
+    strict = {**back_only, "seatless_over_clearance_min": -0.1}
+    assert len(verifier(**back_only).verify(seatless, occupied)) == 1
+    assert verifier(**strict).verify(seatless, occupied) == []
+    assert len(verifier(**strict).verify(seated, occupied)) == 1
+    assert len(verifier(**strict).verify(seatless, _chair_voxels())) == 1
+    # The stricter of the two margins applies to a seatless hypothesis.
+    loose = {**strict, "seat_over_clearance_min": -0.1, "seatless_over_clearance_min": -0.5}
+    assert verifier(**loose).verify(seatless, occupied) == []
+    # Another seat part type name: the hypothesis' "seat" no longer counts as one.
+    renamed = {**strict, "seat_part_type": "plate"}
+    assert verifier(**renamed).verify(seated, occupied) == []
+    assert VerifierConfig(seatless_over_clearance_min=-0.1).uses_voxels
+
+
 def test_a_back_needs_more_than_one_other_part() -> None:
     one_leg = chair_parts(0.0, 0.0, 0.0)
     one_leg["leg"] = one_leg["leg"][:1]

@@ -281,6 +281,16 @@ class VerifierConfig:
         "under its seat) is no chair even when each share alone passes; -1 = no check",
         low=-1.0, high=1.0,
     )
+    seatless_over_clearance_min: float = param(
+        -1.0, "seat_over_clearance_min for a hypothesis none of whose matched parts is a "
+        "seat_part_type estimate: with no seat seen, the voxels must show more to sit on "
+        "than above it (a table's leg and apron, a stool's legs and upper frame are "
+        "no chair); the stricter of the two applies; -1 = no check",
+        low=-1.0, high=1.0,
+    )
+    seat_part_type: str = param(
+        "seat", "the part type that is the seat plate (for seatless_over_clearance_min)",
+    )
     seat_clearance_m: tuple[float, ...] = param(
         (0.15, 0.45), "heights above the seat centre of the clearance check (m)", low=0.0,
         high=3.0, length=2,
@@ -291,6 +301,7 @@ class VerifierConfig:
         """True when a voxel check is on (then ``verify`` wants the occupied voxels)."""
         return (self.seat_support_min_share > 0.0 or self.seat_clearance_max_share < 1.0
                 or self.seat_over_clearance_min > -1.0
+                or self.seatless_over_clearance_min > -1.0
                 or self.open_below_back_max_occupancy < 1.0
                 or self.open_above_back_max_occupancy < 1.0)
 
@@ -878,7 +889,10 @@ class StructureVerifier:
         clearance = room_to_sit_share(centre, votes.centers[legs], occupied, cfg)
         if clearance > cfg.seat_clearance_max_share:
             return False
-        if support - clearance < cfg.seat_over_clearance_min:
+        margin = cfg.seat_over_clearance_min
+        if not any(votes.types[int(i)] == cfg.seat_part_type for i in members):
+            margin = max(margin, cfg.seatless_over_clearance_min)
+        if support - clearance < margin:
             return False
         backs = members[votes.of_type("back")[members]]
 
