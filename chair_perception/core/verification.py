@@ -283,9 +283,9 @@ class VerifierConfig:
     )
     seatless_over_clearance_min: float = param(
         -1.0, "seat_over_clearance_min for a hypothesis none of whose matched parts is a "
-        "seat_part_type estimate: with no seat seen, the voxels must show more to sit on "
-        "than above it (a table's leg and apron, a stool's legs and upper frame are "
-        "no chair); the stricter of the two applies; -1 = no check",
+        "seat_part_type estimate: with no seat seen, the voxels must not show much more "
+        "above the seat than to sit on (a table's leg and apron, a stool's legs and upper "
+        "frame are no chair); the stricter of the two applies; -1 = no check",
         low=-1.0, high=1.0,
     )
     seat_part_type: str = param(
