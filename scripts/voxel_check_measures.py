@@ -116,13 +116,13 @@ def main(argv: list[str] | None = None) -> int:
             text.append(" ".join(f"{x:.2f}" for x in v) or "-")
         print(f"{key:8s} true p10-p90: {text[0]:28s} false: {text[1]}")
 
+    def margin(r: dict[str, float]) -> float:
+        return args.margin if r["seated"] else max(args.margin, args.seatless_margin)
+
     def passes(r: dict[str, float]) -> bool:
         return (r["support"] >= args.support and r["clear"] <= args.clear
                 and r["below"] <= args.below and r["above"] <= args.above
                 and r["support"] - r["clear"] >= margin(r))
-
-    def margin(r: dict[str, float]) -> float:
-        return args.margin if r["seated"] else max(args.margin, args.seatless_margin)
 
     kept_good = sum(passes(r) for r in good) / max(len(good), 1)
     kept_bad = sum(passes(r) for r in bad) / max(len(bad), 1)

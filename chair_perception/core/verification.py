@@ -890,7 +890,7 @@ class StructureVerifier:
         if clearance > cfg.seat_clearance_max_share:
             return False
         margin = cfg.seat_over_clearance_min
-        if not any(votes.types[int(i)] == cfg.seat_part_type for i in members):
+        if not votes.of_type(cfg.seat_part_type)[members].any():
             margin = max(margin, cfg.seatless_over_clearance_min)
         if support - clearance < margin:
             return False
