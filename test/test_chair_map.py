@@ -94,6 +94,30 @@ def test_close_tracks_merge() -> None:
     assert len(m.chairs()) == 1
 
 
+
+def test_a_misplaced_first_verification_does_not_hold_the_chair_off_its_place() -> None:
+    """One verification 0.37 m off (beyond the association gate, within the merge distance),
+    then the chair verified at its place every frame: the merged track moves to the place
+    (the stronger track alone would stay put and fold every later verification into it)."""
+    m = ChairMap(ChairMapConfig(min_hits=2, association_distance_m=0.35,
+                                merge_distance_m=0.4))
+    m.update([chair(3.0, 0.0, yaw=0.0)], 0.0, LOOK, FOV)
+    m.update([chair(3.0, 0.37, yaw=0.0)], 0.1, LOOK, FOV)
+    first = m.chairs()
+    assert len(first) == 1 and 0.1 < first[0].position_m[1] < 0.27  # the two, weighted
+    for k in range(2, 12):
+        out = m.update([chair(3.0, 0.0, yaw=0.0)], 0.1 * k, LOOK, FOV)
+    assert len(out) == 1 and out[0].track_id == first[0].track_id
+    assert abs(out[0].position_m[1]) < 0.03
+    # The merged heading is the hits-weighted circular mean.
+    m = ChairMap(ChairMapConfig(min_hits=1, association_distance_m=0.1, merge_distance_m=0.4))
+    m.update([chair(3.0, 0.0, yaw=0.0)], 0.0)
+    m.update([chair(3.0, 0.0, yaw=0.0)], 0.1)
+    m.update([chair(3.0, 0.2, yaw=math.pi / 2)], 0.2)
+    (merged,) = m.chairs()
+    assert merged.position_m[1] == pytest.approx(0.2 / 3)
+    assert merged.yaw_rad == pytest.approx(math.atan2(1 / 3, 2 / 3))
+
 def test_config_checks() -> None:
     with pytest.raises(ConfigError):
         ChairMapConfig(forget_below=2.0, initial_score=1.0)

@@ -429,7 +429,8 @@ class ChairMap:
         tr.verified_now = True
 
     def _merge(self) -> None:
-        """Tracks that drifted onto the same chair become one (the stronger keeps its id)."""
+        """Tracks closer than ``merge_distance_m`` become one: the one verified more often
+        keeps its id, the place and heading become the hits-weighted mean of both."""
         d_max = self._config.merge_distance_m
         if d_max <= 0.0 or len(self._tracks) < 2:
             return
@@ -442,6 +443,18 @@ class ChairMap:
             if twin is None:
                 kept.append(t)
             else:
+                # One chair seen twice: the place and heading of both, weighted by how often
+                # each was verified (the stronger alone would keep a first misplaced
+                # verification forever, every later one within the merge distance folding
+                # into it), the latest parts.
+                w = t.hits / float(twin.hits + t.hits)
+                twin.position_m = (1.0 - w) * twin.position_m + w * t.position_m
+                twin._yaw_vec = (1.0 - w) * twin._yaw_vec + w * t._yaw_vec
+                if float(np.hypot(*twin._yaw_vec)) > 1e-9:
+                    twin.yaw_rad = math.atan2(float(twin._yaw_vec[1]), float(twin._yaw_vec[0]))
+                if t.verified_now and not twin.verified_now:
+                    twin.parts, twin.vote_score = t.parts, t.vote_score
+                    twin.last_seen_s = max(twin.last_seen_s, t.last_seen_s)
                 twin.hits += t.hits
                 twin.max_vote_score = max(twin.max_vote_score, t.max_vote_score)
                 twin.score = max(twin.score, t.score)
