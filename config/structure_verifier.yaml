@@ -9,6 +9,10 @@
     vote_threshold: 2.9                 # the paper's: about three agreeing parts
     candidate_fraction: 0.7             # grid maxima above 0.7 * threshold are examined exactly
     nms_radius_m: 0.3                   # non-maximum suppression radius
+    retry_min_vote: 0.0                 # off (plain suppression); 2.9: a maximum beside a
+                                        #   stronger one that failed is examined too (an office
+                                        #   chair whose seat estimate slid sideways): recall
+                                        #   up, precision on held-out runs down, see README
     vote_cutoff_sigma: 3.0              # a vote reaches this many std from its ring
     min_vote_std_m: 0.05                # floor of the model's spreads (unseen chair designs)
     required_part_types: [back]         # a table or a stool has legs and a plate, no back;

@@ -511,3 +511,31 @@ def test_seat_centre_fit_matches_scipy_soft_l1() -> None:
     # No parts: the start.
     np.testing.assert_array_equal(fit_seat_centre(np.zeros((0, 3)), [], [], [], [], [],
                                                   [1.0, 2.0, 3.0]), [1.0, 2.0, 3.0])
+
+
+def test_a_strong_maximum_beside_a_failed_one_gets_its_own_check() -> None:
+    """An office chair whose seat estimate slid 22 cm sideways: the strongest maximum (the
+    seat and the column's ring) fails, the one at the column and the back (3.17) lies within
+    the suppression radius of it. Plain suppression loses the chair; with retry_min_vote the
+    maximum is examined in its own right and the chair is found at its column."""
+    yaw = 0.4
+    c, s = math.cos(yaw), math.sin(yaw)
+    centre = np.array([1.0, -2.0, SEAT_H])
+    side = np.array([-s, c, 0.0])
+    parts = {
+        "leg": estimates("leg", centre - [0, 0, 0.23], (0.05, 0.05, 0.30), std=0.03),
+        "seat": estimates("seat", centre + 0.22 * side, (0.46, 0.44, 0.07), [yaw], std=0.03),
+        "back": estimates("back", centre + np.array([-0.21 * c, -0.21 * s, 0.33]),
+                          (0.42, 0.05, 0.48), [yaw + 0.5 * math.pi], std=0.03),
+    }
+
+    def run(**kw):
+        return StructureVerifier(VerifierConfig(required_part_types=("back",), **kw),
+                                 three_part_model()).verify(parts)
+
+    assert run() == []
+    (chair,) = run(retry_min_vote=2.9)
+    np.testing.assert_allclose(chair.position_m, centre, atol=0.03)
+    assert sorted(p.part_type for p in chair.parts) == ["back", "leg"]
+    # A weaker maximum there stays suppressed (nothing else passes near the failed one).
+    assert run(retry_min_vote=3.5) == []

@@ -11,7 +11,12 @@ Local maxima of the voting space (non-maximum suppression with
 ``scipy.ndimage.maximum_filter``) above the threshold are chair hypotheses. At each hypothesis,
 strongest first, the model's parts are projected back and compared with the estimated parts
 (the box check: position within the model's spread and extents within a factor of the model's);
-the parts that pass belong to that hypothesis and to no other. The hypothesis becomes a chair
+the parts that pass belong to that hypothesis and to no other. With ``retry_min_vote`` > 0 the
+maxima are found in a window of a third of the suppression radius, and one within the radius
+of a stronger maximum that failed is examined too when it reaches ``retry_min_vote``: a part
+estimate beside its place (an office chair's seat slid 20 cm sideways onto an arm) makes the
+strongest maximum there, and that one fails, while the chair's column and back agree at its
+place 20 cm away. The hypothesis becomes a chair
 when the votes of its own parts still reach the threshold and every required part type (the
 back, by default) is among them — with ``required_min_vote_fraction`` > 0, one part of each
 required type must also vote at least that share of its peak at the chair: the box check is
@@ -120,6 +125,12 @@ class VerifierConfig:
     )
     nms_radius_m: float = param(
         0.3, "radius of the non-maximum suppression in the voting space (m)", low=0.0, high=2.0
+    )
+    retry_min_vote: float = param(
+        0.0, "a maximum within nms_radius_m of a stronger one that failed verification is "
+        "examined too when its grid value reaches this (0 = never: plain suppression); the "
+        "grid's maxima are then found in a window of a third of the radius", low=0.0,
+        high=100.0,
     )
     candidate_fraction: float = param(
         0.7, "a maximum of the (discretised) voting grid is examined when it reaches this "
@@ -457,11 +468,22 @@ class StructureVerifier:
             occ = occ[np.isfinite(occ).all(axis=1)]
         taken = np.zeros(len(votes), dtype=bool)
         chairs: list[Chair] = []
-        for _, centre in self._hypotheses(votes):
+        failed: list[NDArray[np.float64]] = []
+        r, retry = self._config.nms_radius_m, self._config.retry_min_vote
+        for value, centre in self._hypotheses(votes):
+            if retry > 0.0:
+                # Suppressed by a verified chair, or by a failed stronger maximum unless
+                # this one is strong enough in its own right.
+                if any(np.linalg.norm(centre - c.position_m) <= r for c in chairs):
+                    continue
+                if value < retry and any(np.linalg.norm(centre - c) <= r for c in failed):
+                    continue
             chair, members = self._verify_hypothesis(votes, centre, taken, occ)
             if chair is not None:
                 taken[members] = True
                 chairs.append(chair)
+            else:
+                failed.append(centre)
         chairs.sort(key=lambda c: -c.score)
         return chairs
 
@@ -666,7 +688,8 @@ class StructureVerifier:
     def _hypotheses(self, votes: _Votes) -> list[tuple[float, NDArray[np.float64]]]:
         """Local maxima of the voting space above ``candidate_fraction * vote_threshold``:
         (value, centre (3,)) sorted by value, strongest first; maxima closer than
-        ``nms_radius_m`` to a stronger one dropped.
+        ``nms_radius_m`` to a stronger one dropped (with ``retry_min_vote`` > 0 all of them,
+        local in a third of the radius: :meth:`verify` suppresses them as it goes).
 
         Parts are grouped by overlapping vote boxes, and each group gets its own grid, so the
         memory follows the parts, not the extent of the scene."""
@@ -684,7 +707,8 @@ class StructureVerifier:
         groups: dict[int, list[int]] = {}
         for i in range(n):
             groups.setdefault(_find(parent, i), []).append(i)
-        size = 2 * round(cfg.nms_radius_m / res) + 1
+        window = cfg.nms_radius_m / 3.0 if cfg.retry_min_vote > 0.0 else cfg.nms_radius_m
+        size = 2 * round(window / res) + 1
         floor = cfg.candidate_fraction * cfg.vote_threshold
         found: list[tuple[float, NDArray[np.float64]]] = []
         for members in groups.values():
@@ -704,6 +728,8 @@ class StructureVerifier:
             for cell in peaks:
                 found.append((float(grid[tuple(cell)]), (glo + cell + 0.5) * res))
         found.sort(key=lambda h: -h[0])
+        if cfg.retry_min_vote > 0.0:
+            return found  # suppressed in verify(), by what was verified and what failed
         kept: list[tuple[float, NDArray[np.float64]]] = []
         for value, centre in found:
             if all(np.linalg.norm(centre - c) > cfg.nms_radius_m for _, c in kept):
