@@ -94,7 +94,6 @@ def test_close_tracks_merge() -> None:
     assert len(m.chairs()) == 1
 
 
-
 def test_a_misplaced_first_verification_does_not_hold_the_chair_off_its_place() -> None:
     """One verification 0.37 m off (beyond the association gate, within the merge distance),
     then the chair verified at its place every frame: the merged track moves to the place
@@ -117,6 +116,7 @@ def test_a_misplaced_first_verification_does_not_hold_the_chair_off_its_place() 
     (merged,) = m.chairs()
     assert merged.position_m[1] == pytest.approx(0.2 / 3)
     assert merged.yaw_rad == pytest.approx(math.atan2(1 / 3, 2 / 3))
+
 
 def test_config_checks() -> None:
     with pytest.raises(ConfigError):

@@ -172,6 +172,16 @@ class ChairTrack:
     max_vote_score: float = 0.0
     _yaw_vec: NDArray[np.float64] = field(default_factory=lambda: np.zeros(2))
 
+    def blend(self, position_m: NDArray[np.float64], position_weight: float,
+              yaw_vec: NDArray[np.float64], yaw_weight: float) -> None:
+        """Move the seat centre towards ``position_m`` and the heading's unit-vector sum
+        towards ``yaw_vec`` by the given weights (1 = take the new one)."""
+        a, b = position_weight, yaw_weight
+        self.position_m = (1.0 - a) * self.position_m + a * position_m
+        self._yaw_vec = (1.0 - b) * self._yaw_vec + b * yaw_vec
+        if float(np.hypot(*self._yaw_vec)) > 1e-9:
+            self.yaw_rad = math.atan2(float(self._yaw_vec[1]), float(self._yaw_vec[0]))
+
 
 def hidden_from_camera(
     points_odom: NDArray[np.float64],
@@ -412,14 +422,8 @@ class ChairMap:
 
     def _hit(self, tr: ChairTrack, ch: Chair, stamp_s: float) -> None:
         cfg = self._config
-        a = cfg.position_smoothing
-        tr.position_m = (1.0 - a) * tr.position_m + a * np.asarray(ch.position_m, np.float64)
-        b = cfg.yaw_smoothing
-        tr._yaw_vec = (1.0 - b) * tr._yaw_vec + b * np.array(
-            [math.cos(ch.yaw_rad), math.sin(ch.yaw_rad)]
-        )
-        if float(np.hypot(*tr._yaw_vec)) > 1e-9:
-            tr.yaw_rad = math.atan2(float(tr._yaw_vec[1]), float(tr._yaw_vec[0]))
+        tr.blend(np.asarray(ch.position_m, np.float64), cfg.position_smoothing,
+                 np.array([math.cos(ch.yaw_rad), math.sin(ch.yaw_rad)]), cfg.yaw_smoothing)
         tr.score = min(cfg.max_score, tr.score + cfg.hit_gain)
         tr.vote_score = float(ch.score)
         tr.max_vote_score = max(tr.max_vote_score, float(ch.score))
@@ -448,10 +452,7 @@ class ChairMap:
                 # verification forever, every later one within the merge distance folding
                 # into it), the latest parts.
                 w = t.hits / float(twin.hits + t.hits)
-                twin.position_m = (1.0 - w) * twin.position_m + w * t.position_m
-                twin._yaw_vec = (1.0 - w) * twin._yaw_vec + w * t._yaw_vec
-                if float(np.hypot(*twin._yaw_vec)) > 1e-9:
-                    twin.yaw_rad = math.atan2(float(twin._yaw_vec[1]), float(twin._yaw_vec[0]))
+                twin.blend(t.position_m, w, t._yaw_vec, w)
                 if t.verified_now and not twin.verified_now:
                     twin.parts, twin.vote_score = t.parts, t.vote_score
                     twin.last_seen_s = max(twin.last_seen_s, t.last_seen_s)

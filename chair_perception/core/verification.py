@@ -468,16 +468,24 @@ class StructureVerifier:
             occ = occ[np.isfinite(occ).all(axis=1)]
         taken = np.zeros(len(votes), dtype=bool)
         chairs: list[Chair] = []
+        examined: list[NDArray[np.float64]] = []
         failed: list[NDArray[np.float64]] = []
         r, retry = self._config.nms_radius_m, self._config.retry_min_vote
+
+        def near(centre: NDArray[np.float64], others: list[NDArray[np.float64]]) -> bool:
+            return any(np.linalg.norm(centre - c) <= r for c in others)
+
+        # Non-maximum suppression, strongest first: a maximum within the radius of one
+        # examined before is dropped; with retry_min_vote, only within the radius of a
+        # verified chair, or of a failed maximum unless it reaches retry_min_vote itself.
         for value, centre in self._hypotheses(votes):
-            if retry > 0.0:
-                # Suppressed by a verified chair, or by a failed stronger maximum unless
-                # this one is strong enough in its own right.
-                if any(np.linalg.norm(centre - c.position_m) <= r for c in chairs):
+            if retry <= 0.0:
+                if near(centre, examined):
                     continue
-                if value < retry and any(np.linalg.norm(centre - c) <= r for c in failed):
-                    continue
+            elif near(centre, [c.position_m for c in chairs]) or (
+                    value < retry and near(centre, failed)):
+                continue
+            examined.append(centre)
             chair, members = self._verify_hypothesis(votes, centre, taken, occ)
             if chair is not None:
                 taken[members] = True
@@ -687,9 +695,9 @@ class StructureVerifier:
 
     def _hypotheses(self, votes: _Votes) -> list[tuple[float, NDArray[np.float64]]]:
         """Local maxima of the voting space above ``candidate_fraction * vote_threshold``:
-        (value, centre (3,)) sorted by value, strongest first; maxima closer than
-        ``nms_radius_m`` to a stronger one dropped (with ``retry_min_vote`` > 0 all of them,
-        local in a third of the radius: :meth:`verify` suppresses them as it goes).
+        (value, centre (3,)) sorted by value, strongest first; local within ``nms_radius_m``
+        (a third of it with ``retry_min_vote`` > 0). :meth:`verify` suppresses the ones
+        near a stronger one as it examines them.
 
         Parts are grouped by overlapping vote boxes, and each group gets its own grid, so the
         memory follows the parts, not the extent of the scene."""
@@ -728,13 +736,7 @@ class StructureVerifier:
             for cell in peaks:
                 found.append((float(grid[tuple(cell)]), (glo + cell + 0.5) * res))
         found.sort(key=lambda h: -h[0])
-        if cfg.retry_min_vote > 0.0:
-            return found  # suppressed in verify(), by what was verified and what failed
-        kept: list[tuple[float, NDArray[np.float64]]] = []
-        for value, centre in found:
-            if all(np.linalg.norm(centre - c) > cfg.nms_radius_m for _, c in kept):
-                kept.append((value, centre))
-        return kept
+        return found
 
     def _match(
         self, votes: _Votes, centre: NDArray[np.float64], free: NDArray[np.bool_],
