@@ -14,7 +14,11 @@
                                         #   chair whose seat estimate slid sideways): recall
                                         #   up, precision on held-out runs down, see README
     vote_cutoff_sigma: 3.0              # a vote reaches this many std from its ring
-    min_vote_std_m: 0.05                # floor of the model's spreads (unseen chair designs)
+    min_vote_std_m: 0.085               # floor of the model's spreads (unseen chair designs:
+                                        #   a back 0.36-0.40 m behind the seat, not the
+                                        #   training chairs' 0.22 +- 0.04); chosen on
+                                        #   training designs (data/tune + data/tune2):
+                                        #   recall and precision both up over 0.05, see README
     required_part_types: [back]         # a table or a stool has legs and a plate, no back;
                                         # [""] = none required. The seat filter is the
                                         # weakest: requiring a seat estimate as well lost

@@ -539,3 +539,39 @@ def test_a_strong_maximum_beside_a_failed_one_gets_its_own_check() -> None:
     assert sorted(p.part_type for p in chair.parts) == ["back", "leg"]
     # A weaker maximum there stays suppressed (nothing else passes near the failed one).
     assert run(retry_min_vote=3.5) == []
+
+
+def test_the_shipped_files_reach_a_back_deeper_than_the_training_chairs() -> None:
+    """The learned model puts backs 0.22 ± 0.04 m behind the seat centre; a deep seat or a
+    reclined back stands further back. With the shipped verifier file and shape model a
+    four-legged chair whose back stands 0.36 or 0.40 m behind its seat is verified at its
+    seat; with the spread floor of earlier releases (min_vote_std_m 0.05) it is not."""
+    import dataclasses
+
+    from chair_perception.core.verification import load_shape_model
+    from chair_perception.tools.detect import load_pipeline_config
+
+    shipped = load_pipeline_config([]).verifier
+    shape = load_shape_model(shipped)
+    yaw = 0.4
+    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    seat = np.array([2.0, 1.0])
+
+    def at(lx: float, ly: float, z: float) -> np.ndarray:
+        return np.array([*(seat + rot @ np.array([lx, ly])), z])
+
+    def parts(depth: float) -> dict[str, PartEstimates]:
+        legs = [at(sx * 0.2, sy * 0.2, 0.22) for sx in (-1, 1) for sy in (-1, 1)]
+        return {
+            "leg": estimates("leg", legs, (0.04, 0.04, 0.42)),
+            "seat": estimates("seat", at(0.0, 0.0, SEAT_H), (0.46, 0.46, 0.05), [yaw]),
+            "back": estimates("back", at(-depth, 0.0, SEAT_H + 0.3), (0.40, 0.04, 0.45),
+                              [yaw + 0.5 * math.pi]),
+        }
+
+    narrow = StructureVerifier(dataclasses.replace(shipped, min_vote_std_m=0.05), shape)
+    for depth in (0.36, 0.40):
+        (chair,) = StructureVerifier(shipped, shape).verify(parts(depth))
+        assert np.hypot(*(chair.position_m[:2] - seat)) < 0.05
+        assert sorted({p.part_type for p in chair.parts}) == ["back", "leg", "seat"]
+        assert narrow.verify(parts(depth)) == []
