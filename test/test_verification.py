@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,10 +15,12 @@ from chair_perception.core.verification import (
     StructureVerifier,
     VerifierConfig,
     above_back_share,
+    load_shape_model,
     seat_clearance_share,
     seat_support_share,
 )
 from chair_perception.errors import ConfigError, ModelError
+from chair_perception.tools.detect import load_pipeline_config
 
 SEAT_H = 0.45
 
@@ -51,9 +54,11 @@ def estimates(part_type: str, centers, sizes, yaws=None, std=0.02, prob=0.9) -> 
 
 
 def chair_parts(x: float, y: float, yaw: float, *, back: bool = True, half: float = 0.19,
-                seat_h: float = SEAT_H, rng: np.random.Generator | None = None,
+                seat_h: float = SEAT_H, back_depth: float = 0.21,
+                rng: np.random.Generator | None = None,
                 noise: float = 0.0) -> dict[str, list[np.ndarray]]:
-    """Centres of a chair's parts in odom (sitter faces ``yaw``)."""
+    """Centres of a chair's parts in odom (sitter faces ``yaw``; the back ``back_depth``
+    behind the seat centre)."""
     r = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
     c = np.array([x, y])
 
@@ -66,7 +71,7 @@ def chair_parts(x: float, y: float, yaw: float, *, back: bool = True, half: floa
     out = {
         "leg": [at(sx * half, sy * half, seat_h / 2) for sx in (-1, 1) for sy in (-1, 1)],
         "seat": [at(0, 0, seat_h)],
-        "back": [at(-0.21, 0, seat_h + 0.33)] if back else [],
+        "back": [at(-back_depth, 0, seat_h + 0.33)] if back else [],
         "heading": [np.float64(yaw)],
     }
     return out
@@ -546,32 +551,13 @@ def test_the_shipped_files_reach_a_back_deeper_than_the_training_chairs() -> Non
     reclined back stands further back. With the shipped verifier file and shape model a
     four-legged chair whose back stands 0.36 or 0.40 m behind its seat is verified at its
     seat; with the spread floor of earlier releases (min_vote_std_m 0.05) it is not."""
-    import dataclasses
-
-    from chair_perception.core.verification import load_shape_model
-    from chair_perception.tools.detect import load_pipeline_config
-
     shipped = load_pipeline_config([]).verifier
     shape = load_shape_model(shipped)
-    yaw = 0.4
-    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-    seat = np.array([2.0, 1.0])
-
-    def at(lx: float, ly: float, z: float) -> np.ndarray:
-        return np.array([*(seat + rot @ np.array([lx, ly])), z])
-
-    def parts(depth: float) -> dict[str, PartEstimates]:
-        legs = [at(sx * 0.2, sy * 0.2, 0.22) for sx in (-1, 1) for sy in (-1, 1)]
-        return {
-            "leg": estimates("leg", legs, (0.04, 0.04, 0.42)),
-            "seat": estimates("seat", at(0.0, 0.0, SEAT_H), (0.46, 0.46, 0.05), [yaw]),
-            "back": estimates("back", at(-depth, 0.0, SEAT_H + 0.3), (0.40, 0.04, 0.45),
-                              [yaw + 0.5 * math.pi]),
-        }
-
     narrow = StructureVerifier(dataclasses.replace(shipped, min_vote_std_m=0.05), shape)
+    seat = np.array([2.0, 1.0])
     for depth in (0.36, 0.40):
-        (chair,) = StructureVerifier(shipped, shape).verify(parts(depth))
+        parts = as_estimates([chair_parts(*seat, 0.4, back_depth=depth)])
+        (chair,) = StructureVerifier(shipped, shape).verify(parts)
         assert np.hypot(*(chair.position_m[:2] - seat)) < 0.05
         assert sorted({p.part_type for p in chair.parts}) == ["back", "leg", "seat"]
-        assert narrow.verify(parts(depth)) == []
+        assert narrow.verify(parts) == []
