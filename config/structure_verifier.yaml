@@ -66,6 +66,11 @@
                                         #   as here: seatless, 63 of the 64 true and 2 of
                                         #   3 false pass; with max_tiles 32, 77 of 83 and 4
                                         #   of 7, no table or stool; see README)
+    seatless_required_min_width_m: 0.15 # a leg and a back alone (no seat, no more parts than
+                                        #   min_matched_parts): the back at least 15 cm wide.
+                                        #   A post or a strip of a far wall's noise beside a
+                                        #   "leg" is no chair; the true seatless chairs of the
+                                        #   training recordings: 0.29 m or more (see README)
     open_below_back_max_occupancy: 0.35 # under the back, floor to 10 cm under the seat: at most
     open_below_floor_m: 0.08            #   35 % of the (3 cm x 7 cm) cells occupied (a wall or
     open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)

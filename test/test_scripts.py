@@ -91,3 +91,30 @@ def test_the_size_profile_scores_scaled_boxes_at_true_parts(capsys):
     assert "best width scale: 0.50" in out and "parts; mean score" in out
     with pytest.raises(SystemExit):
         mod.main(["wheel", str(BAG)])
+
+
+def _load_script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_verified_parts_lists_every_verification_by_its_parts(tmp_path, capsys):
+    mod = _load_script("verified_parts")
+    rows = tmp_path / "rows.jsonl"
+    assert mod.main([str(BAG), "--jsonl", str(rows)]) == 0
+    out = capsys.readouterr().out
+    table = [json.loads(line) for line in rows.read_text().splitlines()]
+    assert table and {r["label"] for r in table} == {"true"}  # the one chair, nothing else
+    assert all(r["parts"] == r["legs"] + r["seats"] + r["backs"] >= 2 for r in table)
+    assert f"true {len(table)}, false 0" in out
+    never = tmp_path / "never.yaml"
+    never.write_text("structure_verifier:\n  ros__parameters:\n    vote_threshold: 100.0\n")
+    assert mod.main([str(BAG), "--params", str(never), "--jsonl", str(rows)]) == 0
+    assert rows.read_text() == "" and "verifications: 0" in capsys.readouterr().out
+    assert mod.main([str(BAG), "--params", str(tmp_path / "missing.yaml")]) == 2
+    assert "missing.yaml" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        mod.main([str(BAG), "--jobs", "0"])

@@ -462,6 +462,50 @@ def test_without_a_seat_estimate_the_margin_rule_is_stricter() -> None:
     assert VerifierConfig(seatless_over_clearance_min=-0.1).uses_voxels
 
 
+def test_one_leg_and_a_post_are_no_chair() -> None:
+    """seatless_required_min_width_m: a hypothesis of a leg and a back, no seat, must show a
+    broad back; a narrow "back" (a post, a strip of wall noise) beside one leg is no chair.
+    With the seat among the parts, or more legs, a narrow back stays (a back seen edge-on
+    or in part)."""
+    def with_back_width(group: dict[str, list[np.ndarray]], width: float):
+        parts = as_estimates([group])
+        b = parts["back"]
+        parts["back"] = estimates("back", b.centers_m, (width, 0.03, 0.40), b.yaws_rad)
+        return parts
+
+    bare = chair_parts(0.0, 0.0, 0.0)
+    bare["seat"] = []
+    legs = bare["leg"]
+    bare["leg"] = legs[:1]
+    seated = chair_parts(0.0, 0.0, 0.0)
+    seated["leg"] = []  # a seat and a back: two parts, the seat among them
+    loose = {"required_part_types": ("back",), "vote_threshold": 1.5,  # the test's model
+             "min_matched_types": 2, "min_matched_parts": 2}  # as config/ has them
+    rule = {**loose, "seatless_required_min_width_m": 0.15}
+    off = loose
+    assert len(verifier(**off).verify(with_back_width(bare, 0.08))) == 1
+    assert verifier(**rule).verify(with_back_width(bare, 0.08)) == []
+    assert len(verifier(**rule).verify(with_back_width(bare, 0.30))) == 1
+    assert len(verifier(**rule).verify(with_back_width(seated, 0.08))) == 1
+    # The width is the longer horizontal side, whichever axis of the box holds it.
+    turned = as_estimates([bare])
+    b = turned["back"]
+    turned["back"] = estimates("back", b.centers_m, (0.03, 0.30, 0.40),
+                               b.yaws_rad - 0.5 * math.pi)
+    assert len(verifier(**rule).verify(turned)) == 1
+    # Two legs besides: the leg layout is structure enough, the narrow back stays.
+    two = chair_parts(0.0, 0.0, 0.0)
+    two["seat"] = []
+    two["leg"] = legs[:2]
+    assert len(verifier(**rule).verify(with_back_width(two, 0.08))) == 1
+    # min_matched_parts 3 makes a three-part hypothesis the weakest: then it must be broad.
+    three_parts = {**rule, "min_matched_parts": 3}
+    assert verifier(**three_parts).verify(with_back_width(two, 0.08)) == []
+    assert len(verifier(**three_parts).verify(with_back_width(two, 0.30))) == 1
+    # Another seat part type name: the seat no longer counts, and its narrow back fails.
+    assert verifier(**rule, seat_part_type="plate").verify(with_back_width(seated, 0.08)) == []
+
+
 def test_a_back_needs_more_than_one_other_part() -> None:
     one_leg = chair_parts(0.0, 0.0, 0.0)
     one_leg["leg"] = one_leg["leg"][:1]
@@ -561,3 +605,19 @@ def test_the_shipped_files_reach_a_back_deeper_than_the_training_chairs() -> Non
         assert np.hypot(*(chair.position_m[:2] - seat)) < 0.05
         assert sorted({p.part_type for p in chair.parts}) == ["back", "leg", "seat"]
         assert narrow.verify(parts) == []
+
+
+def test_the_shipped_files_take_no_post_beside_a_leg_for_a_chair() -> None:
+    """With the shipped verifier file and shape model, one leg and a back where a chair's
+    would stand make a chair when the back is broad, and none when it is a 8 cm post (a far
+    wall's noise made one in the second paper's cafeteria)."""
+    shipped = load_pipeline_config([]).verifier
+    shape = load_shape_model(shipped)
+    group = chair_parts(2.0, 1.0, 0.4)
+    group["seat"], group["leg"] = [], group["leg"][:1]
+    parts = as_estimates([group])
+    b = parts["back"]
+    (chair,) = StructureVerifier(shipped, shape).verify(parts)
+    assert sorted(p.part_type for p in chair.parts) == ["back", "leg"]
+    parts["back"] = estimates("back", b.centers_m, (0.08, 0.03, 0.40), b.yaws_rad)
+    assert StructureVerifier(shipped, shape).verify(parts) == []

@@ -299,8 +299,18 @@ class VerifierConfig:
         "frame are no chair); the stricter of the two applies; -1 = no check",
         low=-1.0, high=1.0,
     )
+    seatless_required_min_width_m: float = param(
+        0.0, "a hypothesis of no more parts than min_matched_parts and no seat_part_type "
+        "estimate among them (one leg and a back) rests on two sticks: the widest of its "
+        "parts of each required type must then be at least this wide (longer horizontal "
+        "side, m). A back seen so is broad; a post or a strip of wall noise beside a leg is "
+        "no chair. A back seen edge-on is narrow, but then the seat is in view, and legs "
+        "enough give a structure of their own; 0 = no check",
+        low=0.0, high=2.0,
+    )
     seat_part_type: str = param(
-        "seat", "the part type that is the seat plate (for seatless_over_clearance_min)",
+        "seat", "the part type that is the seat plate (for seatless_over_clearance_min and "
+        "seatless_required_min_width_m)",
     )
     seat_clearance_m: tuple[float, ...] = param(
         (0.15, 0.45), "heights above the seat centre of the clearance check (m)", low=0.0,
@@ -900,6 +910,21 @@ class StructureVerifier:
         )
         return float(math.remainder(float(theta[int(np.argmax(score))]), 2.0 * math.pi))
 
+    def _seatless_parts_wide(self, votes: _Votes, members: NDArray[np.int64]) -> bool:
+        """False for a hypothesis of at most ``min_matched_parts`` parts, none a seat
+        estimate, whose widest matched part of a required type is narrower than
+        ``seatless_required_min_width_m`` (longer horizontal side)."""
+        cfg = self._config
+        if (members.size > cfg.min_matched_parts
+                or votes.of_type(cfg.seat_part_type)[members].any()):
+            return True
+        for t in cfg.required_part_types:
+            own = members[votes.of_type(t)[members]]
+            widths = np.abs(votes.sizes[own, 0:2]).max(axis=1)
+            if own.size and float(widths.max()) < cfg.seatless_required_min_width_m:
+                return False
+        return True
+
     def _free_space_ok(self, votes: _Votes, members: NDArray[np.int64],
                        centre: NDArray[np.float64], occupied: NDArray[np.float64]) -> bool:
         """The voxel checks of a hypothesis: something to sit on at the seat centre
@@ -973,6 +998,9 @@ class StructureVerifier:
                 if share < cfg.required_min_vote_fraction:
                     return None, members
         if len(types) < cfg.min_matched_types or members.size < cfg.min_matched_parts:
+            return None, members
+        if cfg.seatless_required_min_width_m > 0.0 and not self._seatless_parts_wide(
+                votes, members):
             return None, members
         if self._opposed(votes, centre, members):
             return None, members
