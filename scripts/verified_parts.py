@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from compare_options import configure, parse_seed_sets  # noqa: E402
+from compare_options import configure, parse_seed_sets
 
 MATCH_M = 0.3
 NEAR_M = 0.6

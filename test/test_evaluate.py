@@ -71,6 +71,23 @@ def test_scores() -> None:
     json.dumps(s)
 
 
+def test_missed_frames_are_told_apart_before_and_after_the_first_detection() -> None:
+    """Where the recall goes: a chair not yet found, or found and then lost or misplaced."""
+    gt = truth()
+    at = {"position": [2.12, 0.0, 0.45], "yaw": 0.5, "score": 5, "parts": []}
+    off = {**at, "position": [2.62, 0.0, 0.45]}  # 0.5 m off its place
+    lines = [line(1.0 + 0.1 * k, [at] if 10 <= k < 15 else [off] if k in (17, 18) else [])
+             for k in range(20)]
+    s = evaluate_scene("s", lines, gt).summary()
+    # in view and counted from frame 7: 7-9 not yet found, 15-19 lost (17, 18 misplaced).
+    assert s["counts"]["expected"] == 13 and s["counts"]["recalled"] == 5
+    assert s["missed_chair_frames"] == {"before_first_detection": 3,
+                                        "after_first_detection": 5}
+    both = evaluate_scene("s", lines, gt)
+    both.merge(evaluate_scene("s", lines, gt))
+    assert both.summary()["missed_chair_frames"]["after_first_detection"] == 10
+
+
 def test_cli_on_files(tmp_path: Path) -> None:
     from chair_perception.tools.cli import main
 
@@ -81,6 +98,8 @@ def test_cli_on_files(tmp_path: Path) -> None:
     assert main(["evaluate", str(tmp_path), "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["overall"]["in_view_recall"] == 0.0
+    assert data["overall"]["missed_chair_frames"] == {"before_first_detection": 13,
+                                                      "after_first_detection": 0}
     assert main(["evaluate", str(rec / "detections.jsonl")]) == 2  # no --truth
 
 

@@ -76,11 +76,13 @@ class SceneScore:
     unmatched_lines: int = 0
     range_expected: dict[str, int] = field(default_factory=dict)
     range_recalled: dict[str, int] = field(default_factory=dict)
+    missed_before_first: int = 0
+    missed_after_first: int = 0
 
     def merge(self, other: SceneScore) -> None:
         for name in ("frames", "expected", "recalled", "reported", "true_positive",
                      "false_positive", "never_detected", "seen_chairs", "known_at_end",
-                     "unmatched_lines"):
+                     "unmatched_lines", "missed_before_first", "missed_after_first"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
         for name in ("centre_errors_m", "yaw_errors_deg", "frames_to_first"):
             getattr(self, name).extend(getattr(other, name))
@@ -123,6 +125,10 @@ class SceneScore:
             "yaw_error_deg_median": med(self.yaw_errors_deg),
             "frames_to_first_detection_median": med(self.frames_to_first),
             "chairs_never_detected": self.never_detected,
+            # Where the recall goes: missed in-view chair-frames before the chair was first
+            # reported at its place, and after (lost from the map or reported off its place).
+            "missed_chair_frames": {"before_first_detection": self.missed_before_first,
+                                    "after_first_detection": self.missed_after_first},
             "chairs_seen": self.seen_chairs,
             "chairs_known_at_end": ratio(self.known_at_end, self.seen_chairs),
             "parts": parts,
@@ -282,6 +288,10 @@ def evaluate_scene(
                 score.expected += 1
                 hit = j in paired_truth
                 score.recalled += hit
+                if not hit and cid in first_detected:
+                    score.missed_after_first += 1
+                elif not hit:
+                    score.missed_before_first += 1
                 w = chairs[j].position_m
                 rng = math.hypot(w[0] - f.true_pose[0], w[1] - f.true_pose[1])
                 label = next(lb for lb, lo, hi in RANGE_BINS_M if lo <= rng < hi)
@@ -400,6 +410,9 @@ def run(args: argparse.Namespace) -> int:
     print("in-view recall by range: " + ", ".join(
         f"{label} {_fmt(v['recall'], '.3f')} ({v['expected']} chair-frames)"
         for label, v in by_range.items()))
+    missed = overall["missed_chair_frames"]
+    print(f"missed in-view chair-frames: {missed['before_first_detection']} before the chair "
+          f"was first found, {missed['after_first_detection']} after")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"scenes": summaries, "overall": overall,
