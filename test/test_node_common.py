@@ -41,3 +41,60 @@ def test_rcl_error_after_shutdown_is_a_clean_stop(case, code, error):
                          text=True, timeout=60)
     assert out.returncode == code, out.stderr
     assert ("Traceback" in out.stderr) == (code != 0)
+
+
+SLOW = textwrap.dedent("""
+    import sys, time
+    from rclpy.node import Node
+    from chair_perception.nodes.common import run_node
+
+    class Slow(Node):
+        def __init__(self):
+            super().__init__("slow")
+            self.create_timer(0.01, self.tick)
+
+        def tick(self):
+            print("busy", flush=True)
+            time.sleep(float(sys.argv[1]))
+            print("done", flush=True)
+
+        def close(self):
+            print("closed", flush=True)
+
+    sys.exit(run_node(Slow, [], name="slow"))
+""")
+
+
+def _start_slow(seconds: float) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", SLOW, str(seconds)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    assert proc.stdout.readline().strip() == "busy"  # inside the callback now
+    return proc
+
+
+def test_ctrl_c_lets_the_running_callback_finish_and_stops_cleanly():
+    """SIGINT (and SIGTERM) only ask the spin loop to stop: the callback that runs finishes,
+    close() runs, the exit code is 0 and nothing is printed from inside rclpy."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        proc = _start_slow(0.5)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        assert out.split() == ["done", "closed"]  # the callback was not cut short
+        assert "Traceback" not in err and "Exception" not in err
+
+
+def test_a_second_ctrl_c_stops_at_once():
+    import signal
+    import time
+
+    proc = _start_slow(60.0)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)  # well before the 60 s callback ends
+    assert proc.returncode == 0, err
+    assert "done" not in out.split() and "closed" in out.split()

@@ -8,7 +8,9 @@ runs a node the Jazzy way (``rclpy.init(args=args)``, spin, clean shutdown).
 from __future__ import annotations
 
 import dataclasses
+import signal
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -35,6 +37,7 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
+from rclpy.signals import SignalHandlerOptions
 
 from chair_perception.core.config import from_mapping, param_spec
 from chair_perception.core.odometry import OdometryBuffer
@@ -408,23 +411,39 @@ def run_node(
     ``bag_error_code``. Ctrl-C, also while a compiled kernel runs, is a clean stop with 0.
     """
     prefix = f"[FATAL] {name}: " if name else "[FATAL] "
+    # SIGINT / SIGTERM set a flag that the spin loop reads between callbacks, so a stop never
+    # lands inside rclpy (half-built executor tasks, a context shut down under a wait set) or
+    # inside a callback; a second signal interrupts at once. Off the main thread (tests that
+    # run a node in a thread) signals cannot be taken: rclpy's own handling stays.
+    stop = threading.Event()
+    own_signals = threading.current_thread() is threading.main_thread()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
     try:
-        rclpy.init(args=list(args) if args is not None else sys.argv)
+        rclpy.init(args=list(args) if args is not None else sys.argv,
+                   **({"signal_handler_options": SignalHandlerOptions.NO} if own_signals
+                      else {}))
     except Exception as exc:  # rcl's own error for unparsable --ros-args
         text = " ".join(str(exc).split())
         print(f"{prefix}bad ROS arguments: {text}", file=sys.stderr, flush=True)
         return 2
+    previous = ({s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+                if own_signals else {})
     node: Node | None = None
     code = 0
     executor = SingleThreadedExecutor()
     try:
         node = factory()
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, "finished", False):
+        while rclpy.ok() and not stop.is_set() and not getattr(node, "finished", False):
             executor.spin_once(timeout_sec=0.1)
-        if getattr(node, "finished", False):
+        if getattr(node, "finished", False) and not stop.is_set():
             end = time.monotonic() + linger_s
-            while rclpy.ok() and time.monotonic() < end:
+            while rclpy.ok() and not stop.is_set() and time.monotonic() < end:
                 executor.spin_once(timeout_sec=0.05)
         code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -459,4 +478,6 @@ def run_node(
             node.destroy_node()
         executor.shutdown(timeout_sec=0.5)
         rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return code
