@@ -46,17 +46,13 @@ def verifications(job: tuple[str, list[str], int]) -> list[dict[str, Any]]:
     bag, files, seed_set = job
     truth = load_ground_truth(bag)
     stamps = np.array([f.stamp_s for f in truth.frames])
-    chairs = [o for o in truth.objects if o.kind == "chair"]
-    others = [o for o in truth.objects if o.kind != "chair"]
     rows = []
     for res, extras in FrameRunner(bag, configure(files, seed_set)):
         k = int(np.argmin(np.abs(stamps - res.stamp_s)))
-        t = np.asarray(truth.frames[k].T_odom_world)
-
-        def place(objs: list[Any], t: Any = t) -> Any:
-            return np.array([t[:3, :3] @ o.position_m + t[:3, 3] for o in objs]).reshape(-1, 3)
-
-        chair_xy, other_xy = place(chairs)[:, 0:2], place(others)[:, 0:2]
+        objs = truth.objects_in_odom(truth.frames[k])
+        others = [o for o in objs if o.kind != "chair"]
+        chair_xy = np.array([o.position_m[0:2] for o in objs if o.kind == "chair"]).reshape(-1, 2)
+        other_xy = np.array([o.position_m[0:2] for o in others]).reshape(-1, 2)
         robot = extras.T_odom_base[0:2, 3]
         for c in res.verified:
             xy = np.asarray(c.position_m[0:2])

@@ -12,13 +12,16 @@ ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT / "bags" / "single_chair_short"
 
 
-def _load():
-    spec = importlib.util.spec_from_file_location("compare_options",
-                                                  ROOT / "scripts" / "compare_options.py")
+def _load_script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
     spec.loader.exec_module(mod)
     return mod
+
+
+def _load():
+    return _load_script("compare_options")
 
 
 def test_an_option_is_scored_beside_the_shipped_files(tmp_path, capsys):
@@ -81,24 +84,12 @@ def test_an_unreadable_parameter_file_is_a_clear_error(tmp_path, capsys):
 
 
 def test_the_size_profile_scores_scaled_boxes_at_true_parts(capsys):
-    spec = importlib.util.spec_from_file_location(
-        "classifier_size_profile", ROOT / "scripts" / "classifier_size_profile.py")
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(mod)
+    mod = _load_script("classifier_size_profile")
     assert mod.main(["back", str(BAG), "--every", "10", "--scales", "0.5,1.0"]) == 0
     out = capsys.readouterr().out
     assert "best width scale: 0.50" in out and "parts; mean score" in out
     with pytest.raises(SystemExit):
         mod.main(["wheel", str(BAG)])
-
-
-def _load_script(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_verified_parts_lists_every_verification_by_its_parts(tmp_path, capsys):

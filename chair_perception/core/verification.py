@@ -910,13 +910,16 @@ class StructureVerifier:
         )
         return float(math.remainder(float(theta[int(np.argmax(score))]), 2.0 * math.pi))
 
+    def _has_seat(self, votes: _Votes, members: NDArray[np.int64]) -> bool:
+        """True when a ``seat_part_type`` estimate is among the matched parts."""
+        return bool(votes.of_type(self._config.seat_part_type)[members].any())
+
     def _seatless_parts_wide(self, votes: _Votes, members: NDArray[np.int64]) -> bool:
         """False for a hypothesis of at most ``min_matched_parts`` parts, none a seat
         estimate, whose widest matched part of a required type is narrower than
         ``seatless_required_min_width_m`` (longer horizontal side)."""
         cfg = self._config
-        if (members.size > cfg.min_matched_parts
-                or votes.of_type(cfg.seat_part_type)[members].any()):
+        if members.size > cfg.min_matched_parts or self._has_seat(votes, members):
             return True
         for t in cfg.required_part_types:
             own = members[votes.of_type(t)[members]]
@@ -943,7 +946,7 @@ class StructureVerifier:
         if clearance > cfg.seat_clearance_max_share:
             return False
         margin = cfg.seat_over_clearance_min
-        if not votes.of_type(cfg.seat_part_type)[members].any():
+        if not self._has_seat(votes, members):
             margin = max(margin, cfg.seatless_over_clearance_min)
         if support - clearance < margin:
             return False

@@ -425,8 +425,7 @@ def run_node(
 
     try:
         rclpy.init(args=list(args) if args is not None else sys.argv,
-                   **({"signal_handler_options": SignalHandlerOptions.NO} if own_signals
-                      else {}))
+                   signal_handler_options=SignalHandlerOptions.NO if own_signals else None)
     except Exception as exc:  # rcl's own error for unparsable --ros-args
         text = " ".join(str(exc).split())
         print(f"{prefix}bad ROS arguments: {text}", file=sys.stderr, flush=True)

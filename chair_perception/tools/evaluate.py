@@ -76,13 +76,12 @@ class SceneScore:
     unmatched_lines: int = 0
     range_expected: dict[str, int] = field(default_factory=dict)
     range_recalled: dict[str, int] = field(default_factory=dict)
-    missed_before_first: int = 0
     missed_after_first: int = 0
 
     def merge(self, other: SceneScore) -> None:
         for name in ("frames", "expected", "recalled", "reported", "true_positive",
                      "false_positive", "never_detected", "seen_chairs", "known_at_end",
-                     "unmatched_lines", "missed_before_first", "missed_after_first"):
+                     "unmatched_lines", "missed_after_first"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
         for name in ("centre_errors_m", "yaw_errors_deg", "frames_to_first"):
             getattr(self, name).extend(getattr(other, name))
@@ -127,8 +126,9 @@ class SceneScore:
             "chairs_never_detected": self.never_detected,
             # Where the recall goes: missed in-view chair-frames before the chair was first
             # reported at its place, and after (lost from the map or reported off its place).
-            "missed_chair_frames": {"before_first_detection": self.missed_before_first,
-                                    "after_first_detection": self.missed_after_first},
+            "missed_chair_frames": {
+                "before_first_detection": self.expected - self.recalled - self.missed_after_first,
+                "after_first_detection": self.missed_after_first},
             "chairs_seen": self.seen_chairs,
             "chairs_known_at_end": ratio(self.known_at_end, self.seen_chairs),
             "parts": parts,
@@ -288,10 +288,7 @@ def evaluate_scene(
                 score.expected += 1
                 hit = j in paired_truth
                 score.recalled += hit
-                if not hit and cid in first_detected:
-                    score.missed_after_first += 1
-                elif not hit:
-                    score.missed_before_first += 1
+                score.missed_after_first += not hit and cid in first_detected
                 w = chairs[j].position_m
                 rng = math.hypot(w[0] - f.true_pose[0], w[1] - f.true_pose[1])
                 label = next(lb for lb, lo, hi in RANGE_BINS_M if lo <= rng < hi)
