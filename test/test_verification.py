@@ -15,6 +15,7 @@ from chair_perception.core.verification import (
     StructureVerifier,
     VerifierConfig,
     above_back_share,
+    find_voxel_back,
     load_shape_model,
     seat_clearance_share,
     seat_support_share,
@@ -621,3 +622,111 @@ def test_the_shipped_files_take_no_post_beside_a_leg_for_a_chair() -> None:
     assert sorted(p.part_type for p in chair.parts) == ["back", "leg"]
     parts["back"] = estimates("back", b.centers_m, (0.08, 0.03, 0.40), b.yaws_rad)
     assert StructureVerifier(shipped, shape).verify(parts) == []
+
+
+def _turned(points: np.ndarray, yaw: float, x: float, y: float) -> np.ndarray:
+    """``points`` (N, 3) turned by ``yaw`` about z and moved to (x, y)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = points @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return out + np.array([x, y, 0.0])
+
+
+VOXEL_BACK = {**CHECKS, "open_above_back_max_occupancy": 0.5, "voxel_back_min_share": 0.3}
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.9, -2.4])
+def test_a_back_the_filter_missed_is_found_in_the_voxels(yaw: float) -> None:
+    """voxel_back_min_share: legs and a seat estimated, no back estimate; the back's plate
+    is in the voxels behind the seat. Found there, it makes the chair, facing away from it;
+    a stool (nothing behind the seat), a wall behind a stool (the plate goes on above) and a
+    seat with too few legs get none."""
+    x, y = 1.2, -0.4
+    group = chair_parts(x, y, yaw, back=False)
+    parts = as_estimates([group])
+    voxels = _turned(_chair_voxels(), yaw, x, y)
+    assert verifier(**CHECKS).verify(parts, voxels) == []  # the back is required
+    (chair,) = verifier(**VOXEL_BACK).verify(parts, voxels)
+    assert abs(math.remainder(chair.yaw_rad - yaw, 2 * math.pi)) < math.radians(12)
+    np.testing.assert_allclose(chair.position_m[:2], [x, y], atol=0.04)
+    (back,) = [p for p in chair.parts if p.part_type == "back"]
+    true_back = np.array([x - 0.21 * math.cos(yaw), y - 0.21 * math.sin(yaw)])
+    assert np.hypot(*(back.center_m[:2] - true_back)) < 0.05
+    assert 0.3 <= back.probability <= 1.0  # the plate's occupied share
+    assert abs(math.cos(back.yaw_rad - yaw)) < 0.2  # the plate runs across the heading
+    assert len(verifier(**VOXEL_BACK).verify(parts)) == 0  # no voxels: nothing to look in
+    stool = _turned(_chair_voxels()[_chair_voxels()[:, 2] < 0.5], yaw, x, y)
+    assert verifier(**VOXEL_BACK).verify(parts, stool) == []
+    wall = np.concatenate([voxels, _turned(_grid((-0.23, -0.19), (-0.6, 0.6), (0.9, 1.6)),
+                                           yaw, x, y)])
+    assert verifier(**VOXEL_BACK).verify(parts, wall) == []
+    one_leg = dict(group, leg=group["leg"][:1])
+    assert verifier(**VOXEL_BACK).verify(as_estimates([one_leg]), voxels) == []
+    assert len(verifier(**VOXEL_BACK, voxel_back_min_legs=1).verify(
+        as_estimates([one_leg]), voxels)) == 1
+
+
+def test_a_back_estimate_is_not_looked_for_again_in_the_voxels() -> None:
+    """With a back estimate where the model puts it, the chair keeps the filter's back (its
+    probability), and no second back is made from the voxels."""
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    (chair,) = verifier(**VOXEL_BACK).verify(parts, _chair_voxels())
+    (back,) = [p for p in chair.parts if p.part_type == "back"]
+    assert back.probability == pytest.approx(0.9)
+    np.testing.assert_allclose(back.center_m, parts["back"].centers_m[0])
+
+
+def test_find_voxel_back_scores_the_plate_and_its_distance() -> None:
+    """The plate is looked for from half a spread inside the model's distance to two spreads
+    beyond it (a deep seat, a reclined back); its share counts the occupied cells."""
+    cfg = VerifierConfig(voxel_back_min_share=0.3, min_vote_std_m=0.085)
+    back = model()["back"]
+    seat = np.array([0.0, 0.0, SEAT_H])
+    for depth in (0.21, 0.33):
+        plate = _grid((-depth - 0.01, -depth + 0.01), (-0.2, 0.2), (0.52, 1.0), 0.01)
+        found = find_voxel_back(seat, plate, back, cfg)
+        assert found is not None
+        centre, size, _, share = found
+        assert np.hypot(centre[0] + depth, centre[1]) < 0.05
+        assert share > 0.9
+        np.testing.assert_allclose(size, [back.size_m[0], cfg.voxel_back_depth_m,
+                                          back.dz_mean_m + 0.5 * back.size_m[2]
+                                          - cfg.voxel_back_gap_m])
+    # Half the plate's width: half its cells.
+    half = _grid((-0.22, -0.20), (0.0, 0.2), (0.52, 1.0), 0.01)
+    assert find_voxel_back(seat, half, back, cfg) is not None
+    assert find_voxel_back(seat, half, back, dataclasses.replace(
+        cfg, voxel_back_min_share=0.6)) is None
+    # Too far behind the seat, or too low (the seat itself): nothing.
+    far = _grid((-0.71, -0.69), (-0.2, 0.2), (0.55, 0.98))
+    low = _grid((-0.22, -0.20), (-0.2, 0.2), (0.3, 0.5))
+    assert find_voxel_back(seat, far, back, cfg) is None
+    assert find_voxel_back(seat, low, back, cfg) is None
+    assert find_voxel_back(seat, np.zeros((0, 3)), back, cfg) is None
+
+
+def test_the_voxel_back_needs_a_seat_and_a_back_type() -> None:
+    with pytest.raises(ConfigError, match="voxel_back_min_share"):
+        VerifierConfig(voxel_back_min_share=0.3, part_types=("leg", "back"))
+    assert VerifierConfig(voxel_back_min_share=0.3).uses_voxels
+    assert not VerifierConfig().uses_voxels
+
+
+def test_a_seen_seat_needs_less_support_from_the_voxels() -> None:
+    """A far seat, seen at a grazing angle, fills few of the support square's cells: with
+    seat_support_min_share_with_seat a hypothesis with a seat estimate passes on them; one
+    without a seat estimate still needs seat_support_min_share."""
+    chair = _chair_voxels()
+    on_seat = np.abs(chair[:, 2] - SEAT_H) < 0.1
+    strip = chair[~on_seat | ((np.abs(chair[:, 0]) < 0.03) & (np.abs(chair[:, 1]) < 0.03))]
+    checks = {**CHECKS, "required_part_types": ("back",)}  # as config/ has it
+    cfg = VerifierConfig(**checks)
+    assert 0.0 < seat_support_share(np.array([0.0, 0.0, SEAT_H]), strip, cfg) < 0.2
+    seated = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    bare = chair_parts(0.0, 0.0, 0.0)
+    bare["seat"] = []
+    seatless = as_estimates([bare])
+    assert verifier(**checks).verify(seated, strip) == []
+    relaxed = {**checks, "seat_support_min_share_with_seat": 0.0}
+    assert len(verifier(**relaxed).verify(seated, strip)) == 1
+    assert verifier(**relaxed).verify(seatless, strip) == []
+    assert len(verifier(**relaxed).verify(seatless, chair)) == 1

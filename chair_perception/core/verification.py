@@ -37,6 +37,12 @@ posts, not on a solid face down to the floor. They measure occupancy in cells, n
 shape, and were set on training-design recordings from the measures of every verified
 hypothesis (``scripts/voxel_check_measures.py``).
 
+A far chair's back is often in the voxels before the back filter holds it (a thin plate of
+few, noisy voxels at 4 m). With ``voxel_back_min_share`` > 0, a seat estimate that has
+``voxel_back_min_legs`` fitting legs and no fitting back gets one found in the voxels
+(:func:`find_voxel_back`: the densest upright plate of the model back's width at the model's
+distance, in any direction round the seat), which then votes and is checked like any back.
+
 The chair's pose: the seat centre, refined by a weighted least-squares fit of the model to its
 matched parts; the heading from the back (the sitter faces away from it) or, without a back,
 from the layout of the legs (then ambiguous by a quarter turn).
@@ -73,7 +79,8 @@ class ChairPart:
 
     ``center_m`` (3,) box centre, ``size_m`` (3,) full extents along the box's own x, y, z
     (metres), ``yaw_rad`` rotation of the box about z, ``probability`` its existence
-    probability from the part filter.
+    probability from the part filter (for a back found in the voxels, ``voxel_back_min_share``,
+    the share of its plate's cells that hold a voxel).
     """
 
     part_type: str
@@ -269,6 +276,12 @@ class VerifierConfig:
         "table's legs beside a wall, a stool's legs, two chairs' parts); 0 = no check. Needs "
         "the occupied voxels", low=0.0, high=1.0,
     )
+    seat_support_min_share_with_seat: float = param(
+        -1.0, "seat_support_min_share for a hypothesis with a seat_part_type estimate among "
+        "its matched parts: the seat filter has found the plate, and a far seat, seen at a "
+        "grazing angle, fills only a few of the square's cells; -1 = seat_support_min_share",
+        low=-1.0, high=1.0,
+    )
     seat_support_half_m: float = param(
         0.15, "half side of the square of the seat check (m)", low=0.01, high=1.0,
     )
@@ -312,6 +325,37 @@ class VerifierConfig:
         "seat", "the part type that is the seat plate (for seatless_over_clearance_min and "
         "seatless_required_min_width_m)",
     )
+    voxel_back_min_share: float = param(
+        0.0, "a seat estimate with voxel_back_min_legs leg estimates around it and no back "
+        "estimate where the model puts the back gets one found in the occupied voxels: the "
+        "thin upright plate of the model's back width, from voxel_back_gap_m over the seat "
+        "to the model back's top, at the model's distance (up to voxel_back_max_spreads "
+        "beyond it) in any direction round the seat, in which at least this share of the "
+        "(open_below_cell_m) cells hold a voxel. It then votes and is checked as a back "
+        "estimate would be (a far back is in the voxels before a back filter holds it); "
+        "0 = off. Needs the occupied voxels",
+        low=0.0, high=1.0,
+    )
+    voxel_back_min_legs: int = param(
+        2, "leg estimates (part type 'leg') that must fit the model round a seat estimate "
+        "before a back is looked for in its voxels", low=0, high=16,
+    )
+    voxel_back_gap_m: float = param(
+        0.1, "the voxel back's plate starts this far over the seat centre (m)", low=0.0,
+        high=1.0,
+    )
+    voxel_back_depth_m: float = param(
+        0.16, "thickness of the voxel back's plate (m; a tilted back leans across it)",
+        low=0.01, high=1.0,
+    )
+    voxel_back_max_spreads: float = param(
+        2.0, "the voxel back is looked for up to this many of the model back's radial "
+        "spreads (at least min_vote_std_m) beyond its mean distance from the seat centre, "
+        "from half a spread inside it", low=0.0, high=10.0,
+    )
+    voxel_back_directions: int = param(
+        36, "directions round the seat the voxel back is looked for in", low=4, high=720,
+    )
     seat_clearance_m: tuple[float, ...] = param(
         (0.15, 0.45), "heights above the seat centre of the clearance check (m)", low=0.0,
         high=3.0, length=2,
@@ -324,7 +368,8 @@ class VerifierConfig:
                 or self.seat_over_clearance_min > -1.0
                 or self.seatless_over_clearance_min > -1.0
                 or self.open_below_back_max_occupancy < 1.0
-                or self.open_above_back_max_occupancy < 1.0)
+                or self.open_above_back_max_occupancy < 1.0
+                or self.voxel_back_min_share > 0.0)
 
     def __post_init__(self) -> None:
         # A ROS parameter file cannot hold an empty array: [""] stands for "none".
@@ -340,6 +385,11 @@ class VerifierConfig:
             raise ConfigError("parameter 'part_types' lists a part type twice")
         if any(not t for t in self.part_types):
             raise ConfigError("parameter 'part_types' has an empty name")
+        if self.voxel_back_min_share > 0.0 and not {"back", self.seat_part_type} <= set(
+                self.part_types):
+            raise ConfigError(
+                "parameter 'voxel_back_min_share' > 0 needs the part types 'back' and "
+                f"'{self.seat_part_type}' (seat_part_type) in part_types")
         missing = [t for t in self.required_part_types if t not in self.part_types]
         if missing:
             raise ConfigError(
@@ -476,6 +526,10 @@ class StructureVerifier:
         if occupied is not None and self._config.uses_voxels:
             occ = np.asarray(occupied, dtype=np.float64).reshape(-1, 3)
             occ = occ[np.isfinite(occ).all(axis=1)]
+        if occ is not None and len(occ) and self._config.voxel_back_min_share > 0.0:
+            found = self._voxel_backs(votes, occ)
+            if found is not None:
+                votes = self._collect(parts, {"back": found})
         taken = np.zeros(len(votes), dtype=bool)
         chairs: list[Chair] = []
         examined: list[NDArray[np.float64]] = []
@@ -536,15 +590,22 @@ class StructureVerifier:
     def _part_model(self, part_type: str) -> PartModel:
         return self._model[part_type]
 
-    def _collect(self, parts: Mapping[str, Any]) -> _Votes:
+    def _collect(self, parts: Mapping[str, Any],
+                 found: Mapping[str, VoxelParts] | None = None) -> _Votes:
+        """The voting parts: every configured type's estimates of at least
+        ``min_part_probability``, then the parts ``found`` in the voxels (their probability
+        is their plate's occupied share, not a filter's existence probability)."""
         cfg = self._config
         floor2 = cfg.min_vote_std_m**2
         cols: dict[str, list[Any]] = {k: [] for k in (
             "index", "centers", "sizes", "yaws", "probs", "weight", "size_ok",
             "owner", "mu_r", "mu_z", "s_r", "s_z", "a_z")}
         types: list[str] = []
-        for t in cfg.part_types:
-            est = parts.get(t)
+        sources: list[tuple[str, Any, float]] = [
+            (t, parts.get(t), cfg.min_part_probability) for t in cfg.part_types]
+        if found:
+            sources += [(t, found.get(t), 0.0) for t in cfg.part_types]
+        for t, est, min_probability in sources:
             if est is None:
                 continue
             centers = np.asarray(est.centers_m, dtype=np.float64).reshape(-1, 3)
@@ -560,7 +621,7 @@ class StructureVerifier:
                 np.isfinite(centers).all(axis=1)
                 & np.isfinite(sizes).all(axis=1)
                 & np.isfinite(probs)
-                & (probs >= cfg.min_part_probability)
+                & (probs >= min_probability)
             )
             idx = np.flatnonzero(ok)
             if idx.size == 0:
@@ -910,6 +971,36 @@ class StructureVerifier:
         )
         return float(math.remainder(float(theta[int(np.argmax(score))]), 2.0 * math.pi))
 
+    def _voxel_backs(self, votes: _Votes, occupied: NDArray[np.float64]) -> VoxelParts | None:
+        """Backs found in the voxels (``voxel_back_min_share``) for the seat estimates that
+        have ``voxel_back_min_legs`` fitting leg estimates and no fitting back estimate;
+        None when there are none."""
+        cfg = self._config
+        back = self._model.parts.get("back")
+        if back is None:
+            return None
+        everything = np.ones(len(votes), dtype=bool)
+        rows: list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]] = []
+        for i in np.flatnonzero(votes.of_type(cfg.seat_part_type)):
+            seat = votes.centers[int(i)]
+            fit, _ = self._match(votes, seat, everything, limit=False)
+            fit_types = [votes.types[int(j)] for j in fit]
+            if "back" in fit_types or fit_types.count("leg") < cfg.voxel_back_min_legs:
+                continue
+            plate = find_voxel_back(seat, occupied, back, cfg)
+            if plate is not None:
+                rows.append(plate)
+        if not rows:
+            return None
+        k = len(rows)
+        return VoxelParts(
+            centers_m=np.array([r[0] for r in rows]),
+            sizes_m=np.array([r[1] for r in rows]),
+            yaws_rad=np.array([r[2] for r in rows]),
+            probabilities=np.array([r[3] for r in rows]),
+            position_std_m=np.zeros((k, 3)),
+        )
+
     def _has_seat(self, votes: _Votes, members: NDArray[np.int64]) -> bool:
         """True when a ``seat_part_type`` estimate is among the matched parts."""
         return bool(votes.of_type(self._config.seat_part_type)[members].any())
@@ -939,7 +1030,10 @@ class StructureVerifier:
         near = np.abs(occupied[:, 0:2] - centre[None, 0:2]).max(axis=1) < reach
         occupied = occupied[near]
         support = seat_support_share(centre, occupied, cfg)
-        if support < cfg.seat_support_min_share:
+        min_support = cfg.seat_support_min_share
+        if cfg.seat_support_min_share_with_seat >= 0.0 and self._has_seat(votes, members):
+            min_support = cfg.seat_support_min_share_with_seat
+        if support < min_support:
             return False
         legs = members[votes.of_type("leg")[members]]
         clearance = room_to_sit_share(centre, votes.centers[legs], occupied, cfg)
@@ -1022,6 +1116,84 @@ class StructureVerifier:
             for i in members
         )
         return Chair(position_m=centre.copy(), yaw_rad=yaw, score=score, parts=parts), members
+
+
+@dataclass(frozen=True)
+class VoxelParts:
+    """Parts found in the occupied voxels rather than by a part filter, in the fields of a
+    ``PartEstimates`` table (odom frame); ``probabilities`` are the occupied shares."""
+
+    centers_m: NDArray[np.float64]
+    sizes_m: NDArray[np.float64]
+    yaws_rad: NDArray[np.float64]
+    probabilities: NDArray[np.float64]
+    position_std_m: NDArray[np.float64]
+
+
+def find_voxel_back(
+    seat_center: NDArray[np.float64], occupied: NDArray[np.float64], back: PartModel,
+    cfg: VerifierConfig,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float] | None:
+    """The back of a chair whose seat centre is ``seat_center`` (3,), looked for in the
+    occupied voxel centres ``occupied`` (V, 3): an upright plate ``voxel_back_depth_m`` thick,
+    as wide as the model's ``back``, from ``voxel_back_gap_m`` over the seat to the model
+    back's top (``dz_mean_m`` + half its height), its plane across the direction from the
+    seat, at distances from the model's ``radial_mean_m`` - half a spread to +
+    ``voxel_back_max_spreads`` spreads (the spread at least ``min_vote_std_m``), in half
+    spreads, in ``voxel_back_directions`` directions. The
+    plate's (u, z) cells (``open_below_cell_m``) holding a voxel, as a share of all, score a
+    candidate; the best one with at least ``voxel_back_min_share`` (among equals the one
+    nearest the model's distance) is returned, centred at the median distance of its voxels,
+    as (centre (3,), size (3,) along its own x (across the seat direction), y, z, yaw,
+    share), else None."""
+    width = float(back.size_m[0])
+    z_lo = float(seat_center[2]) + cfg.voxel_back_gap_m
+    z_hi = float(seat_center[2]) + back.dz_mean_m + 0.5 * float(back.size_m[2])
+    cell_u, cell_z = cfg.open_below_cell_m
+    nu = max(1, math.ceil(width / cell_u))
+    nz = math.floor((z_hi - z_lo) / cell_z)
+    if nz < 1:
+        return None
+    spread = max(back.radial_std_m, cfg.min_vote_std_m)
+    radii = back.radial_mean_m + spread * np.arange(-0.5, cfg.voxel_back_max_spreads + 0.01,
+                                                    0.5)
+    radii = radii[radii > 0.0]
+    half_depth = 0.5 * cfg.voxel_back_depth_m
+    reach = float(radii.max()) + half_depth + 0.5 * width
+    d = occupied[:, 0:2] - seat_center[None, 0:2]
+    z = occupied[:, 2]
+    near = (np.abs(d).max(axis=1) < reach) & (z >= z_lo) & (z < z_lo + nz * cell_z)
+    d, z = d[near], z[near]
+    if len(d) == 0:
+        return None
+    phi = np.linspace(-math.pi, math.pi, cfg.voxel_back_directions, endpoint=False)
+    out = d @ np.stack([np.cos(phi), np.sin(phi)])                      # (V, D) along
+    across = d @ np.stack([-np.sin(phi), np.cos(phi)])                  # (V, D) across
+    iz = np.minimum(((z - z_lo) / cell_z).astype(np.int64), nz - 1)     # (V,)
+    iu = np.floor((across + 0.5 * width) / cell_u).astype(np.int64)     # (V, D)
+    in_width = (iu >= 0) & (iu < nu)
+    cells = nu * nz
+    occupied_cells = np.zeros((len(phi), len(radii), cells), dtype=bool)
+    for k, r in enumerate(radii):
+        v_idx, d_idx = np.nonzero(in_width & (np.abs(out - r) <= half_depth))
+        occupied_cells[d_idx, k, iu[v_idx, d_idx] * nz + iz[v_idx]] = True
+    share = occupied_cells.mean(axis=2)                                 # (D, R)
+    order = np.lexsort((np.abs(radii - back.radial_mean_m)[None, :].repeat(len(phi), 0)
+                        .ravel(), -share.ravel()))
+    best = int(order[0])
+    di, ri = divmod(best, len(radii))
+    if share[di, ri] < cfg.voxel_back_min_share:
+        return None
+    direction = float(phi[di])
+    # The plate's distance: the middle of its voxels (the slabs overlap; a thin back fills
+    # several equally).
+    in_slab = in_width[:, di] & (np.abs(out[:, di] - radii[ri]) <= half_depth)
+    r = float(np.median(out[in_slab, di]))
+    centre = np.array([seat_center[0] + r * math.cos(direction),
+                       seat_center[1] + r * math.sin(direction), 0.5 * (z_lo + z_hi)])
+    size = np.array([width, cfg.voxel_back_depth_m, z_hi - z_lo])
+    yaw = float(math.remainder(direction + 0.5 * math.pi, 2.0 * math.pi))
+    return centre, size, yaw, float(share[di, ri])
 
 
 def below_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
