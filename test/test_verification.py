@@ -730,3 +730,22 @@ def test_a_seen_seat_needs_less_support_from_the_voxels() -> None:
     assert len(verifier(**relaxed).verify(seated, strip)) == 1
     assert verifier(**relaxed).verify(seatless, strip) == []
     assert len(verifier(**relaxed).verify(seatless, chair)) == 1
+
+
+def test_a_voxel_back_needs_the_sitters_space_empty() -> None:
+    """voxel_back_max_clearance_share: a bar stool's foot ring is a "seat" over legs, and its
+    upper legs and seat plate a "plate" beside it; the plate over the ring fills the space a
+    sitter would take. A back found in the voxels then needs that space emptier than
+    seat_clearance_max_share allows; a filter's back estimate does not."""
+    voxels = _chair_voxels()
+    over = np.concatenate([voxels, _grid((0.035, 0.15), (-0.15, 0.15), (0.74, 0.76), 0.02)])
+    cfg = VerifierConfig(**VOXEL_BACK)
+    share = seat_clearance_share(np.array([0.0, 0.0, SEAT_H]), over, cfg)
+    assert 0.2 < share <= cfg.seat_clearance_max_share
+    no_back = as_estimates([chair_parts(0.0, 0.0, 0.0, back=False)])
+    strict = {**VOXEL_BACK, "voxel_back_max_clearance_share": 0.2}
+    assert len(verifier(**VOXEL_BACK).verify(no_back, over)) == 1
+    assert verifier(**strict).verify(no_back, over) == []
+    assert len(verifier(**strict).verify(no_back, voxels)) == 1
+    with_back = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    assert len(verifier(**strict).verify(with_back, over)) == 1

@@ -353,6 +353,12 @@ class VerifierConfig:
         "spreads (at least min_vote_std_m) beyond its mean distance from the seat centre, "
         "from half a spread inside it", low=0.0, high=10.0,
     )
+    voxel_back_max_clearance_share: float = param(
+        1.0, "seat_clearance_max_share for a hypothesis whose back was found in the voxels: "
+        "a sitter's space over the seat is empty (a bar stool's foot ring with its legs "
+        "and seat plate over it makes a seat and a plate); 1 = as seat_clearance_max_share",
+        low=0.0, high=1.0,
+    )
     voxel_back_directions: int = param(
         36, "directions round the seat the voxel back is looked for in", low=4, high=720,
     )
@@ -461,6 +467,7 @@ class _Votes:
     s_r: NDArray[np.float64]         # (J,) inflated radial std
     s_z: NDArray[np.float64]         # (J,) inflated vertical std
     a_z: NDArray[np.float64]         # (J,) vertical dead zone from the part's extent (m)
+    found: NDArray[np.bool_]         # (P,) found in the voxels, not estimated by a filter
 
     def __len__(self) -> int:
         return len(self.types)
@@ -599,13 +606,13 @@ class StructureVerifier:
         floor2 = cfg.min_vote_std_m**2
         cols: dict[str, list[Any]] = {k: [] for k in (
             "index", "centers", "sizes", "yaws", "probs", "weight", "size_ok",
-            "owner", "mu_r", "mu_z", "s_r", "s_z", "a_z")}
+            "owner", "mu_r", "mu_z", "s_r", "s_z", "a_z", "found")}
         types: list[str] = []
-        sources: list[tuple[str, Any, float]] = [
-            (t, parts.get(t), cfg.min_part_probability) for t in cfg.part_types]
+        sources: list[tuple[str, Any, float, bool]] = [
+            (t, parts.get(t), cfg.min_part_probability, False) for t in cfg.part_types]
         if found:
-            sources += [(t, found.get(t), 0.0) for t in cfg.part_types]
-        for t, est, min_probability in sources:
+            sources += [(t, found.get(t), 0.0, True) for t in cfg.part_types]
+        for t, est, min_probability, from_voxels in sources:
             if est is None:
                 continue
             centers = np.asarray(est.centers_m, dtype=np.float64).reshape(-1, 3)
@@ -639,6 +646,7 @@ class StructureVerifier:
             cols["probs"].append(probs[idx])
             cols["weight"].append(w)
             cols["size_ok"].append(self._size_check(m, sizes[idx]))
+            cols["found"].append(np.full(len(idx), from_voxels))
             sxy2 = 0.5 * (std[idx, 0] ** 2 + std[idx, 1] ** 2)
             sz2 = std[idx, 2] ** 2
             # A part taller or shorter than the model's, anchored at one end (a high back
@@ -659,7 +667,7 @@ class StructureVerifier:
             e3 = np.zeros((0, 3))
             e = np.zeros(0)
             return _Votes((), np.zeros(0, np.int64), e3, e3, e, e, e, np.zeros(0, bool),
-                          np.zeros(0, np.int64), e, e, e, e, e)
+                          np.zeros(0, np.int64), e, e, e, e, e, np.zeros(0, bool))
         cat = {k: np.concatenate(v) for k, v in cols.items()}
         return _Votes(
             types=tuple(types),
@@ -676,6 +684,7 @@ class StructureVerifier:
             s_r=cat["s_r"],
             s_z=cat["s_z"],
             a_z=cat["a_z"],
+            found=cat["found"].astype(bool),
         )
 
     def _size_check(self, m: PartModel, sizes: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -1038,6 +1047,10 @@ class StructureVerifier:
         legs = members[votes.of_type("leg")[members]]
         clearance = room_to_sit_share(centre, votes.centers[legs], occupied, cfg)
         if clearance > cfg.seat_clearance_max_share:
+            return False
+        backs_found = members[votes.of_type("back")[members]]
+        if backs_found.size and votes.found[backs_found].all() and \
+                clearance > cfg.voxel_back_max_clearance_share:
             return False
         margin = cfg.seat_over_clearance_min
         if not self._has_seat(votes, members):
