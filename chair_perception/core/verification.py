@@ -985,9 +985,7 @@ class StructureVerifier:
         have ``voxel_back_min_legs`` fitting leg estimates and no fitting back estimate;
         None when there are none."""
         cfg = self._config
-        back = self._model.parts.get("back")
-        if back is None:
-            return None
+        back = self._part_model("back")  # the config and the model checks guarantee it
         everything = np.ones(len(votes), dtype=bool)
         rows: list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]] = []
         for i in np.flatnonzero(votes.of_type(cfg.seat_part_type)):
@@ -1001,14 +999,9 @@ class StructureVerifier:
                 rows.append(plate)
         if not rows:
             return None
-        k = len(rows)
-        return VoxelParts(
-            centers_m=np.array([r[0] for r in rows]),
-            sizes_m=np.array([r[1] for r in rows]),
-            yaws_rad=np.array([r[2] for r in rows]),
-            probabilities=np.array([r[3] for r in rows]),
-            position_std_m=np.zeros((k, 3)),
-        )
+        centres, sizes, yaws, shares = (np.array(column) for column in zip(*rows, strict=True))
+        return VoxelParts(centers_m=centres, sizes_m=sizes, yaws_rad=yaws,
+                          probabilities=shares, position_std_m=np.zeros_like(centres))
 
     def _has_seat(self, votes: _Votes, members: NDArray[np.int64]) -> bool:
         """True when a ``seat_part_type`` estimate is among the matched parts."""
@@ -1045,19 +1038,18 @@ class StructureVerifier:
         if support < min_support:
             return False
         legs = members[votes.of_type("leg")[members]]
+        backs = members[votes.of_type("back")[members]]
         clearance = room_to_sit_share(centre, votes.centers[legs], occupied, cfg)
-        if clearance > cfg.seat_clearance_max_share:
-            return False
-        backs_found = members[votes.of_type("back")[members]]
-        if backs_found.size and votes.found[backs_found].all() and \
-                clearance > cfg.voxel_back_max_clearance_share:
+        max_clearance = cfg.seat_clearance_max_share
+        if backs.size and votes.found[backs].all():  # its back came from the voxels
+            max_clearance = min(max_clearance, cfg.voxel_back_max_clearance_share)
+        if clearance > max_clearance:
             return False
         margin = cfg.seat_over_clearance_min
         if not self._has_seat(votes, members):
             margin = max(margin, cfg.seatless_over_clearance_min)
         if support - clearance < margin:
             return False
-        backs = members[votes.of_type("back")[members]]
 
         def below(i: int) -> float:
             return below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
@@ -1191,9 +1183,9 @@ def find_voxel_back(
         v_idx, d_idx = np.nonzero(in_width & (np.abs(out - r) <= half_depth))
         occupied_cells[d_idx, k, iu[v_idx, d_idx] * nz + iz[v_idx]] = True
     share = occupied_cells.mean(axis=2)                                 # (D, R)
-    order = np.lexsort((np.abs(radii - back.radial_mean_m)[None, :].repeat(len(phi), 0)
-                        .ravel(), -share.ravel()))
-    best = int(order[0])
+    # The largest share; among equals the distance nearest the model's (then the first).
+    best = int(np.lexsort((np.tile(np.abs(radii - back.radial_mean_m), len(phi)),
+                           -share.ravel()))[0])
     di, ri = divmod(best, len(radii))
     if share[di, ri] < cfg.voxel_back_min_share:
         return None
