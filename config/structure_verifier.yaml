@@ -48,6 +48,9 @@
     match_size_ratio: 3.0               # box check: extents at most a factor 3 (0 = off)
     limit_part_counts: true             # at most as many parts of a type as a training chair
     refine_position: true               # least-squares fit of the seat centre to the parts
+    refit_without_seat: true            # a failed hypothesis fitted again without its seat
+                                        #   estimate (a far seat slid beside its place pulls
+                                        #   it off the chair), see README "Quality"
     # voxel checks (skipped for a stamp whose /voxels did not arrive): chosen on TRAIN-design
     # recordings from the measures of every verified hypothesis (of 523 true and 240 false
     # verifications, 80 % of the true and 0.8 % of the false ones pass all three)
@@ -101,6 +104,8 @@
     occlusion_clearance_m: 0.4
     occlusion_cell_m: 0.05
     occlusion_min_cells: 2
+    occlusion_voxel_height_m: 0.07      # a voxel fills the cells over its height (as the
+                                        #   voxel_preprocessor's voxel_size_m z): no gaps
     camera_mount_xyz: [0.0, 0.0, 1.1]   # as the voxel_preprocessor's
     camera_mount_rpy: [0.0, 0.2618, 0.0]
     camera_hfov_rad: 0.83               # 47.5 deg (SR-3000-like camera)

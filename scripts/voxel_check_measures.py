@@ -60,9 +60,10 @@ def measure(bags: list[Path], params: list[str]
     rows: list[dict[str, float]] = []
     for bag in bags:
         gt = load_ground_truth(bag)
-        for res, _ in FrameRunner(bag, cfg):
+        for res, extras in FrameRunner(bag, cfg):
             objs = gt.objects_in_odom(gt.frame_at(res.stamp_s))
             occ = res.voxels.centers_m
+            camera = (extras.T_odom_base @ cfg.chair_map.T_base_optical)[0:3, 3]
             for ch in res.verified:
                 p = ch.position_m
                 d_chair = min([float(np.hypot(*(o.position_m[:2] - p[:2])))
@@ -76,7 +77,11 @@ def measure(bags: list[Path], params: list[str]
                 legs = np.array([q.center_m for q in ch.parts if q.part_type == "leg"])
                 kinds.append("chair" if d_chair <= 0.3 else near.kind)
                 seated = any(q.part_type == vcfg.seat_part_type for q in ch.parts)
+                sight = camera - p
                 rows.append({"true": float(d_chair <= 0.3), "seated": float(seated),
+                             "range": float(np.hypot(sight[0], sight[1])),
+                             "elevation_deg": float(np.degrees(np.arctan2(
+                                 sight[2], np.hypot(sight[0], sight[1])))),
                              "support": seat_support_share(p, occ, vcfg),
                              "clear": room_to_sit_share(p, legs.reshape(-1, 3), occ, vcfg),
                              "below": below, "above": above})

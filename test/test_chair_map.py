@@ -162,3 +162,18 @@ def test_strong_verification_is_reported_at_once() -> None:
     assert [c.track_id for c in out] == [2]
     m2 = ChairMap(ChairMapConfig(min_hits=2, confirm_vote_score=0.0))
     assert m2.update([chair(5.0, 1.0, score=60.0)], 0.0, LOOK, FOV) == []
+
+
+def test_a_wall_of_tall_voxels_has_no_gaps_for_the_occlusion_ray() -> None:
+    """Voxels 7 cm tall binned by their centres on 5 cm cells leave every third row of cells
+    empty; a ray through such a row passes the wall unless each voxel fills its height."""
+    from chair_perception.core.chair_map import hidden_from_camera
+
+    gy, gz = np.meshgrid(np.arange(-0.5, 0.5, 0.015), 0.035 + 0.07 * np.arange(14))
+    wall = np.stack([np.full(gy.size, 2.0), gy.ravel(), gz.ravel()], axis=1)
+    cam, seat = np.array([0.0, 0.0, 0.275]), np.array([[3.0, 0.0, 0.275]])
+    assert hidden_from_camera(seat, cam, wall, min_cells=1).tolist() == [False]
+    assert hidden_from_camera(seat, cam, wall, min_cells=1, voxel_height_m=0.07).tolist() == [
+        True]
+    with pytest.raises(ConfigError):
+        ChairMapConfig(occlusion_voxel_height_m=-0.1)

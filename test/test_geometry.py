@@ -64,3 +64,20 @@ def test_transform_inverse(rng):
 
 def test_wrap_angle():
     np.testing.assert_allclose(g.wrap_angle([np.pi * 3, -np.pi * 3 + 0.1]), [-np.pi, -np.pi + 0.1])
+
+
+def test_occupied_cells_count_what_a_segment_crosses() -> None:
+    wall = np.mgrid[1.0:1.04:0.015, -0.5:0.5:0.015, 0.0:1.0:0.07].reshape(3, -1).T  # 7 cm tall
+    cells = g.OccupiedCells(wall, 0.05, 0.07)
+    start = np.array([0.0, 0.0, 0.5])
+    gaps = g.OccupiedCells(wall, 0.05)                     # centres only: gaps between rows
+    assert gaps.crossed(start, np.array([2.0, 0.0, 0.5]), 0.1) == 0
+    assert cells.crossed(start, np.array([2.0, 0.0, 0.5]), 0.1) >= 1    # through the wall
+    assert cells.crossed(start, np.array([1.02, 0.0, 0.5]), 0.1) == 0   # ends at the wall
+    assert cells.crossed(start, np.array([0.0, 2.0, 0.5]), 0.1) == 0    # beside it
+    assert cells.crossed(start, start, 0.0) == 0
+    assert len(g.OccupiedCells(np.zeros((0, 3)), 0.05)) == 0
+    with pytest.raises(ValueError, match="cell_m"):
+        g.OccupiedCells(wall, 0.0)
+    with pytest.raises(ValueError, match="height_m"):
+        g.OccupiedCells(wall, 0.05, -0.1)

@@ -749,3 +749,23 @@ def test_a_voxel_back_needs_the_sitters_space_empty() -> None:
     assert len(verifier(**strict).verify(no_back, voxels)) == 1
     with_back = as_estimates([chair_parts(0.0, 0.0, 0.0)])
     assert len(verifier(**strict).verify(with_back, over)) == 1
+
+
+
+def test_a_hypothesis_pulled_off_by_its_seat_is_fitted_again_without_it() -> None:
+    """refit_without_seat: a seat estimate 15 cm beside its place (a far seat, slid towards an
+    arm) pulls the strongest maximum off the chair, where the back no longer fits; fitted to
+    the legs and the back alone the centre comes back, and the chair is verified there. A
+    stool's legs and a slid seat stay no chair."""
+    g = chair_parts(0.0, 0.0, 0.0)
+    g["leg"] = g["leg"][:2]  # the two legs under the back
+    g["seat"] = [g["seat"][0] + np.array([0.0, 0.15, 0.0])]
+    parts = as_estimates([g])
+    assert verifier().verify(parts) == []
+    chairs = verifier(refit_without_seat=True).verify(parts)
+    assert len(chairs) == 1
+    assert np.linalg.norm(chairs[0].position_m[0:2]) < 0.03
+    assert sorted(p.part_type for p in chairs[0].parts) == ["back", "leg", "leg", "seat"]
+    stool = chair_parts(0.0, 0.0, 0.0, back=False)
+    stool["seat"] = [stool["seat"][0] + np.array([0.0, 0.15, 0.0])]
+    assert verifier(refit_without_seat=True).verify(as_estimates([stool])) == []

@@ -34,7 +34,11 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from chair_perception.core.config import param, validate
-from chair_perception.core.geometry import camera_mount_transform, invert_transform
+from chair_perception.core.geometry import (
+    OccupiedCells,
+    camera_mount_transform,
+    invert_transform,
+)
 from chair_perception.core.verification import Chair, ChairPart
 from chair_perception.errors import ConfigError
 
@@ -105,6 +109,12 @@ class ChairMapConfig:
     )
     occlusion_min_cells: int = param(
         2, "occupied cells on the ray needed for it to count as blocked", low=1, high=1000
+    )
+    occlusion_voxel_height_m: float = param(
+        0.0, "height of a voxel of /voxels (the preprocessor's voxel_size_m z): each voxel "
+        "fills the cells over its height, so that a wall of voxels taller than the cells has "
+        "no gaps between its rows for a ray to pass (m); 0 = the centres' cells only",
+        low=0.0, high=1.0,
     )
     camera_mount_xyz: tuple[float, ...] = param(
         (0.0, 0.0, 1.1), "camera position in base_link, metres (in-view test)",
@@ -194,6 +204,7 @@ def hidden_from_camera(
     clearance_m: float = 0.4,
     cell_m: float = 0.05,
     min_cells: int = 2,
+    voxel_height_m: float = 0.0,
 ) -> NDArray[np.bool_]:
     """Which seat centres (N, 3) (odom) are hidden from a camera at ``camera_xyz`` (3,) given
     the occupied voxel centres ``occupied_m`` (V, 3) of the frame (odom, metres).
@@ -201,8 +212,8 @@ def hidden_from_camera(
     A point is hidden when (a) at most ``max_voxels`` voxels above ``floor_m`` lie within
     ``radius_m`` of it horizontally and below 1.5 m — nothing of the chair is seen — and
     (b) the segment from the camera to it, up to ``clearance_m`` before it, passes through at
-    least ``min_cells`` distinct occupied cells of a ``cell_m`` lattice (cells of ``cell_m``
-    on which the voxel centres are binned). Returns (N,) bool.
+    least ``min_cells`` distinct occupied cells of a ``cell_m`` lattice (the cells the voxels
+    fill, each ``voxel_height_m`` tall about its centre). Returns (N,) bool.
     """
     pts = np.asarray(points_odom, dtype=np.float64).reshape(-1, 3)
     occ = np.asarray(occupied_m, dtype=np.float64).reshape(-1, 3)
@@ -210,29 +221,14 @@ def hidden_from_camera(
     if len(pts) == 0 or len(occ) == 0:
         return out
     cam = np.asarray(camera_xyz, dtype=np.float64).reshape(3)
-    keys = np.unique(_cell_keys(np.floor(occ / cell_m).astype(np.int64)))
+    cells = OccupiedCells(occ, cell_m, voxel_height_m)
     above = occ[(occ[:, 2] >= floor_m) & (occ[:, 2] <= 1.5)]
     for n, p in enumerate(pts):
         near = np.hypot(above[:, 0] - p[0], above[:, 1] - p[1]) <= radius_m
         if int(np.count_nonzero(near)) > max_voxels:
             continue
-        d = p - cam
-        length = float(np.linalg.norm(d)) - clearance_m
-        if length <= 0.0:
-            continue
-        s = np.arange(0.0, length, 0.5 * cell_m)
-        ray = cam + np.outer(s / (length + clearance_m), d)
-        cells = np.unique(_cell_keys(np.floor(ray / cell_m).astype(np.int64)))
-        pos = np.clip(np.searchsorted(keys, cells), 0, len(keys) - 1)
-        out[n] = int(np.count_nonzero(keys[pos] == cells)) >= min_cells
+        out[n] = cells.crossed(cam, p, clearance_m) >= min_cells
     return out
-
-
-def _cell_keys(ijk: NDArray[np.int64]) -> NDArray[np.int64]:
-    """One int64 a cell index (i, j, k), each within ±2**20."""
-    b = np.int64(1 << 21)
-    off = np.int64(1 << 20)
-    return np.asarray(((ijk[:, 0] + off) * b + (ijk[:, 1] + off)) * b + (ijk[:, 2] + off))
 
 
 def in_field_of_view(
@@ -351,6 +347,7 @@ class ChairMap:
                 radius_m=cfg.occlusion_radius_m, max_voxels=cfg.occlusion_max_voxels,
                 floor_m=cfg.occlusion_floor_m, clearance_m=cfg.occlusion_clearance_m,
                 cell_m=cfg.occlusion_cell_m, min_cells=cfg.occlusion_min_cells,
+                voxel_height_m=cfg.occlusion_voxel_height_m,
             )
         for tr, v, h in zip(self._tracks, view, hidden, strict=True):
             tr.in_view = bool(v) or tr.verified_now

@@ -11,6 +11,7 @@ Conventions (REP 103 / REP 105):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -213,3 +214,56 @@ def chain_transform(edges: Sequence[tuple[str, str, ArrayLike]], target: str, so
                 reached[other] = reached[frame] @ t
                 queue.append(other)
     return None
+
+
+class OccupiedCells:
+    """Occupied points binned on a lattice of ``cell_m`` cubes, for line-of-sight tests.
+
+    ``crossed(start, end, stop_before_m)`` counts the distinct cells the segment from
+    ``start`` to ``end`` passes through (sampled every half cell, up to ``stop_before_m``
+    before ``end``: what lies at the end point itself does not hide it) that an occupied
+    point blocks. ``height_m``: each point stands for a voxel of that height, centred on it,
+    and blocks a sample of the segment within half its height above or below (a stack of
+    voxels taller than the cells then leaves no gaps between its rows).
+    """
+
+    def __init__(self, points_m: ArrayLike, cell_m: float, height_m: float = 0.0) -> None:
+        if not cell_m > 0.0:
+            raise ValueError(f"cell_m is {cell_m}; allowed: > 0")
+        if not height_m >= 0.0:
+            raise ValueError(f"height_m is {height_m}; allowed: >= 0")
+        p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+        self.cell_m = float(cell_m)
+        self._keys = np.unique(cell_keys(np.floor(p / self.cell_m).astype(np.int64)))
+        half = 0.5 * float(height_m) * (1.0 - 1e-6)
+        steps = max(1, math.ceil(2.0 * half / (0.5 * self.cell_m)))
+        self._dz = np.linspace(-half, half, steps + 1) if half > 0.0 else np.zeros(1)
+
+    def __len__(self) -> int:
+        return int(self._keys.size)
+
+    def crossed(self, start: ArrayLike, end: ArrayLike, stop_before_m: float) -> int:
+        a = np.asarray(start, dtype=np.float64).reshape(3)
+        d = np.asarray(end, dtype=np.float64).reshape(3) - a
+        full = float(np.linalg.norm(d))
+        length = full - stop_before_m
+        if length <= 0.0 or self._keys.size == 0:
+            return 0
+        s = np.arange(0.0, length, 0.5 * self.cell_m)
+        ray = a + np.outer(s / full, d)
+        blocked = np.zeros(len(ray), dtype=bool)
+        for dz in self._dz:
+            keys = cell_keys(np.floor((ray + np.array([0.0, 0.0, dz])) / self.cell_m)
+                             .astype(np.int64))
+            pos = np.clip(np.searchsorted(self._keys, keys), 0, self._keys.size - 1)
+            blocked |= self._keys[pos] == keys
+        # Distinct cells of the segment that are blocked.
+        return int(np.unique(cell_keys(np.floor(ray[blocked] / self.cell_m)
+                                       .astype(np.int64))).size)
+
+
+def cell_keys(ijk: NDArray[np.int64]) -> NDArray[np.int64]:
+    """One int64 a lattice cell index (i, j, k) (N, 3), each within ±2**20."""
+    b = np.int64(1 << 21)
+    off = np.int64(1 << 20)
+    return np.asarray(((ijk[:, 0] + off) * b + (ijk[:, 1] + off)) * b + (ijk[:, 2] + off))

@@ -21,6 +21,11 @@ when the votes of its own parts still reach the threshold and every required par
 back, by default) is among them — with ``required_min_vote_fraction`` > 0, one part of each
 required type must also vote at least that share of its peak at the chair: the box check is
 lenient (unseen designs), so without it a stray box over a stool's seat passes as its back.
+With ``refit_without_seat``, a hypothesis that fails with a seat estimate among its parts is
+fitted again to its other parts and checked once more there: the seat's vote is the sharpest
+(the model puts it at the centre itself), so a far seat estimate slid 15–20 cm beside its
+place (onto an office chair's arm) pulls the maximum off the chair, where its back fails the
+box check.
 
 Why a table or a stool is no chair: both have legs and a plate. The shape model's Gaussians
 already keep most of their votes apart (a table's plate is about 0.72 m high, not 0.45 m; its
@@ -232,6 +237,12 @@ class VerifierConfig:
     )
     refine_position: bool = param(
         True, "refine the seat centre by a least-squares fit of the model to the matched parts"
+    )
+    refit_without_seat: bool = param(
+        False, "a hypothesis that fails with a seat_part_type estimate among its parts is fitted "
+        "again to its other parts (two or more) and checked at that centre: a far seat "
+        "estimate slid beside its place pulls the hypothesis off the chair, and the back "
+        "then fails the box check there"
     )
     open_below_back_max_occupancy: float = param(
         1.0, "a chair's back stands on legs: below it, between open_below_floor_m and "
@@ -1086,29 +1097,50 @@ class StructureVerifier:
             again, rows2 = self._match(votes, refined, free)
             if again.size >= members.size:
                 centre, members, rows = refined, again, rows2
+        chair = self._accept(votes, centre, members, occupied)
+        if chair is None and cfg.refit_without_seat:
+            # A seat estimate beside its place (seen at range, slid onto an arm) pulls the
+            # hypothesis off the chair: fit the centre to the other parts and check again.
+            seat = votes.of_type(cfg.seat_part_type)[members]
+            if seat.any() and np.count_nonzero(~seat) >= 2:
+                refit = self._refine(votes, rows[~seat], centre)
+                again, _ = self._match(votes, refit, free)
+                if again.size:
+                    chair = self._accept(votes, refit, again, occupied)
+                    if chair is not None:
+                        members = again
+        return chair, members
+
+    def _accept(
+        self, votes: _Votes, centre: NDArray[np.float64], members: NDArray[np.int64],
+        occupied: NDArray[np.float64] | None,
+    ) -> Chair | None:
+        """The chair of the matched parts ``members`` at ``centre`` when every check passes
+        (score, required types, part counts, the opposed and voxel checks), else None."""
+        cfg = self._config
         v = self._part_values(votes, centre[None, :])[0]
         score = float(v[members].sum())
         types = {votes.types[int(i)] for i in members}
         if score < cfg.vote_threshold:
-            return None, members
+            return None
         if any(t not in types for t in cfg.required_part_types):
-            return None, members
+            return None
         if cfg.required_min_vote_fraction > 0.0:
             for t in cfg.required_part_types:
                 share = max(float(v[int(i)] / max(float(votes.weight[int(i)]), 1e-12))
                             for i in members if votes.types[int(i)] == t)
                 if share < cfg.required_min_vote_fraction:
-                    return None, members
+                    return None
         if len(types) < cfg.min_matched_types or members.size < cfg.min_matched_parts:
-            return None, members
+            return None
         if cfg.seatless_required_min_width_m > 0.0 and not self._seatless_parts_wide(
                 votes, members):
-            return None, members
+            return None
         if self._opposed(votes, centre, members):
-            return None, members
+            return None
         if occupied is not None and len(occupied) and not self._free_space_ok(
                 votes, members, centre, occupied):
-            return None, members
+            return None
         yaw = self._yaw(votes, members, centre, v)
         parts = tuple(
             ChairPart(
@@ -1120,7 +1152,7 @@ class StructureVerifier:
             )
             for i in members
         )
-        return Chair(position_m=centre.copy(), yaw_rad=yaw, score=score, parts=parts), members
+        return Chair(position_m=centre.copy(), yaw_rad=yaw, score=score, parts=parts)
 
 
 @dataclass(frozen=True)
