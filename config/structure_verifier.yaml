@@ -117,6 +117,9 @@
     sync_timeout_s: 0.5
     hold_parts_s: 0.5                   # a filter that skipped a stamp (it published a later
                                         #   one): its nearest table within 0.5 s stands in
+    hold_voxels_s: 0.5                  # a stamp without its /voxels: the newest earlier ones
+                                        #   within 0.5 s; none: no chair verified (the voxel
+                                        #   checks keep tables out)
     publish_map: true                   # /chairs: all chairs of the map (false: verified now)
     odom_buffer_s: 5.0
     max_interpolation_gap_s: 0.2

@@ -104,3 +104,34 @@ def test_overrun_reset_and_bad_type():
         feed(s, "arm", 1 * MS)
     with pytest.raises(ValueError, match="at least one"):
         PartSync((), sync_timeout_s=0.5, hold_parts_s=0.5, max_pending=2)
+
+
+def test_voxel_frames_give_a_stamp_its_own_or_the_newest_earlier_voxels() -> None:
+    """A stamp takes its own /voxels; one whose voxels did not arrive takes the newest
+    earlier frame within hold_s, and none beyond it; frames up to a stamp are dropped."""
+    from chair_perception.core.part_sync import VoxelFrames
+
+    ms = 1_000_000
+    frames = VoxelFrames(hold_s=0.5, max_pending=3)
+    assert not frames.seen
+    assert frames.take(100 * ms) == (None, "none")  # nothing yet
+    a, b = np.zeros((2, 3)), np.ones((3, 3))
+    frames.add(100 * ms, a)
+    frames.add(200 * ms, b)
+    assert frames.seen
+    got, which = frames.take(100 * ms)
+    assert which == "own" and got is a
+    got, which = frames.take(150 * ms)  # no own frame: the newest earlier one, 100 ms
+    assert which == "held" and got is a
+    got, which = frames.take(600 * ms)  # 200 ms arrived meanwhile: the newest, 400 ms old
+    assert which == "held" and got is b
+    assert frames.take(800 * ms) == (None, "none")  # 600 ms after the last frame
+    for k in range(5):  # more than max_pending waiting: the oldest are dropped
+        frames.add((900 + k) * ms, np.full((1, 3), k))
+    assert frames.take(901 * ms) == (None, "none")  # 900 and 901 were dropped
+    got, which = frames.take(903 * ms)
+    assert which == "own" and got[0, 0] == 3
+    got, which = frames.take(904 * ms)
+    assert which == "own" and got[0, 0] == 4
+    frames.clear()
+    assert frames.take(904 * ms) == (None, "none") and frames.seen

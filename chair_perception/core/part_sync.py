@@ -22,6 +22,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+from numpy.typing import NDArray
+
 from chair_perception.core.parts import PartEstimates
 
 
@@ -128,3 +131,46 @@ class PartSync:
             if abs(k - entry.key_ns) <= self.hold_ns:
                 entry.parts[t] = recent[k]
                 entry.held.add(t)
+
+
+class VoxelFrames:
+    """The frames of ``/voxels`` (odom-frame voxel centres, keyed by stamp in ns) waiting for
+    the stamp the verifier processes.
+
+    :meth:`take` gives a stamp its own voxels, else the newest earlier frame within
+    ``hold_s`` (the voxels are in odom and the furniture stands still), else None, and names
+    which (``"own"``, ``"held"``, ``"none"``); the frames up to the stamp are dropped, the
+    newest of them kept for the stamps after. ``seen`` is True once any frame has arrived
+    (a graph without a voxel stream verifies the parts alone). More than ``max_pending``
+    waiting frames drop the oldest.
+    """
+
+    def __init__(self, hold_s: float, max_pending: int) -> None:
+        self.hold_s = float(hold_s)
+        self.max_pending = int(max_pending)
+        self.seen = False
+        self._pending: dict[int, NDArray[np.float64]] = {}
+        self._held: tuple[int, NDArray[np.float64]] | None = None
+
+    def add(self, key_ns: int, occupied: NDArray[np.float64]) -> None:
+        self._pending[int(key_ns)] = occupied
+        self.seen = True
+        while len(self._pending) > self.max_pending:
+            del self._pending[min(self._pending)]
+
+    def take(self, key_ns: int) -> tuple[NDArray[np.float64] | None, str]:
+        earlier = sorted(k for k in self._pending if k <= key_ns)
+        if earlier:
+            self._held = (earlier[-1], self._pending[earlier[-1]])
+        for k in earlier:
+            del self._pending[k]
+        if self._held is not None and self._held[0] == key_ns:
+            return self._held[1], "own"
+        if self._held is not None and 0 <= (key_ns - self._held[0]) * 1e-9 <= self.hold_s:
+            return self._held[1], "held"
+        return None, "none"
+
+    def clear(self) -> None:
+        """Forget the frames (a time jump); ``seen`` stays."""
+        self._pending.clear()
+        self._held = None

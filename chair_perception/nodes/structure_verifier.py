@@ -28,8 +28,11 @@ map's in-view test (mount and field of view are parameters); ``/voxels`` (the pr
 voxel centres, same stamps as the part tables) the occupied space for the verifier's voxel
 checks (a seat to sit on, room above it, open space under the back) and the map's occlusion
 test (a chair hidden behind a table does not lose evidence). A stamp whose voxels did not
-arrive is processed without them (counted as ``no_voxels``). A backward time jump (a looping
-bag) clears the map, the pending tables and the odometry.
+arrive is checked against the newest earlier ones within ``hold_voxels_s`` (``held_voxels``);
+with none (``no_voxels``) it verifies no chair, as the voxel checks are what keep tables and
+stools out — unless no ``/voxels`` ever arrived (a graph without the preprocessor's stream:
+the parts alone are verified). A backward time jump (a looping bag) clears the map, the
+pending tables and the odometry.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ from visualization_msgs.msg import MarkerArray
 from chair_perception.core.chair_map import ChairMap, ChairMapConfig
 from chair_perception.core.config import param, validate
 from chair_perception.core.odometry import OdometryBuffer
-from chair_perception.core.part_sync import PartSync, SyncedStamp
+from chair_perception.core.part_sync import PartSync, SyncedStamp, VoxelFrames
 from chair_perception.core.parts import PartEstimates
 from chair_perception.core.verification import (
     Chair,
@@ -102,6 +105,14 @@ class VerifierNodeConfig:
     hold_parts_s: float = param(
         0.5, "a part type whose filter skipped a stamp (it published a later one) is taken "
         "from its table nearest in time within this many seconds (0: processed without it)",
+        low=0.0, high=10.0,
+    )
+    hold_voxels_s: float = param(
+        0.5, "a stamp whose /voxels did not arrive is checked against the newest voxels "
+        "received before it, at most this many seconds older (the odom-frame voxels of a "
+        "frame before); with none, the voxel checks that keep tables and stools out cannot "
+        "run and the stamp verifies no chair, unless no /voxels ever arrived (0: only its "
+        "own voxels)",
         low=0.0, high=10.0,
     )
     publish_map: bool = param(
@@ -172,7 +183,7 @@ class StructureVerifierNode(Node):
                 PointCloud2, f"parts/{t}", lambda msg, t=t: self._on_parts(t, msg), OUTPUT_QOS
             )
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
-        self._voxels: dict[int, np.ndarray] = {}
+        self._voxels = VoxelFrames(self._ncfg.hold_voxels_s, self._ncfg.max_pending_stamps)
         # /voxels: the verifier's voxel checks and the map's occlusion test.
         self.create_subscription(PointCloud2, "voxels", self._on_voxels, OUTPUT_QOS)
         self.create_timer(0.05, self._flush)
@@ -233,9 +244,7 @@ class StructureVerifierNode(Node):
             return
         key = stamp_to_ns(msg.header.stamp)
         xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
-        self._voxels[key] = xyz[np.isfinite(xyz).all(axis=1)]
-        while len(self._voxels) > self._ncfg.max_pending_stamps:
-            del self._voxels[min(self._voxels)]
+        self._voxels.add(key, xyz[np.isfinite(xyz).all(axis=1)])
 
     def _on_parts(self, part_type: str, msg: PointCloud2) -> None:
         self._diag.tick(f"parts/{part_type}")
@@ -281,12 +290,14 @@ class StructureVerifierNode(Node):
     def _process(self, entry: SyncedStamp) -> None:
         t0 = time.perf_counter()
         key = entry.key_ns
-        occupied = self._voxels.get(key)
-        for k in [k for k in self._voxels if k <= key]:
-            del self._voxels[k]
-        if occupied is None:
-            self._diag.count("no_voxels")
-        verified = self._verifier.verify(entry.parts, occupied)
+        occupied, which = self._voxels.take(key)
+        if which != "own":
+            self._diag.count("held_voxels" if which == "held" else "no_voxels")
+        if occupied is None and self._voxels.seen and self._verifier.config.uses_voxels:
+            # The voxel checks are what keep a table or a stool out: no chair without them.
+            verified: list[Chair] = []
+        else:
+            verified = self._verifier.verify(entry.parts, occupied)
         pose = self._odom.pose_at(entry.stamp_s)
         if pose is None:
             self._diag.warn("no odometry at the parts' stamp; in-view test skipped",
