@@ -159,9 +159,10 @@ class VoxelFrames:
             del self._pending[min(self._pending)]
 
     def take(self, key_ns: int) -> tuple[NDArray[np.float64] | None, str]:
-        earlier = sorted(k for k in self._pending if k <= key_ns)
+        earlier = [k for k in self._pending if k <= key_ns]
         if earlier:
-            self._held = (earlier[-1], self._pending[earlier[-1]])
+            newest = max(earlier)
+            self._held = (newest, self._pending[newest])
         for k in earlier:
             del self._pending[k]
         if self._held is not None and self._held[0] == key_ns:
