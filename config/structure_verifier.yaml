@@ -58,6 +58,13 @@
     seat_support_half_m: 0.15           #   30 cm square at the seat centre hold a voxel
     seat_support_dz_m: 0.08             #   within 8 cm of the seat's height
     seat_support_cell_m: 0.06
+    seat_hidden_weight: 0.25            # a square cell the camera cannot see (its line of sight
+    seat_hidden_min_distance_m: 0.35    #   passes voxels 35 cm or more before it: a table's top
+    seat_hidden_cell_m: 0.05            #   in front of a chair behind it, a high back seen from
+    seat_hidden_voxel_height_m: 0.07    #   behind) counts a quarter of an occupied cell: a seat
+                                        #   hidden whole passes (0.25 >= 0.2). Nearer blockers
+                                        #   do not count (a table's own top: at 0.25 m a table
+                                        #   was verified on training recordings); see README
     seat_clearance_max_share: 0.55      # room to sit: at most 55 % of that square's cells
     seat_clearance_m: [0.15, 0.45]      #   occupied 15-45 cm above the seat (a table's top),
                                         #   around the seat centre and the matched legs' centre

@@ -2,7 +2,8 @@
 
 Runs the offline pipeline over recordings with the voxel checks switched off and, for every
 chair the verifier returns (before the chair map), computes what the checks look at — the seat
-support, the clearance above the seat, the occupancy under the back — and whether the chair is
+support (also with the cells the camera cannot see counted by ``seat_hidden_weight``), the
+clearance above the seat, the occupancy under the back — and whether the chair is
 true (seat centre within 0.3 m of a true chair's) or false (and near which kind of object).
 Prints the distributions of each measure for true and false verifications, and for given
 thresholds the share of each that passes all checks.
@@ -35,6 +36,7 @@ import numpy as np
 
 from chair_perception.core.ground_truth import load_ground_truth
 from chair_perception.core.verification import (
+    LineOfSight,
     above_back_share,
     below_back_share,
     room_to_sit_share,
@@ -64,6 +66,8 @@ def measure(bags: list[Path], params: list[str]
             objs = gt.objects_in_odom(gt.frame_at(res.stamp_s))
             occ = res.voxels.centers_m
             camera = (extras.T_odom_base @ cfg.chair_map.T_base_optical)[0:3, 3]
+            view = LineOfSight(camera, occ, vcfg.seat_hidden_cell_m,
+                               vcfg.seat_hidden_voxel_height_m)
             for ch in res.verified:
                 p = ch.position_m
                 d_chair = min([float(np.hypot(*(o.position_m[:2] - p[:2])))
@@ -83,6 +87,8 @@ def measure(bags: list[Path], params: list[str]
                              "elevation_deg": float(np.degrees(np.arctan2(
                                  sight[2], np.hypot(sight[0], sight[1])))),
                              "support": seat_support_share(p, occ, vcfg),
+                             # With the cells the camera cannot see (seat_hidden_weight).
+                             "support_unseen": seat_support_share(p, occ, vcfg, view),
                              "clear": room_to_sit_share(p, legs.reshape(-1, 3), occ, vcfg),
                              "below": below, "above": above})
     return rows, kinds
@@ -114,20 +120,22 @@ def main(argv: list[str] | None = None) -> int:
     near = collections.Counter(k for k, r in zip(kinds, rows, strict=True) if not r["true"])
     print(f"{len(good)} true and {len(bad)} false verifications; false ones near: "
           f"{dict(near)}")
-    for key in ("support", "clear", "below", "above"):
+    for key in ("support", "support_unseen", "clear", "below", "above"):
         text = []
         for rs in (good, bad):
             v = np.percentile([float(r[key]) for r in rs], [10, 25, 50, 75, 90]) if rs else []
             text.append(" ".join(f"{x:.2f}" for x in v) or "-")
-        print(f"{key:8s} true p10-p90: {text[0]:28s} false: {text[1]}")
+        print(f"{key:14s} true p10-p90: {text[0]:28s} false: {text[1]}")
 
     def margin(r: dict[str, float]) -> float:
         return args.margin if r["seated"] else max(args.margin, args.seatless_margin)
 
     def passes(r: dict[str, float]) -> bool:
-        return (r["support"] >= args.support and r["clear"] <= args.clear
+        # The verifier's support: with the unseen cells when seat_hidden_weight is on.
+        support = r["support_unseen"]
+        return (support >= args.support and r["clear"] <= args.clear
                 and r["below"] <= args.below and r["above"] <= args.above
-                and r["support"] - r["clear"] >= margin(r))
+                and support - r["clear"] >= margin(r))
 
     kept_good = sum(passes(r) for r in good) / max(len(good), 1)
     kept_bad = sum(passes(r) for r in bad) / max(len(bad), 1)
@@ -145,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{dict(collections.Counter(k for _, k in b))})")
     for r, k in zip(rows, kinds, strict=True):
         if not r["true"] and passes(r):
-            print(f"  false, passes: near a {k}: support {r['support']:.2f}, clearance "
+            print(f"  false, passes: near a {k}: support {r['support_unseen']:.2f}, clearance "
                   f"{r['clear']:.2f}, below back {r['below']:.2f}, above {r['above']:.2f}")
     return 0
 

@@ -81,3 +81,33 @@ def test_occupied_cells_count_what_a_segment_crosses() -> None:
         g.OccupiedCells(wall, 0.0)
     with pytest.raises(ValueError, match="height_m"):
         g.OccupiedCells(wall, 0.05, -0.1)
+
+
+def _crossed_by_hand(points: np.ndarray, cell: float, height: float, start: np.ndarray,
+                     end: np.ndarray, stop_before: float) -> int:
+    """Distinct cells of the sampled segment holding (within half a voxel height) a point."""
+    occupied = {tuple(k) for p in points
+                for k in np.floor((p + np.array([[0.0, 0.0, dz] for dz in
+                                                  np.linspace(-height / 2, height / 2, 9)]))
+                                  / cell).astype(int)}
+    length = np.linalg.norm(end - start) - stop_before
+    hit = set()
+    for s in np.arange(0.0, length, 0.5 * cell) if length > 0 else []:
+        q = start + s / np.linalg.norm(end - start) * (end - start)
+        if tuple(np.floor(q / cell).astype(int)) in occupied:
+            hit.add(tuple(np.floor(q / cell).astype(int)))
+    return len(hit)
+
+
+def test_occupied_cells_count_many_segments_at_once() -> None:
+    rng = np.random.default_rng(5)
+    points = rng.uniform([0.0, -1.0, 0.0], [2.0, 1.0, 1.2], (400, 3))
+    cells = g.OccupiedCells(points, 0.05)
+    start = np.array([-0.5, 0.0, 1.1])
+    ends = rng.uniform([0.5, -1.0, 0.0], [2.5, 1.0, 1.2], (60, 3))
+    ends[0] = start  # a segment of length 0
+    many = cells.crossed_many(start, ends, 0.2)
+    assert many.shape == (60,) and many.max() >= 2
+    assert list(many) == [cells.crossed(start, e, 0.2) for e in ends]
+    assert list(many) == [_crossed_by_hand(points, 0.05, 0.0, start, e, 0.2) for e in ends]
+    assert not g.OccupiedCells(np.zeros((0, 3)), 0.05).crossed_many(start, ends, 0.2).any()

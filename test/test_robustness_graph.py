@@ -71,9 +71,12 @@ def nodes(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Probe, dic
             "part_filter", domain, name="part_filter_leg",
             params_files=[CONFIG / "part_leg.yaml"],
             params={"model_path": str(leg_model), "num_particles": 300}),
+        # The verifier's test is about part tables alone: the /voxels sent to the part filter
+        # must not reach it (once a /voxels stream is seen, a stamp without voxels of its
+        # own, or earlier ones within hold_voxels_s, verifies no chair).
         "structure_verifier": NodeProcess(
             "structure_verifier", domain, params_files=[CONFIG / "structure_verifier.yaml"],
-            params={"sync_timeout_s": 0.2}),
+            params={"sync_timeout_s": 0.2}, extra=["-r", "voxels:=voxels_unused"]),
     }
     probe = Probe(domain)
     try:

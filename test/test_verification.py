@@ -12,6 +12,7 @@ from chair_perception.core.parts import PartEstimates
 from chair_perception.core.shape_model import PartModel, ShapeModel
 from chair_perception.core.verification import (
     Chair,
+    LineOfSight,
     StructureVerifier,
     VerifierConfig,
     above_back_share,
@@ -769,3 +770,39 @@ def test_a_hypothesis_pulled_off_by_its_seat_is_fitted_again_without_it() -> Non
     stool = chair_parts(0.0, 0.0, 0.0, back=False)
     stool["seat"] = [stool["seat"][0] + np.array([0.0, 0.15, 0.0])]
     assert verifier(refit_without_seat=True).verify(as_estimates([stool])) == []
+
+
+def test_a_seat_hidden_behind_a_table_counts_as_unseen_not_empty() -> None:
+    """seat_hidden_weight: a chair standing behind a table, seen over it: its legs under the
+    top and its back over it are in the voxels, its seat is not, as the table's top is on the
+    line of sight. Cells the camera cannot see count as part of a cell; something that hides
+    them close by (what stands at the seat, a board just in front of it) does not count."""
+    chair = _chair_voxels()
+    hidden_seat = chair[np.abs(chair[:, 2] - SEAT_H) > 0.1]
+    top = _grid((0.6, 1.4), (-0.5, 0.5), (0.70, 0.76), 0.02)  # the table between
+    behind_table = np.concatenate([hidden_seat, top])
+    camera = np.array([2.5, 0.0, 1.1])
+    bare = chair_parts(0.0, 0.0, 0.0)
+    bare["seat"] = []  # the seat filter has not seen it either
+    parts = as_estimates([bare])
+    checks = {**CHECKS, "required_part_types": ("back",), "seatless_over_clearance_min": -0.1}
+    on = {**checks, "seat_hidden_weight": 0.25}
+    assert verifier(**checks).verify(parts, behind_table, camera) == []
+    assert len(verifier(**on).verify(parts, behind_table, camera)) == 1
+    assert verifier(**on).verify(parts, behind_table) == []  # no camera: nothing hidden
+    assert verifier(**on).verify(parts, hidden_seat, camera) == []  # in plain view: empty
+    # A board just in front of the seat, within seat_hidden_min_distance_m: not counted.
+    boarded = np.concatenate([hidden_seat, _grid((0.2, 0.32), (-0.3, 0.3), (0.49, 0.56), 0.02)])
+    assert verifier(**on).verify(parts, boarded, camera) == []
+    near = {**on, "seat_hidden_min_distance_m": 0.0}
+    assert len(verifier(**near).verify(parts, boarded, camera)) == 1  # it does hide the seat
+    cfg = VerifierConfig(**on)
+    centre = np.array([0.0, 0.0, SEAT_H])
+    sight = LineOfSight(camera, behind_table, cfg.seat_hidden_cell_m,
+                        cfg.seat_hidden_voxel_height_m)
+    assert seat_support_share(centre, behind_table, cfg) == 0.0
+    assert seat_support_share(centre, behind_table, cfg, sight) == pytest.approx(0.25)
+    # A seen seat's cells are counted as they are; only the empty ones can be hidden.
+    assert seat_support_share(centre, np.concatenate([chair, top]), cfg, sight) == 1.0
+    with pytest.raises(ValueError, match="not finite"):
+        LineOfSight([np.nan, 0.0, 1.0], behind_table, 0.05, 0.07)

@@ -223,11 +223,11 @@ def hidden_from_camera(
     cam = np.asarray(camera_xyz, dtype=np.float64).reshape(3)
     cells = OccupiedCells(occ, cell_m, voxel_height_m)
     above = occ[(occ[:, 2] >= floor_m) & (occ[:, 2] <= 1.5)]
-    for n, p in enumerate(pts):
-        near = np.hypot(above[:, 0] - p[0], above[:, 1] - p[1]) <= radius_m
-        if int(np.count_nonzero(near)) > max_voxels:
-            continue
-        out[n] = cells.crossed(cam, p, clearance_m) >= min_cells
+    unseen = np.array([int(np.count_nonzero(
+        np.hypot(above[:, 0] - p[0], above[:, 1] - p[1]) <= radius_m)) <= max_voxels
+        for p in pts], dtype=bool)
+    if unseen.any():
+        out[unseen] = cells.crossed_many(cam, pts[unseen], clearance_m) >= min_cells
     return out
 
 
@@ -286,6 +286,15 @@ class ChairMap:
         self._tracks = []
         self._next_id = 1
         self._last_stamp_s = None
+
+    def camera_position(self, T_odom_base: NDArray[np.float64] | None
+                        ) -> NDArray[np.float64] | None:
+        """The camera's position (3,) in odom for the robot pose ``T_odom_base`` (4, 4) and
+        the configured mount; None without a pose."""
+        if T_odom_base is None:
+            return None
+        t_cam = np.asarray(T_odom_base, dtype=np.float64) @ self._config.T_base_optical
+        return np.asarray(t_cam[:3, 3], dtype=np.float64)
 
     def update_from_base(
         self, chairs: Sequence[Chair], stamp_s: float, T_odom_base: NDArray[np.float64] | None,

@@ -222,9 +222,10 @@ class OccupiedCells:
     ``crossed(start, end, stop_before_m)`` counts the distinct cells the segment from
     ``start`` to ``end`` passes through (sampled every half cell, up to ``stop_before_m``
     before ``end``: what lies at the end point itself does not hide it) that an occupied
-    point blocks. ``height_m``: each point stands for a voxel of that height, centred on it,
-    and blocks a sample of the segment within half its height above or below (a stack of
-    voxels taller than the cells then leaves no gaps between its rows).
+    point blocks; ``crossed_many`` does so for many ends at once. ``height_m``: each point
+    stands for a voxel of that height, centred on it, and blocks a sample of the segment
+    within half its height above or below (a stack of voxels taller than the cells then
+    leaves no gaps between its rows).
     """
 
     def __init__(self, points_m: ArrayLike, cell_m: float, height_m: float = 0.0) -> None:
@@ -243,23 +244,41 @@ class OccupiedCells:
         return int(self._keys.size)
 
     def crossed(self, start: ArrayLike, end: ArrayLike, stop_before_m: float) -> int:
+        return int(self.crossed_many(start, np.asarray(end, dtype=np.float64).reshape(1, 3),
+                                     stop_before_m)[0])
+
+    def crossed_many(self, start: ArrayLike, ends: ArrayLike,
+                     stop_before_m: float) -> NDArray[np.int64]:
+        """:meth:`crossed` of the segments from ``start`` (3,) to each of ``ends`` (P, 3),
+        all rays sampled at once; (P,) counts."""
         a = np.asarray(start, dtype=np.float64).reshape(3)
-        d = np.asarray(end, dtype=np.float64).reshape(3) - a
-        full = float(np.linalg.norm(d))
+        d = np.asarray(ends, dtype=np.float64).reshape(-1, 3) - a
+        out = np.zeros(len(d), dtype=np.int64)
+        full = np.linalg.norm(d, axis=1)
         length = full - stop_before_m
-        if length <= 0.0 or self._keys.size == 0:
-            return 0
-        s = np.arange(0.0, length, 0.5 * self.cell_m)
-        ray = a + np.outer(s / full, d)
-        blocked = np.zeros(len(ray), dtype=bool)
+        step = 0.5 * self.cell_m
+        # Samples 0, step, 2 step, ... below each ray's length (as np.arange counts them).
+        n = np.where(length > 0.0, np.ceil(np.maximum(length, 0.0) / step), 0.0).astype(np.int64)
+        if self._keys.size == 0 or not n.any():
+            return out
+        ray = np.repeat(np.arange(len(d)), n)
+        k = np.arange(ray.size) - np.repeat(np.cumsum(n) - n, n)
+        ray_pts = a + (k * step / full[ray])[:, None] * d[ray]
+        blocked = np.zeros(ray.size, dtype=bool)
         for dz in self._dz:
-            keys = cell_keys(np.floor((ray + np.array([0.0, 0.0, dz])) / self.cell_m)
+            keys = cell_keys(np.floor((ray_pts + np.array([0.0, 0.0, dz])) / self.cell_m)
                              .astype(np.int64))
             pos = np.clip(np.searchsorted(self._keys, keys), 0, self._keys.size - 1)
             blocked |= self._keys[pos] == keys
-        # Distinct cells of the segment that are blocked.
-        return int(np.unique(cell_keys(np.floor(ray[blocked] / self.cell_m)
-                                       .astype(np.int64))).size)
+        # Distinct cells of each ray that are blocked: a segment meets a (convex) cell in one
+        # run of consecutive samples, so each run is a cell.
+        own = cell_keys(np.floor(ray_pts / self.cell_m).astype(np.int64))
+        first = np.ones(ray.size, dtype=bool)
+        first[1:] = (ray[1:] != ray[:-1]) | (own[1:] != own[:-1])
+        run = np.cumsum(first) - 1
+        run_blocked = np.bincount(run, weights=blocked) > 0
+        out += np.bincount(ray[first][run_blocked], minlength=len(d))
+        return out
 
 
 def cell_keys(ijk: NDArray[np.int64]) -> NDArray[np.int64]:

@@ -257,7 +257,8 @@ class Pipeline:
         # The verifier node reads the x, y, z (float32) of /voxels for the open-below-back
         # check and the occlusion test.
         occupied = voxels.centers_m.astype(np.float32).astype(np.float64)
-        verified = self.verifier.verify(parts, occupied)
+        verified = self.verifier.verify(parts, occupied,
+                                        self.chair_map.camera_position(T_odom_base))
         t1 = time.perf_counter()
         chairs = self.chair_map.update_from_base(verified, stamp_s, T_odom_base, occupied)
         t2 = time.perf_counter()

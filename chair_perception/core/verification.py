@@ -40,7 +40,11 @@ legs too, when three or more carry it (a bar stool's foot ring and upper legs ma
 and a "back" beside the stool, whose real seat is over its legs) — and its back stands on
 posts, not on a solid face down to the floor. They measure occupancy in cells, not a design's
 shape, and were set on training-design recordings from the measures of every verified
-hypothesis (``scripts/voxel_check_measures.py``).
+hypothesis (``scripts/voxel_check_measures.py``). What the camera cannot see is not empty:
+with the camera's position (``verify(..., camera_xyz)``) and ``seat_hidden_weight`` > 0, a
+cell of the seat's square whose line of sight passes the voxels of something well before it
+(a table's top in front of a chair behind the table) counts part of an occupied cell
+(:class:`LineOfSight`).
 
 A far chair's back is often in the voxels before the back filter holds it (a thin plate of
 few, noisy voxels at 4 m). With ``voxel_back_min_share`` > 0, a seat estimate that has
@@ -68,6 +72,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from chair_perception.core.config import param, validate
+from chair_perception.core.geometry import OccupiedCells
 from chair_perception.core.shape_model import PartModel, ShapeModel
 from chair_perception.errors import ConfigError, ModelError
 
@@ -303,6 +308,28 @@ class VerifierConfig:
     seat_support_cell_m: float = param(
         0.06, "cell of the seat check's square (m)", low=0.005, high=1.0,
     )
+    seat_hidden_weight: float = param(
+        0.0, "a cell of the seat check's square that the camera cannot see counts as this "
+        "much of an occupied cell: the line of sight to it (at the seat's height) passes an "
+        "occupied voxel more than seat_hidden_min_distance_m before it, as a table's top "
+        "hides the seat of a chair standing behind the table (its legs seen under the top, "
+        "its back over it), or a high back the seat of a chair seen from behind. Only "
+        "something that far off counts, not what stands at the seat (a table's own top "
+        "hides the space under it). 0 = off. Needs the camera position",
+        low=0.0, high=1.0,
+    )
+    seat_hidden_min_distance_m: float = param(
+        0.35, "what hides a seat cell must be at least this far before it along the line of "
+        "sight (m)", low=0.0, high=5.0,
+    )
+    seat_hidden_cell_m: float = param(
+        0.05, "lattice of the line-of-sight test of the seat cells (m)", low=0.005, high=1.0,
+    )
+    seat_hidden_voxel_height_m: float = param(
+        0.07, "height of a voxel in the line-of-sight test (the voxel_preprocessor's "
+        "voxel_size_m z: a voxel blocks over its height, no gaps between a wall's rows)",
+        low=0.0, high=1.0,
+    )
     seat_clearance_max_share: float = param(
         1.0, "a chair's seat has room to sit above it: at most this share of the cells of the "
         "same square may hold a voxel between seat_clearance_m above the seat (a table's "
@@ -526,8 +553,8 @@ class StructureVerifier:
 
     # ------------------------------------------------------------------ public
 
-    def verify(self, parts: Mapping[str, Any],
-               occupied: ArrayLike | None = None) -> list[Chair]:
+    def verify(self, parts: Mapping[str, Any], occupied: ArrayLike | None = None,
+               camera_xyz: ArrayLike | None = None) -> list[Chair]:
         """Chairs among the estimated parts.
 
         ``parts`` maps a part type to its ``PartEstimates`` (odom frame; any object with
@@ -535,7 +562,9 @@ class StructureVerifier:
         ``position_std_m`` (K, 3)). Types not configured are ignored; configured types that
         are missing simply cast no votes. ``occupied`` (V, 3): the frame's occupied voxel
         centres (odom), for the seat-support and open-below-the-back checks (skipped
-        without them). Returns chairs sorted by score, strongest first.
+        without them); ``camera_xyz`` (3,): the camera's position (odom) in that frame, for
+        the seat cells it cannot see (``seat_hidden_weight``). Returns chairs sorted by
+        score, strongest first.
         """
         votes = self._collect(parts)
         if len(votes) == 0:
@@ -544,6 +573,11 @@ class StructureVerifier:
         if occupied is not None and self._config.uses_voxels:
             occ = np.asarray(occupied, dtype=np.float64).reshape(-1, 3)
             occ = occ[np.isfinite(occ).all(axis=1)]
+        sight = None
+        cfg = self._config
+        if occ is not None and camera_xyz is not None and cfg.seat_hidden_weight > 0.0:
+            sight = LineOfSight(camera_xyz, occ, cfg.seat_hidden_cell_m,
+                                cfg.seat_hidden_voxel_height_m)
         if occ is not None and len(occ) and self._config.voxel_back_min_share > 0.0:
             found = self._voxel_backs(votes, occ)
             if found is not None:
@@ -568,7 +602,7 @@ class StructureVerifier:
                     value < retry and near(centre, failed)):
                 continue
             examined.append(centre)
-            chair, members = self._verify_hypothesis(votes, centre, taken, occ)
+            chair, members = self._verify_hypothesis(votes, centre, taken, occ, sight)
             if chair is not None:
                 taken[members] = True
                 chairs.append(chair)
@@ -1033,21 +1067,17 @@ class StructureVerifier:
         return True
 
     def _free_space_ok(self, votes: _Votes, members: NDArray[np.int64],
-                       centre: NDArray[np.float64], occupied: NDArray[np.float64]) -> bool:
+                       centre: NDArray[np.float64], occupied: NDArray[np.float64],
+                       sight: LineOfSight | None = None) -> bool:
         """The voxel checks of a hypothesis: something to sit on at the seat centre
-        (:func:`seat_support_share`), room above it (:func:`seat_clearance_share`), open
-        space under its back (:func:`below_back_share`)."""
+        (:func:`seat_support_share`; with ``sight``, the cells the camera cannot see count
+        ``seat_hidden_weight``), room above it (:func:`seat_clearance_share`), open space
+        under its back (:func:`below_back_share`)."""
         cfg = self._config
         # Every check looks at the seat's square or under a matched back: crop once.
         reach = max(self._reach_m + 0.5, cfg.seat_support_half_m)
         near = np.abs(occupied[:, 0:2] - centre[None, 0:2]).max(axis=1) < reach
         occupied = occupied[near]
-        support = seat_support_share(centre, occupied, cfg)
-        min_support = cfg.seat_support_min_share
-        if cfg.seat_support_min_share_with_seat >= 0.0 and self._has_seat(votes, members):
-            min_support = cfg.seat_support_min_share_with_seat
-        if support < min_support:
-            return False
         legs = members[votes.of_type("leg")[members]]
         backs = members[votes.of_type("back")[members]]
         clearance = room_to_sit_share(centre, votes.centers[legs], occupied, cfg)
@@ -1056,10 +1086,18 @@ class StructureVerifier:
             max_clearance = min(max_clearance, cfg.voxel_back_max_clearance_share)
         if clearance > max_clearance:
             return False
+        min_support = cfg.seat_support_min_share
+        if cfg.seat_support_min_share_with_seat >= 0.0 and self._has_seat(votes, members):
+            min_support = cfg.seat_support_min_share_with_seat
         margin = cfg.seat_over_clearance_min
         if not self._has_seat(votes, members):
             margin = max(margin, cfg.seatless_over_clearance_min)
-        if support - clearance < margin:
+        needed = max(min_support, clearance + margin)
+        support = seat_support_share(centre, occupied, cfg)
+        if support < needed and sight is not None and cfg.seat_hidden_weight > 0.0:
+            # Only now the line of sight (the costly part): a seat the camera cannot see.
+            support = seat_support_share(centre, occupied, cfg, sight)
+        if support < needed:
             return False
 
         def below(i: int) -> float:
@@ -1079,7 +1117,7 @@ class StructureVerifier:
 
     def _verify_hypothesis(
         self, votes: _Votes, centre: NDArray[np.float64], taken: NDArray[np.bool_],
-        occupied: NDArray[np.float64] | None = None,
+        occupied: NDArray[np.float64] | None = None, sight: LineOfSight | None = None,
     ) -> tuple[Chair | None, NDArray[np.int64]]:
         cfg = self._config
         free = ~taken
@@ -1097,7 +1135,7 @@ class StructureVerifier:
             again, rows2 = self._match(votes, refined, free)
             if again.size >= members.size:
                 centre, members, rows = refined, again, rows2
-        chair = self._accept(votes, centre, members, occupied)
+        chair = self._accept(votes, centre, members, occupied, sight)
         if chair is None and cfg.refit_without_seat:
             # A seat estimate beside its place (seen at range, slid onto an arm) pulls the
             # hypothesis off the chair: fit the centre to the other parts and check again.
@@ -1106,14 +1144,14 @@ class StructureVerifier:
                 refit = self._refine(votes, rows[~seat], centre)
                 again, _ = self._match(votes, refit, free)
                 if again.size:
-                    chair = self._accept(votes, refit, again, occupied)
+                    chair = self._accept(votes, refit, again, occupied, sight)
                     if chair is not None:
                         members = again
         return chair, members
 
     def _accept(
         self, votes: _Votes, centre: NDArray[np.float64], members: NDArray[np.int64],
-        occupied: NDArray[np.float64] | None,
+        occupied: NDArray[np.float64] | None, sight: LineOfSight | None = None,
     ) -> Chair | None:
         """The chair of the matched parts ``members`` at ``centre`` when every check passes
         (score, required types, part counts, the opposed and voxel checks), else None."""
@@ -1139,7 +1177,7 @@ class StructureVerifier:
         if self._opposed(votes, centre, members):
             return None
         if occupied is not None and len(occupied) and not self._free_space_ok(
-                votes, members, centre, occupied):
+                votes, members, centre, occupied, sight):
             return None
         yaw = self._yaw(votes, members, centre, v)
         parts = tuple(
@@ -1298,13 +1336,22 @@ def room_to_sit_share(centre: NDArray[np.float64], leg_centers: NDArray[np.float
 
 
 def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
-                       cfg: VerifierConfig) -> float:
+                       cfg: VerifierConfig, sight: LineOfSight | None = None) -> float:
     """Share of the cells of the square around the seat centre (``seat_support_half_m``,
     cells of ``seat_support_cell_m``, axis aligned) that hold a voxel within
-    ``seat_support_dz_m`` of the seat's height."""
+    ``seat_support_dz_m`` of the seat's height. With ``sight``, each other cell that the
+    camera cannot see at the seat's height (:meth:`LineOfSight.hidden`, beyond
+    ``seat_hidden_min_distance_m``) adds ``seat_hidden_weight`` of a cell."""
     z = float(centre[2])
-    return _square_share(centre, occupied, cfg, z - cfg.seat_support_dz_m,
+    held = _square_cells(centre, occupied, cfg, z - cfg.seat_support_dz_m,
                          z + cfg.seat_support_dz_m)
+    share = float(np.count_nonzero(held)) / held.size
+    if sight is None or cfg.seat_hidden_weight <= 0.0 or held.all():
+        return share
+    xy = square_cell_centres(centre, cfg)[~held]
+    points = np.column_stack([xy, np.full(len(xy), z)])
+    hidden = sight.hidden(points, cfg.seat_hidden_min_distance_m)
+    return share + cfg.seat_hidden_weight * float(np.count_nonzero(hidden)) / held.size
 
 
 def seat_clearance_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
@@ -1318,15 +1365,67 @@ def seat_clearance_share(centre: NDArray[np.float64], occupied: NDArray[np.float
 
 def _square_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
                   cfg: VerifierConfig, z_lo: float, z_hi: float) -> float:
-    h, cell = cfg.seat_support_half_m, cfg.seat_support_cell_m
-    n = max(1, round(2.0 * h / cell))
+    held = _square_cells(centre, occupied, cfg, z_lo, z_hi)
+    return float(np.count_nonzero(held)) / held.size
+
+
+def _square_side(cfg: VerifierConfig) -> int:
+    return max(1, round(2.0 * cfg.seat_support_half_m / cfg.seat_support_cell_m))
+
+
+def _square_cells(centre: NDArray[np.float64], occupied: NDArray[np.float64],
+                  cfg: VerifierConfig, z_lo: float, z_hi: float) -> NDArray[np.bool_]:
+    """Which cells (n·n, row i·n + j, i along x) of the seat check's square around
+    ``centre`` hold a voxel with z in [z_lo, z_hi]."""
+    h = cfg.seat_support_half_m
+    n = _square_side(cfg)
+    held = np.zeros(n * n, dtype=bool)
     d = occupied[:, 0:2] - centre[None, 0:2]
     sel = (np.abs(d[:, 0]) < h) & (np.abs(d[:, 1]) < h) & (occupied[:, 2] >= z_lo) & (
         occupied[:, 2] <= z_hi)
-    if not sel.any():
-        return 0.0
-    ij = np.minimum(((d[sel] + h) / (2.0 * h / n)).astype(np.int64), n - 1)
-    return float(np.unique(ij[:, 0] * n + ij[:, 1]).size / (n * n))
+    if sel.any():
+        ij = np.minimum(((d[sel] + h) / (2.0 * h / n)).astype(np.int64), n - 1)
+        held[ij[:, 0] * n + ij[:, 1]] = True
+    return held
+
+
+def square_cell_centres(centre: NDArray[np.float64], cfg: VerifierConfig
+                        ) -> NDArray[np.float64]:
+    """The (x, y) centres (n·n, 2) of the seat check's cells, in :func:`_square_cells`'
+    order."""
+    h = cfg.seat_support_half_m
+    n = _square_side(cfg)
+    off = -h + (np.arange(n) + 0.5) * (2.0 * h / n)
+    gx, gy = np.meshgrid(off, off, indexing="ij")
+    return np.column_stack([centre[0] + gx.ravel(), centre[1] + gy.ravel()])
+
+
+class LineOfSight:
+    """The camera position and a frame's occupied voxels (odom), for the seat check's cells
+    the camera cannot see; the lattice (:class:`~chair_perception.core.geometry.OccupiedCells`)
+    is built on first use, once a frame."""
+
+    #: Distinct occupied cells a line of sight must pass to count as blocked (one stray
+    #: voxel, a flying pixel, hides nothing).
+    MIN_CELLS = 2
+
+    def __init__(self, camera_xyz: ArrayLike, occupied: NDArray[np.float64], cell_m: float,
+                 voxel_height_m: float) -> None:
+        self.camera_xyz = np.asarray(camera_xyz, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(self.camera_xyz)):
+            raise ValueError(f"camera position {self.camera_xyz} is not finite")
+        self._occupied = occupied
+        self._cell_m = float(cell_m)
+        self._height_m = float(voxel_height_m)
+        self._cells: OccupiedCells | None = None
+
+    def hidden(self, points: NDArray[np.float64], stop_before_m: float) -> NDArray[np.bool_]:
+        """Which ``points`` (P, 3) the camera cannot see: their line of sight passes
+        :attr:`MIN_CELLS` occupied cells up to ``stop_before_m`` before them."""
+        if self._cells is None:
+            self._cells = OccupiedCells(self._occupied, self._cell_m, self._height_m)
+        return np.asarray(self._cells.crossed_many(self.camera_xyz, points, stop_before_m)
+                          >= self.MIN_CELLS)
 
 
 def chair_parts_by_type(chair: Chair) -> dict[str, list[ChairPart]]:

@@ -24,7 +24,8 @@ Outputs, with the input stamp, in ``frame_id`` (odom):
   the id and the score (faded when the chair is out of view).
 
 Each chair is printed when the map first reports it. ``/odom`` gives the camera pose for the
-map's in-view test (mount and field of view are parameters); ``/voxels`` (the preprocessor's
+map's in-view test (mount and field of view are parameters) and the verifier's seat cells the
+camera cannot see (``seat_hidden_weight``); ``/voxels`` (the preprocessor's
 voxel centres, same stamps as the part tables) the occupied space for the verifier's voxel
 checks (a seat to sit on, room above it, open space under the back) and the map's occlusion
 test (a chair hidden behind a table does not lose evidence). A stamp whose voxels did not
@@ -293,12 +294,13 @@ class StructureVerifierNode(Node):
         occupied, which = self._voxels.take(key)
         if which != "own":
             self._diag.count("held_voxels" if which == "held" else "no_voxels")
+        pose = self._odom.pose_at(entry.stamp_s)
         if occupied is None and self._voxels.seen and self._verifier.config.uses_voxels:
             # The voxel checks are what keep a table or a stool out: no chair without them.
             verified: list[Chair] = []
         else:
-            verified = self._verifier.verify(entry.parts, occupied)
-        pose = self._odom.pose_at(entry.stamp_s)
+            verified = self._verifier.verify(entry.parts, occupied,
+                                             self._map.camera_position(pose))
         if pose is None:
             self._diag.warn("no odometry at the parts' stamp; in-view test skipped",
                             key="no_odometry")
