@@ -147,6 +147,18 @@ def test_boosted_round_trip_matches_sklearn(tmp_path, depth):
                                rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("depth", [3, 5])
+def test_trees_on_threads_sum_as_on_one(depth):
+    """The tree sums split over numba threads (row chunks) are the serial ones to the bit."""
+    rng = np.random.default_rng(4)
+    model, _, x = _boosted_model(rng, depth)
+    rows = rng.normal(size=(1000, x.shape[1]))
+    one = model.predict_proba(rows)
+    np.testing.assert_array_equal(model.predict_proba(rows, threads=2), one)
+    np.testing.assert_array_equal(model.predict_proba(rows, threads=3), one)
+    np.testing.assert_array_equal(model.predict_proba(rows[:50], threads=2), one[:50])
+
+
 def test_linear_files_of_the_first_format_still_load(tmp_path):
     rng = np.random.default_rng(4)
     model, pipe, x, *_ = _tiny_model(rng)

@@ -371,3 +371,22 @@ def test_centring_over_x_sorted_voxels_reads_a_slab_and_gives_the_same_bits():
     for full, slab in zip(out[0], out[1], strict=True):
         np.testing.assert_array_equal(full, slab)
     assert np.mean(np.hypot(*(out[1][0][:50, :2] - [1.0, 0.5]).T)) < 0.05  # moved onto it
+
+
+@pytest.mark.parametrize("r", [2, 3, 4])
+def test_matching_takes_the_permutation_of_least_cost(r):
+    """match_to_reference against every permutation tried by hand (z counting a quarter)."""
+    import itertools
+
+    from chair_perception.core.particle_filter import match_to_reference
+
+    rng = np.random.default_rng(r)
+    boxes = rng.normal(size=(40, r, 7))
+    ref = rng.normal(size=(r, 7))
+    out = match_to_reference(boxes, ref)
+    w = np.array([1.0, 1.0, 0.25])
+    for n in range(len(boxes)):
+        costs = {p: sum(float(((boxes[n, p[j], :3] - ref[j, :3]) ** 2 * w).sum())
+                        for j in range(r)) for p in itertools.permutations(range(r))}
+        best = min(costs, key=costs.get)
+        np.testing.assert_array_equal(out[n], boxes[n, list(best)])

@@ -124,6 +124,26 @@ def _tree_sum_depth3(x: NDArray[np.float64], feature: NDArray[np.int64],
     return out
 
 
+@numba.njit(cache=True, parallel=True)
+def _tree_sum_parallel(x: NDArray[np.float64], feature: NDArray[np.int64],
+                       threshold: NDArray[np.float64], value: NDArray[np.float64],
+                       bounds: NDArray[np.int64], depth3: bool) -> NDArray[np.float64]:
+    """:func:`_tree_sum` (or the D = 3 kernel) over the row chunks ``bounds[c]`` …
+    ``bounds[c + 1]``, one numba thread a chunk: each row's sum is the serial one."""
+    out = np.empty(x.shape[0])
+    for c in numba.prange(bounds.shape[0] - 1):
+        lo, hi = bounds[c], bounds[c + 1]
+        if depth3:
+            out[lo:hi] = _tree_sum_depth3(x[lo:hi], feature, threshold, value)
+        else:
+            out[lo:hi] = _tree_sum(x[lo:hi], feature, threshold, value)
+    return out
+
+
+#: Fewer rows than this a thread are not worth a parallel launch.
+_MIN_ROWS_A_THREAD = 128
+
+
 def _complete_trees(roots: NDArray[np.int64], feature: NDArray[np.int64],
                     threshold: NDArray[np.float64], left: NDArray[np.int64],
                     right: NDArray[np.int64], value: NDArray[np.float64], depth: int
@@ -198,10 +218,16 @@ class TreeEnsemble:
                 depth[self.left[n]] = depth[self.right[n]] = depth[n] + 1
         return int(depth.max()) if depth.size else 0
 
-    def decision(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Sum of the trees' leaf values (B,) for feature rows (B, F)."""
+    def decision(self, x: NDArray[np.float64], threads: int = 1) -> NDArray[np.float64]:
+        """Sum of the trees' leaf values (B,) for feature rows (B, F); ``threads`` > 1 splits
+        the rows over that many numba threads (the same sums)."""
         f, th, v = self._complete  # type: ignore[attr-defined]
         x = np.ascontiguousarray(x, dtype=np.float64)
+        chunks = min(int(threads), x.shape[0] // _MIN_ROWS_A_THREAD)
+        if chunks > 1:
+            bounds = np.linspace(0, x.shape[0], chunks + 1).astype(np.int64)
+            return np.asarray(_tree_sum_parallel(x, f, th, v, bounds,
+                                                 f.shape[1] == _DEPTH3_INNER))
         if f.shape[1] == _DEPTH3_INNER:
             return np.asarray(_tree_sum_depth3(x, f, th, v))
         return np.asarray(_tree_sum(x, f, th, v))
@@ -268,8 +294,9 @@ class PartClassifier:
 
     # ------------------------------------------------------------------ evaluation
 
-    def decision_function(self, features: ArrayLike) -> NDArray[np.float64]:
-        """SVM decision values (B,) of feature rows (B, F)."""
+    def decision_function(self, features: ArrayLike, threads: int = 1) -> NDArray[np.float64]:
+        """SVM decision values (B,) of feature rows (B, F) (the trees' sums on ``threads``
+        numba threads)."""
         x = np.asarray(features, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != len(self.feature_names):
             raise ValueError(
@@ -278,12 +305,12 @@ class PartClassifier:
         w: NDArray[np.float64] = self._w_eff  # type: ignore[attr-defined]
         f = np.asarray(x @ w + self._b_eff)  # type: ignore[attr-defined]
         if self.trees is not None:
-            f = f + self.trees.decision(x)
+            f = f + self.trees.decision(x, threads)
         return f
 
-    def predict_proba(self, features: ArrayLike) -> NDArray[np.float64]:
+    def predict_proba(self, features: ArrayLike, threads: int = 1) -> NDArray[np.float64]:
         """Part probability a (B,) in [0, 1] of feature rows (B, F) (Platt sigmoid)."""
-        f = self.decision_function(features)
+        f = self.decision_function(features, threads)
         z = np.clip(self.platt_a * f + self.platt_b, -500.0, 500.0)
         return np.asarray(1.0 / (1.0 + np.exp(z)))
 
@@ -428,3 +455,17 @@ def fit_platt(decision_values: ArrayLike, labels: ArrayLike) -> tuple[float, flo
     res = minimize(nll, np.array([-1.0, prior]), jac=True, method="BFGS")
     a, b = (float(v) for v in res.x)
     return a, b
+
+
+def warmup(threads: int = 1) -> None:
+    """Compile (or load from the cache) the tree kernels, the parallel one only when
+    ``threads`` > 1; the part filters call this at start."""
+    x = np.zeros((2 * _MIN_ROWS_A_THREAD, 1))
+    f = np.zeros((1, _DEPTH3_INNER), dtype=np.int64)
+    th, v = np.zeros((1, _DEPTH3_INNER)), np.zeros((1, _DEPTH3_INNER + 1))
+    _tree_sum_depth3(x, f, th, v)
+    _tree_sum(x, f[:, :1], th[:, :1], v[:, :2])
+    if threads > 1:
+        bounds = np.array([0, _MIN_ROWS_A_THREAD, 2 * _MIN_ROWS_A_THREAD], dtype=np.int64)
+        _tree_sum_parallel(x, f, th, v, bounds, True)
+        _tree_sum_parallel(x, f[:, :1], th[:, :1], v[:, :2], bounds, False)

@@ -359,7 +359,7 @@ ScoreFn = Callable[[VoxelIndex, NDArray[np.float64]], NDArray[np.float64]]
 def classifier_score_fn(classifier: Any, threads: int = 1) -> ScoreFn:
     """Score function of a classifier: either it has ``box_probabilities(index, boxes)``
     (a custom scorer) or ``feature_spec`` + ``predict_proba(features)`` (PartClassifier,
-    whose features are computed on ``threads`` numba threads)."""
+    whose features and trees are computed on ``threads`` numba threads)."""
     direct = getattr(classifier, "box_probabilities", None)
     if callable(direct):
         return direct
@@ -369,6 +369,8 @@ def classifier_score_fn(classifier: Any, threads: int = 1) -> ScoreFn:
         if boxes.shape[0] == 0:
             return np.zeros(0)
         feats = box_features(index, boxes, spec, threads=threads)
+        if threads > 1:
+            return np.asarray(classifier.predict_proba(feats, threads))
         return np.asarray(classifier.predict_proba(feats))
 
     return score
@@ -702,24 +704,32 @@ def _permutations(r: int) -> NDArray[np.int64]:
 
 
 @numba.njit(cache=True)
-def _best_permutations(cost: NDArray[np.float64], perms: NDArray[np.int64]
-                       ) -> NDArray[np.int64]:
-    """(S, r) the permutation (row of ``perms`` (P, r)) of least total cost per particle,
-    ``cost`` (S, r, r) [particle part, reference part]; first minimum on ties."""
-    s, r = cost.shape[0], cost.shape[1]
-    out = np.empty((s, r), dtype=np.int64)
+def _match_by_permutation(boxes: NDArray[np.float64], reference: NDArray[np.float64],
+                          w_z: float, perms: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Each particle's parts (S, r, 7) reordered by the permutation (row of ``perms``
+    (P, r): the particle part that goes to reference part j) of least total squared centre
+    distance to ``reference`` (r, 7), z weighted by ``w_z``; first minimum on ties."""
+    s, r = boxes.shape[0], boxes.shape[1]
+    cost = np.empty((r, r))
+    out = np.empty_like(boxes)
     for n in range(s):
+        for i in range(r):
+            for j in range(r):
+                dx = boxes[n, i, 0] - reference[j, 0]
+                dy = boxes[n, i, 1] - reference[j, 1]
+                dz = boxes[n, i, 2] - reference[j, 2]
+                cost[i, j] = dx * dx * 1.0 + dy * dy * 1.0 + dz * dz * w_z
         best_p = 0
         best_c = np.inf
         for p in range(perms.shape[0]):
             c = 0.0
             for j in range(r):
-                c += cost[n, perms[p, j], j]
+                c += cost[perms[p, j], j]
             if c < best_c:
                 best_c = c
                 best_p = p
         for j in range(r):
-            out[n, j] = perms[best_p, j]
+            out[n, j] = boxes[n, perms[best_p, j]]
     return out
 
 
@@ -728,26 +738,48 @@ def match_to_reference(boxes: NDArray[np.float64], reference: NDArray[np.float64
     """Reorder the r parts of each particle (S, r, 7) to best match ``reference`` (r, 7).
 
     Optimal assignment on squared centre distance (z scaled by ``z_scale``, the vertical
-    uncertainty being larger): every permutation at once for r ≤ 6, scipy's Hungarian
-    method per particle above. Returns (S, r, 7) with part j matched to reference part j.
+    uncertainty being larger): every permutation for r ≤ 6 (a numba kernel), scipy's
+    Hungarian method per particle above. Returns (S, r, 7) with part j matched to reference
+    part j.
     """
     s, r, _ = boxes.shape
     if r <= 1 or s == 0:
         return boxes.copy()
+    if r <= 6:
+        return np.asarray(_match_by_permutation(
+            np.ascontiguousarray(boxes, dtype=np.float64),
+            np.ascontiguousarray(reference, dtype=np.float64), z_scale * z_scale,
+            _permutations(r)))
+    from scipy.optimize import linear_sum_assignment
+
     w = np.array([1.0, 1.0, z_scale * z_scale])
     d = boxes[:, :, None, 0:3] - reference[None, None, :, 0:3]
     cost = (d * d * w).sum(axis=-1)  # (S, r_particle, r_ref)
-    if r <= 6:
-        # perms[p, j]: the particle part that goes to reference part j.
-        best = _best_permutations(np.ascontiguousarray(cost), _permutations(r))
-    else:
-        from scipy.optimize import linear_sum_assignment
-
-        best = np.empty((s, r), dtype=np.int64)
-        for n in range(s):
-            rows, cols = linear_sum_assignment(cost[n])
-            best[n, cols] = rows
+    best = np.empty((s, r), dtype=np.int64)
+    for n in range(s):
+        rows, cols = linear_sum_assignment(cost[n])
+        best[n, cols] = rows
     return np.asarray(np.take_along_axis(boxes, best[:, :, None], axis=1))
+
+
+@numba.njit(cache=True)
+def _near_any(boxes: NDArray[np.float64], counts: NDArray[np.int64],
+              centers: NDArray[np.float64], gate_xy: float, gate_z: float
+              ) -> NDArray[np.bool_]:
+    """(N, K): particle n holds a part within the gate (horizontal distance ≤ ``gate_xy``,
+    vertical ≤ ``gate_z``) of estimate centre k (K, 3)."""
+    n, k = boxes.shape[0], centers.shape[0]
+    out = np.zeros((n, k), dtype=np.bool_)
+    for p in range(n):
+        for j in range(k):
+            for i in range(counts[p]):
+                dx = boxes[p, i, 0] - centers[j, 0]
+                dy = boxes[p, i, 1] - centers[j, 1]
+                dz = boxes[p, i, 2] - centers[j, 2]
+                if np.hypot(dx, dy) <= gate_xy and abs(dz) <= gate_z:
+                    out[p, j] = True
+                    break
+    return out
 
 
 def estimate_parts(state: ParticleState, weights: NDArray[np.float64],
@@ -776,11 +808,10 @@ def estimate_parts(state: ParticleState, weights: NDArray[np.float64],
     else:
         yaws = np.zeros(r_hat)
     # Existence: weighted share of all particles with a part inside the gate.
-    valid = state.valid()
-    d = state.boxes[:, :, None, 0:3] - centers[None, None, :, :]  # (N, M, K, 3)
-    near = (np.hypot(d[..., 0], d[..., 1]) <= config.existence_gate_xy_m) & (
-        np.abs(d[..., 2]) <= config.existence_gate_z_m) & valid[:, :, None]
-    exist = w @ near.any(axis=1)
+    near = _near_any(np.ascontiguousarray(state.boxes), np.ascontiguousarray(state.counts),
+                     np.ascontiguousarray(centers), float(config.existence_gate_xy_m),
+                     float(config.existence_gate_z_m))
+    exist = w @ near
     keep = exist > config.existence_threshold
     return PartEstimates(
         part_type=config.part_type,
@@ -899,12 +930,14 @@ class PartFilter:
 
 def warmup(threads: int = 1) -> None:
     """Compile the numba kernels the filter uses (the parallel ones when ``threads`` > 1)."""
-    from chair_perception.core import boxes, features
+    from chair_perception.core import boxes, classifier, features
 
     boxes.warmup()
     features.warmup(threads)
+    classifier.warmup(threads)
     for r in (2, 3):
-        _best_permutations(np.zeros((1, r, r)), _permutations(r))
+        _match_by_permutation(np.zeros((1, r, 7)), np.zeros((r, 7)), 0.25, _permutations(r))
+    _near_any(np.zeros((1, 1, 7)), np.ones(1, dtype=np.int64), np.zeros((1, 3)), 0.1, 0.1)
     cfg = PartFilterConfig(num_particles=4, max_parts=2)
     proposal = BirthProposal(np.tile(np.r_[0.0, 0.0, 0.3, cfg.typical_size_m(), 0.0], (2, 1)),
                              np.array([0.5, 0.5]))
