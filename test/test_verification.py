@@ -790,6 +790,7 @@ def test_a_seat_hidden_behind_a_table_counts_as_unseen_not_empty() -> None:
     assert verifier(**checks).verify(parts, behind_table, camera) == []
     assert len(verifier(**on).verify(parts, behind_table, camera)) == 1
     assert verifier(**on).verify(parts, behind_table) == []  # no camera: nothing hidden
+    assert verifier(**on).verify(parts, behind_table, [np.nan, 0.0, 1.1]) == []  # nor a NaN
     assert verifier(**on).verify(parts, hidden_seat, camera) == []  # in plain view: empty
     # A board just in front of the seat, within seat_hidden_min_distance_m: not counted.
     boarded = np.concatenate([hidden_seat, _grid((0.2, 0.32), (-0.3, 0.3), (0.49, 0.56), 0.02)])

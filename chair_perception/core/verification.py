@@ -575,8 +575,11 @@ class StructureVerifier:
             occ = occ[np.isfinite(occ).all(axis=1)]
         sight = None
         cfg = self._config
-        if occ is not None and camera_xyz is not None and cfg.seat_hidden_weight > 0.0:
-            sight = LineOfSight(camera_xyz, occ, cfg.seat_hidden_cell_m,
+        camera = None if camera_xyz is None else np.asarray(camera_xyz, dtype=np.float64)
+        if (occ is not None and camera is not None and camera.size == 3
+                and np.all(np.isfinite(camera)) and cfg.seat_hidden_weight > 0.0):
+            # (A camera position that is no position hides nothing.)
+            sight = LineOfSight(camera, occ, cfg.seat_hidden_cell_m,
                                 cfg.seat_hidden_voxel_height_m)
         if occ is not None and len(occ) and self._config.voxel_back_min_share > 0.0:
             found = self._voxel_backs(votes, occ)
