@@ -293,8 +293,11 @@ class ChairMap:
         the configured mount; None without a pose."""
         if T_odom_base is None:
             return None
-        t_cam = np.asarray(T_odom_base, dtype=np.float64) @ self._config.T_base_optical
-        return np.asarray(t_cam[:3, 3], dtype=np.float64)
+        return self._camera_pose(T_odom_base)[:3, 3].copy()
+
+    def _camera_pose(self, T_odom_base: NDArray[np.float64]) -> NDArray[np.float64]:
+        """T_odom_camera (4, 4): the robot pose and the configured mount."""
+        return np.asarray(T_odom_base, dtype=np.float64) @ self._config.T_base_optical
 
     def update_from_base(
         self, chairs: Sequence[Chair], stamp_s: float, T_odom_base: NDArray[np.float64] | None,
@@ -305,8 +308,8 @@ class ChairMap:
         (V, 3) the frame's voxel centres in odom for the occlusion test, or None."""
         if T_odom_base is None:
             return self.update(chairs, stamp_s)
-        t_cam = np.asarray(T_odom_base, dtype=np.float64) @ self._config.T_base_optical
-        return self.update(chairs, stamp_s, t_cam, self._config.camera_fov, occupied_m)
+        return self.update(chairs, stamp_s, self._camera_pose(T_odom_base),
+                           self._config.camera_fov, occupied_m)
 
     def update(
         self,

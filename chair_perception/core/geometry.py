@@ -253,14 +253,13 @@ class OccupiedCells:
         all rays sampled at once; (P,) counts."""
         a = np.asarray(start, dtype=np.float64).reshape(3)
         d = np.asarray(ends, dtype=np.float64).reshape(-1, 3) - a
-        out = np.zeros(len(d), dtype=np.int64)
         full = np.linalg.norm(d, axis=1)
         length = full - stop_before_m
         step = 0.5 * self.cell_m
         # Samples 0, step, 2 step, ... below each ray's length (as np.arange counts them).
         n = np.where(length > 0.0, np.ceil(np.maximum(length, 0.0) / step), 0.0).astype(np.int64)
         if self._keys.size == 0 or not n.any():
-            return out
+            return np.zeros(len(d), dtype=np.int64)
         ray = np.repeat(np.arange(len(d)), n)
         k = np.arange(ray.size) - np.repeat(np.cumsum(n) - n, n)
         ray_pts = a + (k * step / full[ray])[:, None] * d[ray]
@@ -277,8 +276,7 @@ class OccupiedCells:
         first[1:] = (ray[1:] != ray[:-1]) | (own[1:] != own[:-1])
         run = np.cumsum(first) - 1
         run_blocked = np.bincount(run, weights=blocked) > 0
-        out += np.bincount(ray[first][run_blocked], minlength=len(d))
-        return out
+        return np.bincount(ray[first][run_blocked], minlength=len(d)).astype(np.int64)
 
 
 def cell_keys(ijk: NDArray[np.int64]) -> NDArray[np.int64]:

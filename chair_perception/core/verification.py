@@ -573,12 +573,12 @@ class StructureVerifier:
         if occupied is not None and self._config.uses_voxels:
             occ = np.asarray(occupied, dtype=np.float64).reshape(-1, 3)
             occ = occ[np.isfinite(occ).all(axis=1)]
+        # The line of sight only with the weight on and a camera position that is one.
         sight = None
         cfg = self._config
         camera = None if camera_xyz is None else np.asarray(camera_xyz, dtype=np.float64)
         if (occ is not None and camera is not None and camera.size == 3
                 and np.all(np.isfinite(camera)) and cfg.seat_hidden_weight > 0.0):
-            # (A camera position that is no position hides nothing.)
             sight = LineOfSight(camera, occ, cfg.seat_hidden_cell_m,
                                 cfg.seat_hidden_voxel_height_m)
         if occ is not None and len(occ) and self._config.voxel_back_min_share > 0.0:
@@ -1089,15 +1089,16 @@ class StructureVerifier:
             max_clearance = min(max_clearance, cfg.voxel_back_max_clearance_share)
         if clearance > max_clearance:
             return False
+        seated = self._has_seat(votes, members)
         min_support = cfg.seat_support_min_share
-        if cfg.seat_support_min_share_with_seat >= 0.0 and self._has_seat(votes, members):
+        if cfg.seat_support_min_share_with_seat >= 0.0 and seated:
             min_support = cfg.seat_support_min_share_with_seat
         margin = cfg.seat_over_clearance_min
-        if not self._has_seat(votes, members):
+        if not seated:
             margin = max(margin, cfg.seatless_over_clearance_min)
         needed = max(min_support, clearance + margin)
         support = seat_support_share(centre, occupied, cfg)
-        if support < needed and sight is not None and cfg.seat_hidden_weight > 0.0:
+        if support < needed and sight is not None:
             # Only now the line of sight (the costly part): a seat the camera cannot see.
             support = seat_support_share(centre, occupied, cfg, sight)
         if support < needed:
