@@ -179,6 +179,22 @@ def test_range_noise_follows_sigma_law(z: float) -> None:
     assert centre.std() == pytest.approx(expect, rel=0.1)
 
 
+def test_noise_scale_scales_the_spread_and_ideal_drops_the_artefacts() -> None:
+    base = CameraModel(width=176, height=144)
+    err1, _ = _plane_errors(base, 3.0, seed=3)
+    err_half, _ = _plane_errors(base.with_noise(0.5), 3.0, seed=3)
+    # The same normal draws: the error halves pixel by pixel (outliers, wiggle aside).
+    ok = np.isfinite(err1) & np.isfinite(err_half) & (np.abs(err1) < 0.2)
+    assert np.nanstd(err_half[ok]) == pytest.approx(0.5 * np.nanstd(err1[ok]), rel=0.1)
+    ideal = base.with_noise(0.0, ideal=True)
+    err0, _ = _plane_errors(ideal, 3.0, seed=3)
+    assert np.all(np.isfinite(err0))            # no dropouts, no outliers
+    assert np.abs(err0).max() < 1e-5            # exact ranges (float32 points)
+    assert ideal.with_noise(1.0) == ideal and base.with_noise(1.0) == base
+    with pytest.raises(ConfigError, match="noise scale"):
+        base.with_noise(-0.5)
+
+
 def test_noise_grows_towards_border_and_for_dark_surfaces() -> None:
     params = {**QUIET, "sigma0_m": 0.004, "sigma_min_m": 0.0, "vignetting_gain": 1.5,
               "reflectance_noise_exponent": 0.5}

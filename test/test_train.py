@@ -92,6 +92,25 @@ def test_mounts_drawn_per_run_inside_the_range_and_repeatable():
         with_mounts(runs, (1.4, 0.6, 5.0, 25.0))
 
 
+def test_noise_drawn_per_run_inside_the_range_and_repeatable():
+    from chair_perception.core.camera import CameraModel
+    from chair_perception.tools.train import plan_runs, with_noise
+
+    runs, _ = plan_runs(True)
+    assert with_noise(runs, None) == runs
+    assert all(r.camera() == CameraModel() for r in runs)
+    drawn = with_noise(runs, (0.0, 1.5), ideal_share=0.5)
+    assert drawn == with_noise(runs, (0.0, 1.5), ideal_share=0.5)
+    scales = [r.noise_scale for r in drawn]
+    assert all(0.0 <= s <= 1.5 for s in scales) and len(set(scales)) > 1
+    assert {r.ideal for r in drawn} == {True, False}
+    cam = drawn[0].camera()
+    assert cam.sigma0_m == pytest.approx(CameraModel().sigma0_m * drawn[0].noise_scale)
+    assert [(r.scene, r.seed) for r in drawn] == [(r.scene, r.seed) for r in runs]
+    with pytest.raises(ValueError, match="--noise-range"):
+        with_noise(runs, (1.5, 0.5))
+
+
 def test_train_makes_its_voxels_with_the_parameter_files_and_params(tmp_path, monkeypatch):
     """`train --params` reaches the preprocessor of every training, evaluation and mining
     run (at the run's own mount; the range-weighted support off), and the filters; a bad

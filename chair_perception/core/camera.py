@@ -35,9 +35,11 @@ point is invalid.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -110,6 +112,19 @@ class CameraModel:
                 f"parameter 'min_range_m' ({self.min_range_m}) must be below 'max_range_m' "
                 f"({self.max_range_m})"
             )
+
+    def with_noise(self, scale: float, ideal: bool = False) -> CameraModel:
+        """This camera with its range noise (``sigma0_m``, ``sigma_min_m``) times ``scale``
+        (0: exact ranges); ``ideal``: also without mixed pixels, outliers, dropouts, range
+        wiggle and vignetting (a game engine's depth camera)."""
+        if not math.isfinite(scale) or scale < 0.0:
+            raise ConfigError(f"noise scale {scale}; allowed: >= 0")
+        changes: dict[str, Any] = {"sigma0_m": self.sigma0_m * scale,
+                                   "sigma_min_m": self.sigma_min_m * scale}
+        if ideal:
+            changes.update(flying_pixel_probability=0.0, outlier_fraction=0.0,
+                           dropout_fraction=0.0, wiggle_amplitude_m=0.0, vignetting_gain=0.0)
+        return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ geometry
     @property

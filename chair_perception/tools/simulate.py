@@ -42,6 +42,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width", type=int, default=176, help="image width, pixels")
     parser.add_argument("--height", type=int, default=144, help="image height, pixels")
     parser.add_argument("--speed", type=float, default=None, help="robot speed, m/s")
+    parser.add_argument("--noise-scale", type=float, default=1.0,
+                        help="range noise sigma as a multiple of the ToF model's (0: exact "
+                             "ranges; default 1)")
+    parser.add_argument("--ideal", action="store_true",
+                        help="a camera without the ToF artefacts: no mixed (flying) pixels, "
+                             "outliers, dropouts, range wiggle or vignetting (a game engine's "
+                             "depth camera); combine with --noise-scale")
     parser.add_argument("--mount-xyz", type=float, nargs=3, default=None,
                         metavar=("X", "Y", "Z"),
                         help="camera position in base_link, m (default 0 0 1.1)")
@@ -169,8 +176,11 @@ def write_simulator(
 def run(args: argparse.Namespace) -> int:
     if args.rate <= 0:
         raise ConfigError(f"--rate is {args.rate}; allowed: > 0")
+    if not args.noise_scale >= 0.0 or args.noise_scale == float("inf"):
+        raise ConfigError(f"--noise-scale is {args.noise_scale}; allowed: >= 0, finite")
     try:
-        camera = CameraModel(width=args.width, height=args.height)
+        camera = CameraModel(width=args.width, height=args.height).with_noise(
+            args.noise_scale, args.ideal)
         robot = RobotConfig() if args.speed is None else replace(RobotConfig(),
                                                                  speed_mps=args.speed)
     except ValueError as exc:

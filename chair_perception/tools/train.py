@@ -54,6 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from chair_perception.core.boxes import make_boxes, points_in_box
+from chair_perception.core.camera import CameraModel
 from chair_perception.core.classifier import PartClassifier, TreeEnsemble, fit_platt
 from chair_perception.core.config import from_mapping
 from chair_perception.core.features import FeatureSpec, VoxelIndex, box_features, feature_names
@@ -302,6 +303,14 @@ class RunSpec:
     #: Camera mount of the run (simulator and preprocessor); None: the papers' default.
     mount_xyz: tuple[float, ...] | None = None
     mount_rpy: tuple[float, ...] | None = None
+    #: The camera's range noise as a multiple of the ToF model's, and whether the run's
+    #: camera is ideal (no ToF artefacts, see ``CameraModel.with_noise``).
+    noise_scale: float = 1.0
+    ideal: bool = False
+
+    def camera(self) -> CameraModel:
+        """The simulator's camera of the run."""
+        return CameraModel().with_noise(self.noise_scale, self.ideal)
 
     def mount(self) -> dict[str, tuple[float, ...]]:
         """The mount as SimConfig / PreprocessorConfig keyword arguments."""
@@ -328,6 +337,26 @@ def with_mounts(runs: list[RunSpec], mount_range: Sequence[float] | None) -> lis
         h = round(float(rng.uniform(h_lo, h_hi)), 3)
         pitch = round(math.radians(float(rng.uniform(p_lo, p_hi))), 4)
         out.append(dataclasses.replace(run, mount_xyz=(0.0, 0.0, h), mount_rpy=(0.0, pitch, 0.0)))
+    return out
+
+
+def with_noise(runs: list[RunSpec], noise_range: Sequence[float] | None,
+               ideal_share: float = 0.0) -> list[RunSpec]:
+    """``runs`` with the camera's range noise drawn per run (from its seed) uniformly out of
+    ``noise_range`` = (low, high multiple of the ToF model's), and an ideal camera for a
+    share ``ideal_share`` of them; None: unchanged."""
+    if noise_range is None:
+        return runs
+    lo, hi = (float(v) for v in noise_range)
+    if not (0.0 <= lo <= hi <= 10.0) or not 0.0 <= ideal_share <= 1.0:
+        raise ValueError(f"--noise-range {list(noise_range)}: 0-10, low <= high; "
+                         f"--ideal-share {ideal_share}: 0-1")
+    out = []
+    for run in runs:
+        rng = np.random.default_rng([run.seed, 13])
+        scale = round(float(rng.uniform(lo, hi)), 3)
+        ideal = bool(rng.random() < ideal_share)
+        out.append(dataclasses.replace(run, noise_scale=scale, ideal=ideal))
     return out
 
 
@@ -358,7 +387,7 @@ def run_frames(run: RunSpec, windows: int, duration_s: float,
     from chair_perception.core.preprocess import Preprocessor
     from chair_perception.core.simulation import SimConfig, Simulator
 
-    sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs,
+    sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs, camera=run.camera(),
                               config=SimConfig(duration_s=duration_s, **run.mount()))
     pcfg = run_preprocessor(run, preprocessor)
     k = pcfg.accumulate_clouds
@@ -433,6 +462,7 @@ def mine_hard_negatives(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
     for r, run in enumerate(runs):
         t0 = time.perf_counter()
         sim = Simulator.from_seed(run.scene, run.seed, designs=run.designs,
+                                  camera=run.camera(),
                                   config=SimConfig(duration_s=frames / 15.0 + 1.0,
                                                    **run.mount()))
         pre = Preprocessor(run_preprocessor(run, preprocessor))
@@ -729,6 +759,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="training and mining runs with camera mounts drawn per run: "
                              "height H_LO-H_HI m, pitch PITCH_LO-PITCH_HI degrees down "
                              "(default: the papers' 1.1 m, 15 deg; evaluation runs keep it)")
+    parser.add_argument("--noise-range", type=float, nargs=2, default=None,
+                        metavar=("LO", "HI"),
+                        help="training and mining runs with the camera's range noise drawn "
+                             "per run, LO-HI times the ToF model's (0: exact ranges; "
+                             "default: the model's; evaluation runs keep it)")
+    parser.add_argument("--ideal-share", type=float, default=0.0,
+                        help="with --noise-range: the share of those runs whose camera has no "
+                             "ToF artefacts (mixed pixels, outliers, dropouts, wiggle)")
 
 
 def parse_trees(text: str, types: tuple[str, ...]) -> dict[str, int]:
@@ -781,7 +819,8 @@ def run(args: argparse.Namespace) -> int:
     duration = 12.0 if args.quick else 20.0
     train_runs, eval_runs = plan_runs(args.quick)
     try:
-        train_runs = with_mounts(train_runs, args.mount_range)
+        train_runs = with_noise(with_mounts(train_runs, args.mount_range), args.noise_range,
+                                args.ideal_share)
     except ValueError as exc:
         print(f"train: {exc}", file=sys.stderr)
         return 2
@@ -825,7 +864,8 @@ def run(args: argparse.Namespace) -> int:
         log(f"train: {t}: AUC held-out {m['auc_heldout']:.4f} before mining")
         all_metrics[t] = m
     before_mining = {t: all_metrics[t]["auc_heldout"] for t in types}
-    mine = with_mounts(mining_runs(args.quick), args.mount_range)
+    mine = with_noise(with_mounts(mining_runs(args.quick), args.mount_range),
+                      args.noise_range, args.ideal_share)
     hard: dict[str, list[NDArray[np.float64]]] = {t: [] for t in types}
     for rnd in range(max(0, args.mine_rounds)):
         log(f"train: hard-negative mining round {rnd + 1} on {len(mine)} runs")
