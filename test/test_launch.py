@@ -68,6 +68,11 @@ def test_params_files_reach_every_node_after_its_own(tmp_path):
         assert files[:-1] == [str(p) for p in s.params[:-1]]
     with pytest.raises(ConfigError, match=r"missing\.yaml"):
         launch.plan(_args(params=[str(tmp_path / "missing.yaml")]))
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("part_filter_seat:\n  ros__parameters:\n    num_particle: 100\n")
+    with pytest.raises(ConfigError, match="'part_filter_seat' has no parameter 'num_particle'; "
+                                          "did you mean 'num_particles'"):
+        launch.plan(_args(params=[str(typo)]))
 
 
 def test_the_realtime_file_bounds_the_support_and_nothing_else():

@@ -101,7 +101,9 @@ RUNNING: dict[str, tuple[str, list[Path], dict[str, Any]]] = {
     "voxel_preprocessor": ("voxel_preprocessor", [CONFIG / "voxel_preprocessor.yaml"],
                            {"window_voxels": [11, 11, 3]}),
     "part_filter_leg": ("part_filter", LEG, {"num_particles": 200}),
-    "structure_verifier": ("structure_verifier", VERIFIER, {}),
+    # A misspelt name: named in a warning, the node runs on (ROS 2 leaves undeclared
+    # parameters alone; a typo must not pass unseen).
+    "structure_verifier": ("structure_verifier", VERIFIER, {"vote_treshold": 9.0}),
     "camera_sim": ("camera_sim", [], {"frame_rate_hz": 2.0, "publish_clock": False,
                                        "scene": "single_chair"}),
     "bag_player": ("bag_player", [], {"bag": "{bag}", "loop": True, "rate": 1.0,
@@ -167,6 +169,19 @@ def test_bad_live_changes_are_rejected_and_the_old_value_kept(
     assert probe.get_parameters("voxel_preprocessor", ["window_voxels"]) == \
         {"window_voxels": [5, 5, 3]}
     assert not failures, "\n".join(failures)
+
+
+def test_a_parameter_the_node_does_not_declare_is_named_with_the_nearest_one(
+        graph: tuple[Probe, dict[str, NodeProcess]]) -> None:
+    probe, procs = graph
+    out = procs["structure_verifier"].output
+    assert ("parameter 'vote_treshold' is not a parameter of this node, ignored; did you "
+            "mean 'vote_threshold'?") in out, out[-2000:]
+    assert probe.get_parameters("structure_verifier", ["vote_threshold"]) == \
+        {"vote_threshold": 2.9}
+    assert procs["structure_verifier"].alive()
+    assert not any("is not a parameter" in procs[n].output for n in procs
+                   if n != "structure_verifier")
 
 
 def bad_table() -> PointCloud2:

@@ -390,6 +390,24 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
     return False
 
 
+def undeclared_parameters(node: Node) -> list[str]:
+    """The parameters the node was given (parameter files, ``-p``) that it does not declare:
+    a misspelt name would otherwise change nothing, silently. Each line names one, with the
+    nearest declared name."""
+    import difflib
+
+    given = getattr(node, "_parameter_overrides", None) or {}
+    declared = sorted(p.name for p in node.get_parameters_by_prefix("").values())
+    lines = []
+    for name in sorted(given):
+        if node.has_parameter(name) or name.startswith("qos_overrides."):
+            continue
+        near = difflib.get_close_matches(name, declared, n=1)
+        hint = f"; did you mean {near[0]!r}?" if near else ""
+        lines.append(f"parameter {name!r} is not a parameter of this node, ignored{hint}")
+    return lines
+
+
 def run_node(
     factory: Callable[[], Node],
     args: Sequence[str] | None = None,
@@ -437,6 +455,8 @@ def run_node(
     executor = SingleThreadedExecutor()
     try:
         node = factory()
+        for line in undeclared_parameters(node):
+            node.get_logger().warning(line)
         executor.add_node(node)
         while rclpy.ok() and not stop.is_set() and not getattr(node, "finished", False):
             executor.spin_once(timeout_sec=0.1)

@@ -66,13 +66,89 @@ def _read_yaml(path: Path) -> Any:
         raise ConfigError(f"parameter file {path} is not valid YAML: {exc}") from exc
 
 
+#: Parameters every ROS 2 node has (and the QoS overrides it may be given).
+ROS_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def graph_parameter_names(part_types: Sequence[str]) -> dict[str, frozenset[str]]:
+    """Node name -> every parameter that node of the graph declares (the pipeline's nodes
+    with filters of ``part_types``, the simulator, the bag player and the recorder)."""
+    import dataclasses
+
+    from chair_perception.core.camera import CameraModel
+    from chair_perception.core.chair_map import ChairMapConfig
+    from chair_perception.core.particle_filter import PartFilterConfig
+    from chair_perception.core.preprocess import PreprocessorConfig
+    from chair_perception.core.robot import RobotConfig
+    from chair_perception.nodes.bag_player import BagPlayerConfig
+    from chair_perception.nodes.camera_sim import CameraSimConfig
+    from chair_perception.nodes.recorder import RecorderConfig
+    from chair_perception.nodes.structure_verifier import VerifierNodeConfig
+
+    def names(*classes: Any, prefix: str = "") -> frozenset[str]:
+        return frozenset(prefix + f.name for c in classes for f in dataclasses.fields(c))
+
+    out = {
+        "camera_sim": names(CameraSimConfig) | names(CameraModel, prefix="camera.")
+        | names(RobotConfig, prefix="robot."),
+        "bag_player": names(BagPlayerConfig),
+        "recorder": names(RecorderConfig),
+        PREPROCESSOR_NODE: names(PreprocessorConfig),
+        VERIFIER_NODE: names(VerifierConfig, ChairMapConfig, VerifierNodeConfig),
+    }
+    out.update({part_filter_node(t): names(PartFilterConfig) for t in part_types})
+    return out
+
+
+def _flat_keys(values: Any, prefix: str = "") -> list[str]:
+    """The parameter names of a ``ros__parameters`` mapping (nested mappings joined by
+    dots, as ROS 2 reads them)."""
+    if not isinstance(values, dict):
+        return []
+    out: list[str] = []
+    for key, value in values.items():
+        name = f"{prefix}{key}"
+        out.extend(_flat_keys(value, name + ".") if isinstance(value, dict) else [name])
+    return out
+
+
+def check_parameter_names(document: Any, path: str | Path,
+                          known: dict[str, frozenset[str]]) -> None:
+    """Raise ``ConfigError`` naming the first parameter of the parameter file ``document``
+    that its node does not declare (a ``/**`` parameter: that no node of the graph
+    declares), with the nearest declared name. Blocks of nodes outside the graph are left
+    alone, as ROS 2 leaves them to their own nodes."""
+    import difflib
+
+    if not isinstance(document, dict):
+        return
+    every = frozenset().union(*known.values())
+    for block, body in document.items():
+        node = str(block).removeprefix("/**/").lstrip("/")
+        if str(block) == "/**":
+            node, declared = "/**", every
+        elif node in known:
+            declared = known[node]
+        else:
+            continue
+        values = body.get("ros__parameters") if isinstance(body, dict) else None
+        for name in _flat_keys(values):
+            if name in declared or name in ROS_PARAMETERS or name.startswith("qos_overrides."):
+                continue
+            near = difflib.get_close_matches(name, sorted(declared), n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            where = "no node of the graph has" if node == "/**" else f"node {node!r} has no"
+            raise ConfigError(f"parameter file {path}: {where} parameter {name!r}{hint}")
+
+
 def load_pipeline_config(
     params_files: Sequence[str | Path] = (), config_dir: str | Path | None = None
 ) -> PipelineConfig:
     """The graph's configuration: the nodes' parameter files in ``config_dir`` (default the
     package's ``config/``; a missing file means defaults), each overridden by the blocks for
     that node in ``params_files`` (``<node>: {ros__parameters: ...}`` or ``/**``), in order.
-    Raises ``ConfigError`` for unreadable files and bad values."""
+    Raises ``ConfigError`` for unreadable files, bad values and, in ``params_files``, a
+    parameter the node does not have (a typo would otherwise change nothing, silently)."""
     cdir = Path(config_dir) if config_dir is not None else package_config_dir()
     overrides = [_read_yaml(Path(p)) for p in params_files]
 
@@ -88,6 +164,10 @@ def load_pipeline_config(
         VERIFIER_NODE: block(VERIFIER_NODE, VERIFIER_FILE),
     }
     part_types = from_mapping(VerifierConfig, blocks[VERIFIER_NODE], strict=False).part_types
+    if overrides:
+        known = graph_parameter_names(part_types)
+        for path, doc in zip(params_files, overrides, strict=True):
+            check_parameter_names(doc, path, known)
     for t in part_types:
         blocks[part_filter_node(t)] = block(part_filter_node(t), part_filter_file(t))
     return PipelineConfig.from_node_parameters(blocks, cdir)

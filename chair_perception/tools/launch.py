@@ -165,11 +165,29 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
     for path in overrides:
         if not path.is_file():
             raise ConfigError(f"parameter file {path} does not exist")
+    if overrides:
+        _check_override_names(overrides, specs)
     for s in specs:
         s.params += overrides  # after the node's own files: later files win
     if args.bag and getattr(args, "camera_mount", "recording") == "recording":
         _use_recorded_mount(Path(args.bag), specs)
     return specs
+
+
+def _check_override_names(overrides: list[Path], specs: list[NodeSpec]) -> None:
+    """Refuse a ``--params`` file that names a parameter its node (or, in ``/**``, every node)
+    lacks, as ``detect`` does; the nodes would ignore it."""
+    from chair_perception.tools.detect import check_parameter_names, graph_parameter_names
+
+    types = [s.name.removeprefix("part_filter_") for s in specs
+             if s.executable == "part_filter" and s.name.startswith("part_filter_")]
+    known = graph_parameter_names(types)
+    for path in overrides:
+        try:
+            document = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"parameter file {path} cannot be read: {exc}") from exc
+        check_parameter_names(document, path, known)
 
 
 #: Nodes that use the camera mount (they must agree; the recorder writes it as /tf_static).
