@@ -65,6 +65,14 @@
                                         #   hidden whole passes (0.25 >= 0.2). Nearer blockers
                                         #   do not count (a table's own top: at 0.25 m a table
                                         #   was verified on training recordings); see README
+    seat_hidden_min_cells: 2            # occupied 5 cm cells that block a line of sight (1:
+                                        #   a sparse, thin top hides too; a four-legged table
+                                        #   became a chair on a training recording, see README)
+    seat_hidden_mirror_check: true      # a seat passing only through hidden cells is refused
+                                        #   when the camera sees more seat on its back's other
+                                        #   side: the same back, the chair facing the other
+                                        #   way (a dining chair at half the camera's noise,
+                                        #   placed 0.4 m behind itself; see README)
     seat_clearance_max_share: 0.55      # room to sit: at most 55 % of that square's cells
     seat_clearance_m: [0.15, 0.45]      #   occupied 15-45 cm above the seat (a table's top),
                                         #   around the seat centre and the matched legs' centre

@@ -807,3 +807,57 @@ def test_a_seat_hidden_behind_a_table_counts_as_unseen_not_empty() -> None:
     assert seat_support_share(centre, np.concatenate([chair, top]), cfg, sight) == 1.0
     with pytest.raises(ValueError, match="not finite"):
         LineOfSight([np.nan, 0.0, 1.0], behind_table, 0.05, 0.07)
+
+
+def test_a_sparse_table_top_hides_with_one_cell_required() -> None:
+    """seat_hidden_min_cells: a table's top seen at a grazing angle by an exact camera leaves
+    a sparse sheet of voxels; a line of sight through it meets one occupied cell, not two."""
+    chair = _chair_voxels()
+    hidden_seat = chair[np.abs(chair[:, 2] - SEAT_H) > 0.1]
+    # Rows of voxels 35 cm apart across the line of sight, as the rows of pixels fall.
+    xs, ys = np.meshgrid(np.arange(0.62, 1.4, 0.35), np.arange(-0.5, 0.5, 0.015))
+    sparse_top = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, 0.735)])
+    scene = np.concatenate([hidden_seat, sparse_top])
+    camera = np.array([2.5, 0.0, 1.1])
+    bare = chair_parts(0.0, 0.0, 0.0)
+    bare["seat"] = []
+    parts = as_estimates([bare])
+    on = {**CHECKS, "required_part_types": ("back",), "seatless_over_clearance_min": -0.1,
+          "seat_hidden_weight": 0.25}
+    assert verifier(**on).verify(parts, scene, camera) == []
+    assert len(verifier(**on, seat_hidden_min_cells=1).verify(parts, scene, camera)) == 1
+    centre = np.array([0.0, 0.0, SEAT_H])
+    cfg = VerifierConfig(**on)
+    one = LineOfSight(camera, scene, cfg.seat_hidden_cell_m, cfg.seat_hidden_voxel_height_m, 1)
+    two = LineOfSight(camera, scene, cfg.seat_hidden_cell_m, cfg.seat_hidden_voxel_height_m)
+    assert seat_support_share(centre, scene, cfg, one) > seat_support_share(centre, scene, cfg,
+                                                                            two)
+
+
+def test_a_chair_mirrored_through_its_back_is_refused_when_its_seat_is_seen() -> None:
+    """seat_hidden_mirror_check: a chair seen over a table, its seat in view; the square
+    behind its back is hidden by the table's top. A hypothesis of the same back and two legs,
+    facing the other way, would have its seat there, "hidden": refused, since the camera sees
+    a seat on the back's other side. The chair seen from behind (its seat hidden, nothing on
+    the camera's side of its back) is still verified."""
+    top = _grid((0.6, 1.4), (-0.5, 0.5), (0.70, 0.76), 0.02)
+    scene = np.concatenate([_chair_voxels(), top])
+    camera = np.array([2.5, 0.0, 1.1])
+    mirrored = chair_parts(-0.42, 0.0, math.pi)  # its back is the chair's back, x = -0.21
+    mirrored["leg"] = [p for p in mirrored["leg"] if p[0] > -0.3]  # the chair's rear legs
+    mirrored["seat"] = []
+    parts = as_estimates([mirrored])
+    checks = {**CHECKS, "required_part_types": ("back",), "seatless_over_clearance_min": -0.1,
+              "seat_hidden_weight": 0.25}
+    found = verifier(**checks).verify(parts, scene, camera)
+    assert len(found) == 1 and found[0].position_m[0] < -0.3  # without the check: passes
+    on = {**checks, "seat_hidden_mirror_check": True}
+    assert verifier(**on).verify(parts, scene, camera) == []
+    # The chair itself, seen over the table from behind its back (camera at -x): its seat
+    # hidden by the top, nothing on the camera's side of the back: still a chair.
+    chair = _chair_voxels()
+    behind = np.concatenate([chair[np.abs(chair[:, 2] - SEAT_H) > 0.1],
+                             _grid((-1.4, -0.6), (-0.5, 0.5), (0.70, 0.76), 0.02)])
+    own = chair_parts(0.0, 0.0, 0.0)
+    own["seat"] = []
+    assert len(verifier(**on).verify(as_estimates([own]), behind, np.array([-2.5, 0.0, 1.1]))) == 1

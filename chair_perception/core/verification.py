@@ -330,6 +330,16 @@ class VerifierConfig:
         "voxel_size_m z: a voxel blocks over its height, no gaps between a wall's rows)",
         low=0.0, high=1.0,
     )
+    seat_hidden_min_cells: int = param(
+        2, "occupied cells a line of sight must pass to be blocked (1: one is enough, as a "
+        "thin, sparsely sampled table top seen at a grazing angle leaves; 2: one stray "
+        "voxel, a flying pixel, hides nothing)", low=1, high=100,
+    )
+    seat_hidden_mirror_check: bool = param(
+        False, "a seat that passes only through hidden cells is refused when the square "
+        "mirrored through a matched back (the back's other side) holds a seat by itself: "
+        "the chair faces the other way, and its back hides the hypothesis' empty square"
+    )
     seat_clearance_max_share: float = param(
         1.0, "a chair's seat has room to sit above it: at most this share of the cells of the "
         "same square may hold a voxel between seat_clearance_m above the seat (a table's "
@@ -580,7 +590,7 @@ class StructureVerifier:
         if (occ is not None and camera is not None and camera.size == 3
                 and np.all(np.isfinite(camera)) and cfg.seat_hidden_weight > 0.0):
             sight = LineOfSight(camera, occ, cfg.seat_hidden_cell_m,
-                                cfg.seat_hidden_voxel_height_m)
+                                cfg.seat_hidden_voxel_height_m, cfg.seat_hidden_min_cells)
         if occ is not None and len(occ) and self._config.voxel_back_min_share > 0.0:
             found = self._voxel_backs(votes, occ)
             if found is not None:
@@ -1100,7 +1110,16 @@ class StructureVerifier:
         support = seat_support_share(centre, occupied, cfg)
         if support < needed and sight is not None:
             # Only now the line of sight (the costly part): a seat the camera cannot see.
+            seen = support
             support = seat_support_share(centre, occupied, cfg, sight)
+            if support >= needed and cfg.seat_hidden_mirror_check:
+                # A back hides this square, and the camera sees more seat on the back's
+                # other side: the chair is there, facing the other way.
+                cell = 1.0 / _square_side(cfg) ** 2
+                if any(seat_support_share(mirrored_through_back(centre, votes.centers[i]),
+                                          occupied, cfg) >= seen + cell - 1e-9
+                       for i in backs):
+                    return False
         if support < needed:
             return False
 
@@ -1358,6 +1377,15 @@ def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64
     return share + cfg.seat_hidden_weight * float(np.count_nonzero(hidden)) / held.size
 
 
+def mirrored_through_back(centre: NDArray[np.float64], back_center: NDArray[np.float64]
+                          ) -> NDArray[np.float64]:
+    """``centre`` reflected horizontally through a back's centre: where the seat of the same
+    back facing the other way would be (at the same height)."""
+    out = np.asarray(centre, dtype=np.float64).copy()
+    out[0:2] = 2.0 * back_center[0:2] - out[0:2]
+    return out
+
+
 def seat_clearance_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],
                          cfg: VerifierConfig) -> float:
     """Share of the cells of the same square that hold a voxel ``seat_clearance_m`` above
@@ -1409,27 +1437,25 @@ class LineOfSight:
     the camera cannot see; the lattice (:class:`~chair_perception.core.geometry.OccupiedCells`)
     is built on first use, once a frame."""
 
-    #: Distinct occupied cells a line of sight must pass to count as blocked (one stray
-    #: voxel, a flying pixel, hides nothing).
-    MIN_CELLS = 2
-
     def __init__(self, camera_xyz: ArrayLike, occupied: NDArray[np.float64], cell_m: float,
-                 voxel_height_m: float) -> None:
+                 voxel_height_m: float, min_cells: int = 2) -> None:
         self.camera_xyz = np.asarray(camera_xyz, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(self.camera_xyz)):
             raise ValueError(f"camera position {self.camera_xyz} is not finite")
         self._occupied = occupied
         self._cell_m = float(cell_m)
         self._height_m = float(voxel_height_m)
+        #: Distinct occupied cells a line of sight must pass to count as blocked.
+        self.min_cells = max(1, int(min_cells))
         self._cells: OccupiedCells | None = None
 
     def hidden(self, points: NDArray[np.float64], stop_before_m: float) -> NDArray[np.bool_]:
         """Which ``points`` (P, 3) the camera cannot see: their line of sight passes
-        :attr:`MIN_CELLS` occupied cells up to ``stop_before_m`` before them."""
+        :attr:`min_cells` occupied cells up to ``stop_before_m`` before them."""
         if self._cells is None:
             self._cells = OccupiedCells(self._occupied, self._cell_m, self._height_m)
         return np.asarray(self._cells.crossed_many(self.camera_xyz, points, stop_before_m)
-                          >= self.MIN_CELLS)
+                          >= self.min_cells)
 
 
 def chair_parts_by_type(chair: Chair) -> dict[str, list[ChairPart]]:
