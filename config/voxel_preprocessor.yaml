@@ -23,6 +23,12 @@
     z_min_m: -0.5
     z_max_m: 2.0
     floor_crop_m: 0.0                     # e.g. 0.02 drops the floor band |z| < 2 cm
+    pixel_stride: 0                       # keep every s-th row and column of the cloud; 0 =
+                                          #   from its focal length f: the largest s with
+                                          #   f / s >= 1.5 x 200 px (176x144, 352x288: 1;
+                                          #   640x480: 2): the models were trained at
+                                          #   176x144, a VGA camera at full resolution finds
+                                          #   half the chairs (see README)
     range_smoothing_px: 0                 # 1: average each range over its 3x3 same-surface
                                           # neighbours (organised clouds); off: see README
     range_smoothing_gate: 0.03            # depth edge: neighbour range off by > 3 % of range

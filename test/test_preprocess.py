@@ -310,3 +310,58 @@ def test_focal_length_read_from_the_rays_of_an_organised_cloud(width, height):
     assert cloud_focal_px(empty) is None and support_range_m(cfg, empty) == 3.0
     off = PreprocessorConfig(support_reference_range_m=3.0)
     assert support_range_m(off, cloud) == 3.0
+
+
+def test_pixel_stride_keeps_every_sth_pixel_and_the_camera_it_makes():
+    """pixel_stride: a 352 x 288 camera's cloud with every second row and column kept is a
+    176 x 144 camera's (its rays, hence its focal length and range weighting); the voxels are
+    those of that smaller cloud. Unorganised clouds keep every s-th point."""
+    from chair_perception.core.camera import CameraModel
+    from chair_perception.core.preprocess import decimate
+    from chair_perception.core.simulation import Simulator
+
+    cloud = Simulator.from_seed("cafeteria", 3, camera=CameraModel(width=352, height=288)
+                                ).frame(10).points_optical
+    half = decimate(cloud, 2)
+    assert half.shape == (144, 176, 3)
+    np.testing.assert_array_equal(half, cloud[::2, ::2])
+    assert cloud_focal_px(half) == pytest.approx(cloud_focal_px(cloud) / 2.0, rel=1e-3)
+    flat = cloud.reshape(-1, 3)
+    np.testing.assert_array_equal(decimate(flat, 3), flat[::3])
+    np.testing.assert_array_equal(decimate(flat[None], 3), flat[::3])
+    assert decimate(cloud, 1) is cloud
+    pose = robot_pose()
+    cfg = PreprocessorConfig(accumulate_clouds=1, support_reference_range_m=3.0)
+    strided = dataclasses.replace(cfg, pixel_stride=2)
+    a = Preprocessor(strided).process(cloud, pose, 0.0)
+    b = Preprocessor(cfg).process(half, pose, 0.0)
+    np.testing.assert_array_equal(a.ijk, b.ijk)
+    np.testing.assert_array_equal(a.counts, b.counts)
+    assert len(a) < len(Preprocessor(cfg).process(cloud, pose, 0.0))
+    with pytest.raises(ConfigError, match="pixel_stride"):
+        PreprocessorConfig(pixel_stride=-1)
+    # What registration refuses it still refuses, whole.
+    with pytest.raises((CloudFormatError, ValueError)):
+        Preprocessor(strided).process(np.zeros((10, 4), np.float32), pose, 0.0)
+
+
+@pytest.mark.parametrize("width,height,want", [(176, 144, 1), (352, 288, 1), (640, 480, 2),
+                                               (1280, 960, 4)])
+def test_pixel_stride_0_follows_the_cameras_focal_length(width, height, want):
+    from chair_perception.core.camera import CameraModel
+    from chair_perception.core.preprocess import auto_pixel_stride
+    from chair_perception.core.simulation import Simulator
+
+    cloud = Simulator.from_seed("single_chair", 1, camera=CameraModel(width=width, height=height)
+                                ).frame(3).points_optical
+    cfg = PreprocessorConfig(pixel_stride=0, accumulate_clouds=1, support_reference_focal_px=200.0)
+    assert auto_pixel_stride(cfg, cloud) == want
+    pre = Preprocessor(cfg)
+    assert pre.pixel_stride(cloud) == want
+    assert pre.pixel_stride(cloud.reshape(-1, 3)) == 1  # unorganised: no focal length
+    fixed = dataclasses.replace(cfg, pixel_stride=want)
+    pose = robot_pose()
+    a, b = pre.process(cloud, pose, 0.0), Preprocessor(fixed).process(cloud, pose, 0.0)
+    np.testing.assert_array_equal(a.ijk, b.ijk)
+    pure = preprocess_clouds([(cloud, pose, 0.0)], cfg)
+    np.testing.assert_array_equal(pure.ijk, a.ijk)

@@ -15,6 +15,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -84,6 +85,13 @@ class PreprocessorConfig:
                                low=0.01, high=100.0)
     min_range_m: float = param(0.1, "points nearer to the camera are dropped, metres",
                                low=0.0, high=100.0)
+    pixel_stride: int = param(
+        1, "keep every s-th row and column of an organised cloud (every s-th point of an "
+        "unorganised one) before anything else: a camera of many more pixels than the "
+        "SR-3000 at about its cost (1 = every pixel); 0 = from the cloud's own focal "
+        "length f: the largest s with f / s >= 1.5 support_reference_focal_px (1 for the "
+        "176x144 and 352x288 cameras, 2 for 640x480)", low=0, high=16,
+    )
     range_smoothing_px: int = param(
         0,
         "organised clouds: each range is averaged with the ranges of its (2r+1)^2 image "
@@ -219,6 +227,31 @@ def smooth_ranges(points_optical: ArrayLike, radius_px: int = 1, gate: float = 0
         raise CloudFormatError(f"an organised cloud is (H, W, 3) numbers, got {p.shape}")
     return _smooth_kernel(np.ascontiguousarray(p, dtype=np.float32), int(radius_px),
                           float(gate), int(min_support))
+
+
+def decimate(points_optical: ArrayLike, stride: int) -> NDArray[Any]:
+    """Every ``stride``-th row and column of an organised cloud (H, W, 3) with H > 1, every
+    ``stride``-th point of an unorganised one ((P, 3) or (1, P, 3)); the cloud itself for a
+    stride of 1."""
+    p = np.asarray(points_optical)
+    if stride <= 1 or p.ndim not in (2, 3) or p.shape[-1] != 3:
+        return p  # what registration refuses, it refuses whole
+    if p.ndim == 3 and p.shape[0] > 1:
+        return p[::stride, ::stride]
+    return p.reshape(-1, 3)[::stride]
+
+
+def auto_pixel_stride(config: PreprocessorConfig, points_optical: ArrayLike) -> int | None:
+    """``pixel_stride`` 0: the largest stride s at which the cloud's camera, its focal length
+    f read from its rays (:func:`cloud_focal_px`), keeps f / s >= 1.5
+    ``support_reference_focal_px``; None when the cloud cannot tell (unorganised, nearly
+    empty) or the reference is off."""
+    if config.support_reference_focal_px <= 0.0:
+        return None
+    focal = cloud_focal_px(points_optical)
+    if focal is None:
+        return None
+    return max(1, math.floor(focal / (1.5 * config.support_reference_focal_px)))
 
 
 def register_points(
@@ -370,6 +403,8 @@ class Preprocessor:
         self.last_timings_ms: dict[str, float] = {}
         # support range a cloud shape (H, W): the camera's focal length is read once
         self._support_range: dict[tuple[int, ...], float] = {}
+        # pixel_stride 0: the stride a cloud shape (H, W), once its focal length is known
+        self._strides: dict[tuple[int, ...], int] = {}
 
     def reset(self) -> None:
         """Forget the accumulated clouds."""
@@ -378,6 +413,19 @@ class Preprocessor:
     @property
     def clouds_held(self) -> int:
         return len(self._accumulator)
+
+    def pixel_stride(self, points_optical: ArrayLike) -> int:
+        """The stride this cloud is decimated by (``pixel_stride``, or for 0 the one of its
+        camera, read once a cloud shape)."""
+        if self.config.pixel_stride > 0:
+            return int(self.config.pixel_stride)
+        shape = tuple(np.shape(points_optical)[:-1])
+        if shape not in self._strides:
+            stride = auto_pixel_stride(self.config, points_optical)
+            if stride is None:
+                return 1
+            self._strides[shape] = stride
+        return self._strides[shape]
 
     def process(
         self,
@@ -397,6 +445,7 @@ class Preprocessor:
         """
         cfg = self.config
         t0 = time.perf_counter()
+        points_optical = decimate(points_optical, self.pixel_stride(points_optical))
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
         self._accumulator.add_points(
@@ -432,6 +481,7 @@ def preprocess_clouds(
     recent = list(clouds)[-cfg.accumulate_clouds:]
     acc = VoxelAccumulator(cfg.accumulate_clouds, cfg.voxel_size_m)
     for p, t, _ in recent:
+        p = decimate(p, cfg.pixel_stride or auto_pixel_stride(cfg, p) or 1)
         pts, range_m = register_cloud(p, t, cfg)
         acc.add_points(pts, cloud_point_support(cfg, p, range_m))
     ijk, counts = acc.voxels(cfg.min_points_per_voxel)
