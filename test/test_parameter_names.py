@@ -10,11 +10,8 @@ import pytest
 import yaml
 
 from chair_perception.errors import ConfigError
-from chair_perception.tools.detect import (
-    check_parameter_names,
-    graph_parameter_names,
-    load_pipeline_config,
-)
+from chair_perception.nodes.parameter_names import any_node_declares, graph_parameter_names
+from chair_perception.tools.detect import check_parameter_names, load_pipeline_config
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 KNOWN = graph_parameter_names(("leg", "seat", "back"))
@@ -60,6 +57,8 @@ def test_names_of_other_nodes_nested_names_and_ros_parameters_pass(tmp_path: Pat
         "    qos_overrides:\n      /voxels:\n        subscription:\n          depth: 2\n"))
     cfg = load_pipeline_config([path])
     assert cfg.part_filters[0].num_particles == 100
+    assert any_node_declares("support_max_weight") and any_node_declares("camera.sigma0_m")
+    assert not any_node_declares("vote_treshold")
     path = _write(tmp_path, "camera_sim:\n  ros__parameters:\n    camera:\n      sigma_0: 1\n")
     with pytest.raises(ConfigError, match=r"'camera\.sigma_0'"):
         load_pipeline_config([path])

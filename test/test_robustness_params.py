@@ -100,7 +100,8 @@ def test_bad_parameters_refuse_to_start_with_one_line(tmp_path: Path, recording:
 RUNNING: dict[str, tuple[str, list[Path], dict[str, Any]]] = {
     "voxel_preprocessor": ("voxel_preprocessor", [CONFIG / "voxel_preprocessor.yaml"],
                            {"window_voxels": [11, 11, 3]}),
-    "part_filter_leg": ("part_filter", LEG, {"num_particles": 200}),
+    # A neighbour's parameter, as a /** block gives it: no warning.
+    "part_filter_leg": ("part_filter", LEG, {"num_particles": 200, "support_max_weight": 2.78}),
     # A misspelt name: named in a warning, the node runs on (ROS 2 leaves undeclared
     # parameters alone; a typo must not pass unseen).
     "structure_verifier": ("structure_verifier", VERIFIER, {"vote_treshold": 9.0}),

@@ -391,16 +391,20 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
 
 
 def undeclared_parameters(node: Node) -> list[str]:
-    """The parameters the node was given (parameter files, ``-p``) that it does not declare:
-    a misspelt name would otherwise change nothing, silently. Each line names one, with the
-    nearest declared name."""
+    """The parameters the node was given (parameter files, ``-p``) that neither it nor any
+    other node of the graph declares (a ``/**`` block gives each node its neighbours'): a
+    misspelt name would otherwise change nothing, silently. Each line names one, with the
+    nearest name the node declares."""
     import difflib
+
+    from chair_perception.nodes.parameter_names import any_node_declares
 
     given = getattr(node, "_parameter_overrides", None) or {}
     declared = sorted(p.name for p in node.get_parameters_by_prefix("").values())
     lines = []
     for name in sorted(given):
-        if node.has_parameter(name) or name.startswith("qos_overrides."):
+        if (node.has_parameter(name) or name.startswith("qos_overrides.")
+                or any_node_declares(name)):
             continue
         near = difflib.get_close_matches(name, declared, n=1)
         hint = f"; did you mean {near[0]!r}?" if near else ""

@@ -44,6 +44,7 @@ from chair_perception.errors import (
     ChairPerceptionError,
     ConfigError,
 )
+from chair_perception.nodes.parameter_names import ROS_PARAMETERS, graph_parameter_names
 
 # --------------------------------------------------------------------------- configuration
 
@@ -64,40 +65,6 @@ def _read_yaml(path: Path) -> Any:
         raise ConfigError(f"cannot read parameter file {path}: {exc.strerror or exc}") from exc
     except yaml.YAMLError as exc:
         raise ConfigError(f"parameter file {path} is not valid YAML: {exc}") from exc
-
-
-#: Parameters every ROS 2 node has (and the QoS overrides it may be given).
-ROS_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
-
-
-def graph_parameter_names(part_types: Sequence[str]) -> dict[str, frozenset[str]]:
-    """Node name -> every parameter that node of the graph declares (the pipeline's nodes
-    with filters of ``part_types``, the simulator, the bag player and the recorder)."""
-    import dataclasses
-
-    from chair_perception.core.camera import CameraModel
-    from chair_perception.core.chair_map import ChairMapConfig
-    from chair_perception.core.particle_filter import PartFilterConfig
-    from chair_perception.core.preprocess import PreprocessorConfig
-    from chair_perception.core.robot import RobotConfig
-    from chair_perception.nodes.bag_player import BagPlayerConfig
-    from chair_perception.nodes.camera_sim import CameraSimConfig
-    from chair_perception.nodes.recorder import RecorderConfig
-    from chair_perception.nodes.structure_verifier import VerifierNodeConfig
-
-    def names(*classes: Any, prefix: str = "") -> frozenset[str]:
-        return frozenset(prefix + f.name for c in classes for f in dataclasses.fields(c))
-
-    out = {
-        "camera_sim": names(CameraSimConfig) | names(CameraModel, prefix="camera.")
-        | names(RobotConfig, prefix="robot."),
-        "bag_player": names(BagPlayerConfig),
-        "recorder": names(RecorderConfig),
-        PREPROCESSOR_NODE: names(PreprocessorConfig),
-        VERIFIER_NODE: names(VerifierConfig, ChairMapConfig, VerifierNodeConfig),
-    }
-    out.update({part_filter_node(t): names(PartFilterConfig) for t in part_types})
-    return out
 
 
 def _flat_keys(values: Any, prefix: str = "") -> list[str]:

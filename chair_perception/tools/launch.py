@@ -177,7 +177,8 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
 def _check_override_names(overrides: list[Path], specs: list[NodeSpec]) -> None:
     """Refuse a ``--params`` file that names a parameter its node (or, in ``/**``, every node)
     lacks, as ``detect`` does; the nodes would ignore it."""
-    from chair_perception.tools.detect import check_parameter_names, graph_parameter_names
+    from chair_perception.nodes.parameter_names import graph_parameter_names
+    from chair_perception.tools.detect import check_parameter_names
 
     types = [s.name.removeprefix("part_filter_") for s in specs
              if s.executable == "part_filter" and s.name.startswith("part_filter_")]
