@@ -65,9 +65,13 @@
                                         #   hidden whole passes (0.25 >= 0.2). Nearer blockers
                                         #   do not count (a table's own top: at 0.25 m a table
                                         #   was verified on training recordings); see README
-    seat_hidden_min_cells: 2            # occupied 5 cm cells that block a line of sight (1:
-                                        #   a sparse, thin top hides too; a four-legged table
-                                        #   became a chair on a training recording, see README)
+    seat_hidden_min_cells: 1            # occupied 5 cm cells that block a line of sight: one
+                                        #   (a far table's top, seen by an exact camera, is a
+                                        #   sparse sheet of voxels) ...
+    seat_hidden_min_share: 0.5          #   ... but hidden cells count only when half of the
+                                        #   square's empty cells or more are hidden (a seat
+                                        #   hidden whole, not a few cells behind a stray voxel:
+                                        #   without it a table became a chair; see README)
     seat_hidden_mirror_check: true      # a seat passing only through hidden cells is refused
                                         #   when the camera sees more seat on its back's other
                                         #   side: the same back, the chair facing the other

@@ -834,6 +834,27 @@ def test_a_sparse_table_top_hides_with_one_cell_required() -> None:
                                                                             two)
 
 
+def test_hidden_cells_count_only_when_most_of_the_square_is_hidden() -> None:
+    """seat_hidden_min_share: a seat hidden whole still counts its hidden cells; a few cells
+    behind a narrow blocker (a stray strip of voxels) do not count once a share is asked."""
+    chair = _chair_voxels()
+    hidden_seat = chair[np.abs(chair[:, 2] - SEAT_H) > 0.1]
+    camera = np.array([2.5, 0.0, 1.1])
+    centre = np.array([0.0, 0.0, SEAT_H])
+    whole = np.concatenate([hidden_seat, _grid((0.6, 1.4), (-0.5, 0.5), (0.70, 0.76), 0.02)])
+    strip = np.concatenate([hidden_seat, _grid((0.6, 1.4), (-0.01, 0.01), (0.70, 0.76), 0.02)])
+    base = VerifierConfig(seat_hidden_weight=0.25)
+    strict = VerifierConfig(seat_hidden_weight=0.25, seat_hidden_min_share=0.5)
+
+    def share(cfg: VerifierConfig, occ: np.ndarray) -> float:
+        sight = LineOfSight(camera, occ, cfg.seat_hidden_cell_m, cfg.seat_hidden_voxel_height_m)
+        return seat_support_share(centre, occ, cfg, sight)
+
+    assert share(base, whole) == share(strict, whole) == pytest.approx(0.25)
+    assert 0.0 < share(base, strip) < 0.1     # a strip of cells behind the strip
+    assert share(strict, strip) == 0.0        # not most of the square: nothing hidden
+
+
 def test_a_chair_mirrored_through_its_back_is_refused_when_its_seat_is_seen() -> None:
     """seat_hidden_mirror_check: a chair seen over a table, its seat in view; the square
     behind its back is hidden by the table's top. A hypothesis of the same back and two legs,

@@ -335,6 +335,11 @@ class VerifierConfig:
         "thin, sparsely sampled table top seen at a grazing angle leaves; 2: one stray "
         "voxel, a flying pixel, hides nothing)", low=1, high=100,
     )
+    seat_hidden_min_share: float = param(
+        0.0, "hidden cells count only when at least this share of the square's empty cells "
+        "is hidden (a seat hidden whole or mostly, not a few cells behind a stray voxel; "
+        "0 = any)", low=0.0, high=1.0,
+    )
     seat_hidden_mirror_check: bool = param(
         False, "a seat that passes only through hidden cells is refused when the square "
         "mirrored through a matched back (the back's other side) holds a seat by itself: "
@@ -1373,8 +1378,10 @@ def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64
         return share
     xy = square_cell_centres(centre, cfg)[~held]
     points = np.column_stack([xy, np.full(len(xy), z)])
-    hidden = sight.hidden(points, cfg.seat_hidden_min_distance_m)
-    return share + cfg.seat_hidden_weight * float(np.count_nonzero(hidden)) / held.size
+    n_hidden = float(np.count_nonzero(sight.hidden(points, cfg.seat_hidden_min_distance_m)))
+    if n_hidden < cfg.seat_hidden_min_share * len(points):
+        return share
+    return share + cfg.seat_hidden_weight * n_hidden / held.size
 
 
 def mirrored_through_back(centre: NDArray[np.float64], back_center: NDArray[np.float64]
