@@ -342,8 +342,8 @@ class VerifierConfig:
     )
     seat_hidden_mirror_check: bool = param(
         False, "a seat that passes only through hidden cells is refused when the square "
-        "mirrored through a matched back (the back's other side) holds a seat by itself: "
-        "the chair faces the other way, and its back hides the hypothesis' empty square"
+        "mirrored through a matched back's centre (the back's other side) shows more seat "
+        "than its own, by a cell or more: the chair stands there, facing the other way"
     )
     seat_clearance_max_share: float = param(
         1.0, "a chair's seat has room to sit above it: at most this share of the cells of the "
