@@ -254,6 +254,25 @@ def auto_pixel_stride(config: PreprocessorConfig, points_optical: ArrayLike) -> 
     return max(1, math.floor(focal / (1.5 * config.support_reference_focal_px)))
 
 
+def pixel_stride_for(config: PreprocessorConfig, points_optical: ArrayLike,
+                     cache: dict[tuple[int, ...], int] | None = None) -> int:
+    """The stride this cloud is decimated by: ``pixel_stride``, or for 0 the one of its
+    camera (:func:`auto_pixel_stride`; 1 when the cloud cannot tell). ``cache`` (cloud shape
+    (H, W) -> stride) keeps it once a shape's focal length has been read, as
+    :func:`support_range_m` does."""
+    if config.pixel_stride > 0:
+        return int(config.pixel_stride)
+    shape = tuple(np.shape(points_optical)[:-1])
+    if cache is not None and shape in cache:
+        return cache[shape]
+    stride = auto_pixel_stride(config, points_optical)
+    if stride is None:
+        return 1
+    if cache is not None:
+        cache[shape] = stride
+    return stride
+
+
 def register_points(
     points_optical: ArrayLike,
     T_odom_base: ArrayLike,
@@ -415,17 +434,9 @@ class Preprocessor:
         return len(self._accumulator)
 
     def pixel_stride(self, points_optical: ArrayLike) -> int:
-        """The stride this cloud is decimated by (``pixel_stride``, or for 0 the one of its
-        camera, read once a cloud shape)."""
-        if self.config.pixel_stride > 0:
-            return int(self.config.pixel_stride)
-        shape = tuple(np.shape(points_optical)[:-1])
-        if shape not in self._strides:
-            stride = auto_pixel_stride(self.config, points_optical)
-            if stride is None:
-                return 1
-            self._strides[shape] = stride
-        return self._strides[shape]
+        """The stride this cloud is decimated by (:func:`pixel_stride_for`, read once a cloud
+        shape)."""
+        return pixel_stride_for(self.config, points_optical, self._strides)
 
     def process(
         self,
@@ -481,7 +492,7 @@ def preprocess_clouds(
     recent = list(clouds)[-cfg.accumulate_clouds:]
     acc = VoxelAccumulator(cfg.accumulate_clouds, cfg.voxel_size_m)
     for p, t, _ in recent:
-        p = decimate(p, cfg.pixel_stride or auto_pixel_stride(cfg, p) or 1)
+        p = decimate(p, pixel_stride_for(cfg, p))
         pts, range_m = register_cloud(p, t, cfg)
         acc.add_points(pts, cloud_point_support(cfg, p, range_m))
     ijk, counts = acc.voxels(cfg.min_points_per_voxel)

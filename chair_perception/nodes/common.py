@@ -395,21 +395,13 @@ def undeclared_parameters(node: Node) -> list[str]:
     other node of the graph declares (a ``/**`` block gives each node its neighbours'): a
     misspelt name would otherwise change nothing, silently. Each line names one, with the
     nearest name the node declares."""
-    import difflib
-
-    from chair_perception.nodes.parameter_names import any_node_declares
+    from chair_perception.nodes.parameter_names import any_node_declares, nearest_hint
 
     given = getattr(node, "_parameter_overrides", None) or {}
-    declared = sorted(p.name for p in node.get_parameters_by_prefix("").values())
-    lines = []
-    for name in sorted(given):
-        if (node.has_parameter(name) or name.startswith("qos_overrides.")
-                or any_node_declares(name)):
-            continue
-        near = difflib.get_close_matches(name, declared, n=1)
-        hint = f"; did you mean {near[0]!r}?" if near else ""
-        lines.append(f"parameter {name!r} is not a parameter of this node, ignored{hint}")
-    return lines
+    return [f"parameter {name!r} is not a parameter of this node, ignored"
+            f"{nearest_hint(name, node.get_parameters_by_prefix(''))}"
+            for name in sorted(given)
+            if not node.has_parameter(name) and not any_node_declares(name)]
 
 
 def run_node(

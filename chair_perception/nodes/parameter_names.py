@@ -5,7 +5,9 @@ was given and does not declare."""
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import difflib
+import functools
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 from chair_perception.core.pipeline import PREPROCESSOR_NODE, VERIFIER_NODE, part_filter_node
@@ -43,8 +45,24 @@ def graph_parameter_names(part_types: Sequence[str]) -> dict[str, frozenset[str]
     return out
 
 
-def any_node_declares(name: str) -> bool:
-    """True when some node of the graph (with the default part types) declares ``name``: a
+@functools.lru_cache(maxsize=1)
+def every_graph_parameter() -> frozenset[str]:
+    """Every parameter some node of the graph (with the default part types) declares: a
     ``/**`` block reaches every node, so a node is given its neighbours' parameters too."""
-    return name in ROS_PARAMETERS or any(
-        name in names for names in graph_parameter_names(("leg", "seat", "back")).values())
+    return frozenset().union(*graph_parameter_names(("leg", "seat", "back")).values())
+
+
+def is_ros_parameter(name: str) -> bool:
+    """A parameter ROS 2 itself gives every node (``use_sim_time``, QoS overrides)."""
+    return name in ROS_PARAMETERS or name.startswith("qos_overrides.")
+
+
+def any_node_declares(name: str) -> bool:
+    """True when ``name`` is a ROS 2 parameter or some node of the graph declares it."""
+    return is_ros_parameter(name) or name in every_graph_parameter()
+
+
+def nearest_hint(name: str, declared: Iterable[str]) -> str:
+    """``"; did you mean 'x'?"`` with the declared name nearest ``name`` ("" for none)."""
+    near = difflib.get_close_matches(name, sorted(declared), n=1)
+    return f"; did you mean {near[0]!r}?" if near else ""

@@ -44,7 +44,11 @@ from chair_perception.errors import (
     ChairPerceptionError,
     ConfigError,
 )
-from chair_perception.nodes.parameter_names import ROS_PARAMETERS, graph_parameter_names
+from chair_perception.nodes.parameter_names import (
+    graph_parameter_names,
+    is_ros_parameter,
+    nearest_hint,
+)
 
 # --------------------------------------------------------------------------- configuration
 
@@ -85,8 +89,6 @@ def check_parameter_names(document: Any, path: str | Path,
     that its node does not declare (a ``/**`` parameter: that no node of the graph
     declares), with the nearest declared name. Blocks of nodes outside the graph are left
     alone, as ROS 2 leaves them to their own nodes."""
-    import difflib
-
     if not isinstance(document, dict):
         return
     every = frozenset().union(*known.values())
@@ -100,12 +102,11 @@ def check_parameter_names(document: Any, path: str | Path,
             continue
         values = body.get("ros__parameters") if isinstance(body, dict) else None
         for name in _flat_keys(values):
-            if name in declared or name in ROS_PARAMETERS or name.startswith("qos_overrides."):
+            if name in declared or is_ros_parameter(name):
                 continue
-            near = difflib.get_close_matches(name, sorted(declared), n=1)
-            hint = f"; did you mean {near[0]!r}?" if near else ""
             where = "no node of the graph has" if node == "/**" else f"node {node!r} has no"
-            raise ConfigError(f"parameter file {path}: {where} parameter {name!r}{hint}")
+            raise ConfigError(f"parameter file {path}: {where} parameter {name!r}"
+                              f"{nearest_hint(name, declared)}")
 
 
 def load_pipeline_config(
