@@ -123,3 +123,66 @@ def test_verifier_node_publishes_chairs_with_input_stamp() -> None:
             out, _ = proc.communicate()
     assert proc.returncode == 0, out
     assert "chair 1 verified at" in out
+
+
+def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
+    """rclpy takes one message a subscription each time it waits, so behind a slow
+    verification a 30 Hz /odom fell behind and overflowed its queue; on its own callback group
+    and thread it keeps being taken while a stamp is verified."""
+    import threading
+
+    from nav_msgs.msg import Odometry
+
+    from chair_perception.io.messages import pose_to_odometry
+    from chair_perception.nodes.common import ODOM_QOS, OUTPUT_QOS, node_executor
+    from chair_perception.nodes.structure_verifier import StructureVerifierNode
+
+    domain = random.Random().randint(100, 230)
+    rclpy.init(args=["--ros-args", "--params-file",
+                     str(REPO / "config" / "structure_verifier.yaml")], domain_id=domain)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    executor = None
+    try:
+        node = StructureVerifierNode()
+        taken_while_verifying: list[int] = []
+
+        def slow_verify(*args: object) -> list:
+            before = len(node._odom)
+            time.sleep(1.0)
+            taken_while_verifying.append(len(node._odom) - before)
+            return []
+
+        node._verifier.verify = slow_verify  # type: ignore[method-assign]
+        executor = node_executor(node)
+        executor.add_node(node)
+        threading.Thread(target=executor.spin, daemon=True).start()
+
+        source = rclpy.create_node("odom_and_parts", context=ctx)
+        odom_pub = source.create_publisher(Odometry, "odom", ODOM_QOS)
+        part_pubs = {t: source.create_publisher(PointCloud2, f"parts/{t}", OUTPUT_QOS)
+                     for t in ("leg", "seat", "back")}
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and (
+                odom_pub.get_subscription_count() == 0
+                or any(p.get_subscription_count() == 0 for p in part_pubs.values())):
+            time.sleep(0.05)
+        time.sleep(0.3)
+        tables = chair_tables()
+        for t, pub in part_pubs.items():
+            pub.publish(make_cloud(tables[t], make_header("odom", 10.0)))
+        for k in range(75):  # 50 Hz for 1.5 s, while the stamp is verified
+            odom_pub.publish(pose_to_odometry(10.0 + 0.02 * k, [0.02 * k, 0.0, 0.0],
+                                              [0.0, 0.0, 0.0, 1.0]))
+            time.sleep(0.02)
+        deadline = time.monotonic() + 10.0
+        while not taken_while_verifying and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert taken_while_verifying, "the parts' stamp was never verified"
+        # About 50 messages arrive during the second the verification sleeps.
+        assert taken_while_verifying[0] >= 30, taken_while_verifying
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
+        rclpy.try_shutdown(context=ctx)
+        rclpy.try_shutdown()

@@ -27,7 +27,12 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.exceptions import NameValidationException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (
+    Executor,
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -229,6 +234,7 @@ class Diagnostics:
     ``count(reason)`` for drops and errors, ``tick(topic)`` for input rates,
     ``timing(ms)`` for processing time, ``set(key, value)`` for anything else (odometry age).
     ``warn(message)`` raises the level to WARN until the next publish; ``error`` to ERROR.
+    Safe to call from callbacks on several executor threads (one lock).
     """
 
     def __init__(self, node: Node, name: str | None = None, period_s: float = 1.0) -> None:
@@ -242,32 +248,40 @@ class Diagnostics:
         self._level = DiagnosticStatus.OK
         self._message = "ok"
         self._last_warning: dict[str, float] = {}
+        self._lock = threading.RLock()
         # A wall-clock timer: diagnostics keep flowing when sim time stops (paused bag).
         self._timer = node.create_timer(period_s, self.publish, clock=rclpy.clock.Clock())
 
     def count(self, key: str, n: int = 1) -> None:
-        self._counts[key] = self._counts.get(key, 0) + n
+        with self._lock:
+            self._counts[key] = self._counts.get(key, 0) + n
 
     def counts(self) -> dict[str, int]:
-        return dict(self._counts)
+        with self._lock:
+            return dict(self._counts)
 
     def tick(self, topic: str) -> None:
-        self._rates.setdefault(topic, RateMeter()).tick(time.monotonic())
+        with self._lock:
+            self._rates.setdefault(topic, RateMeter()).tick(time.monotonic())
 
     def timing(self, ms: float) -> None:
-        self._times_ms.append(ms)
+        with self._lock:
+            self._times_ms.append(ms)
 
     def set(self, key: str, value: Any) -> None:
-        self._values[key] = str(value)
+        with self._lock:
+            self._values[key] = str(value)
 
     def warn(self, message: str, throttle_s: float = 5.0, key: str | None = None) -> None:
         """WARN level on the next publish; the message is logged at most every ``throttle_s``."""
-        self._raise(DiagnosticStatus.WARN, message)
-        self._log(message, throttle_s, key, self._node.get_logger().warning)
+        with self._lock:
+            self._raise(DiagnosticStatus.WARN, message)
+            self._log(message, throttle_s, key, self._node.get_logger().warning)
 
     def error(self, message: str, throttle_s: float = 5.0, key: str | None = None) -> None:
-        self._raise(DiagnosticStatus.ERROR, message)
-        self._log(message, throttle_s, key, self._node.get_logger().error)
+        with self._lock:
+            self._raise(DiagnosticStatus.ERROR, message)
+            self._log(message, throttle_s, key, self._node.get_logger().error)
 
     def _raise(self, level: bytes, message: str) -> None:
         if ord(level) > ord(self._level):
@@ -281,6 +295,10 @@ class Diagnostics:
             log(message)
 
     def status(self) -> DiagnosticStatus:
+        with self._lock:
+            return self._status()
+
+    def _status(self) -> DiagnosticStatus:
         now = time.monotonic()
         values = [KeyValue(key=f"{k} rate_hz", value=f"{m.rate(now):.2f}")
                   for k, m in sorted(self._rates.items())]
@@ -302,9 +320,10 @@ class Diagnostics:
     def publish(self) -> None:
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = [self.status()]
+        with self._lock:
+            msg.status = [self._status()]
+            self._level, self._message = DiagnosticStatus.OK, "ok"
         self._pub.publish(msg)
-        self._level, self._message = DiagnosticStatus.OK, "ok"
 
 
 class StampGuard:
@@ -404,6 +423,21 @@ def undeclared_parameters(node: Node) -> list[str]:
             if not node.has_parameter(name) and not any_node_declares(name)]
 
 
+def node_executor(node: Node) -> Executor:
+    """The executor a node runs on: one thread, or ``node.executor_threads`` of them.
+
+    A node whose callbacks take long (the structure verifier) puts a small, frequent input
+    (odometry) in a callback group of its own and asks for two threads, so that input is
+    taken while a long callback runs instead of waiting in its queue — rclpy takes one message
+    a subscription each time it waits, so behind a slow callback a 30 Hz topic falls behind
+    and its queue overflows. Callbacks of one group never run at once.
+    """
+    threads = int(getattr(node, "executor_threads", 1))
+    if threads > 1:
+        return MultiThreadedExecutor(num_threads=threads, context=node.context)
+    return SingleThreadedExecutor(context=node.context)
+
+
 def run_node(
     factory: Callable[[], Node],
     args: Sequence[str] | None = None,
@@ -447,12 +481,13 @@ def run_node(
     previous = ({s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
                 if own_signals else {})
     node: Node | None = None
+    executor: Executor | None = None
     code = 0
-    executor = SingleThreadedExecutor()
     try:
         node = factory()
         for line in undeclared_parameters(node):
             node.get_logger().warning(line)
+        executor = node_executor(node)
         executor.add_node(node)
         while rclpy.ok() and not stop.is_set() and not getattr(node, "finished", False):
             executor.spin_once(timeout_sec=0.1)
@@ -489,9 +524,11 @@ def run_node(
             close = getattr(node, "close", None)
             if callable(close):
                 close()
-            executor.remove_node(node)
+            if executor is not None:
+                executor.remove_node(node)
             node.destroy_node()
-        executor.shutdown(timeout_sec=0.5)
+        if executor is not None:
+            executor.shutdown(timeout_sec=0.5)
         rclpy.try_shutdown()
         for s, handler in previous.items():
             signal.signal(s, handler)

@@ -34,12 +34,18 @@ with none (``no_voxels``) it verifies no chair, as the voxel checks are what kee
 stools out — unless no ``/voxels`` ever arrived (a graph without the preprocessor's stream:
 the parts alone are verified). A backward time jump (a looping bag) clears the map, the
 pending tables and the odometry.
+
+Odometry is taken on a thread of its own (its own callback group, ``executor_threads = 2``):
+a verification takes tens of milliseconds, and rclpy takes one message a subscription each
+time it waits, so behind it a 30 Hz ``/odom`` fell behind, overflowed its queue, and a stamp
+found no odometry covering it — its in-view test and line of sight skipped.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -49,6 +55,7 @@ import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
@@ -159,6 +166,9 @@ def parts_from_table(part_type: str, stamp_s: float, columns: dict[str, Any]) ->
 class StructureVerifierNode(Node):
     """Thin wrapper around :class:`StructureVerifier` + :class:`ChairMap` (module docstring)."""
 
+    #: Odometry on one thread, everything else on the other (see :func:`node_executor`).
+    executor_threads = 2
+
     def __init__(self, node_name: str = "structure_verifier") -> None:
         super().__init__(node_name)
         self._vcfg = declare_config(self, VerifierConfig)
@@ -172,6 +182,8 @@ class StructureVerifierNode(Node):
         self._verifier = StructureVerifier(self._vcfg, model)
         self._map = ChairMap(self._mcfg)
         self._odom = self._make_odometry()
+        # The odometry buffer and its stamp guard are shared with the odometry thread.
+        self._odom_lock = threading.Lock()
         self._diag = Diagnostics(self)
         self._sync = self._make_sync()
         self._part_guards = {t: StampGuard() for t in self._vcfg.part_types}
@@ -183,7 +195,8 @@ class StructureVerifierNode(Node):
             self.create_subscription(
                 PointCloud2, f"parts/{t}", lambda msg, t=t: self._on_parts(t, msg), OUTPUT_QOS
             )
-        self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS,
+                                 callback_group=MutuallyExclusiveCallbackGroup())
         self._voxels = VoxelFrames(self._ncfg.hold_voxels_s, self._ncfg.max_pending_stamps)
         # /voxels: the verifier's voxel checks and the map's occlusion test.
         self.create_subscription(PointCloud2, "voxels", self._on_voxels, OUTPUT_QOS)
@@ -223,17 +236,19 @@ class StructureVerifierNode(Node):
         self._map.reset()
         self._sync.reset()
         self._voxels.clear()
-        self._odom.clear()
+        with self._odom_lock:
+            self._odom.clear()
+            self._odom_guard.reset()
         self._reported.clear()
         for g in self._part_guards.values():
             g.reset()
-        self._odom_guard.reset()
         self._diag.count("resets")
         self._diag.warn(f"{why}: chair map cleared", key="reset")
 
     def _on_odom(self, msg: Odometry) -> None:
-        take_odometry(msg, self._odom, self._odom_guard, self._diag, self._odom.clear,
-                      old_key="old_odometry")
+        with self._odom_lock:
+            take_odometry(msg, self._odom, self._odom_guard, self._diag, self._odom.clear,
+                          old_key="old_odometry")
 
     def _on_voxels(self, msg: PointCloud2) -> None:
         self._diag.tick("voxels")
@@ -272,7 +287,8 @@ class StructureVerifierNode(Node):
     def _flush(self) -> None:
         """Process the stamps that are ready, in order (see the module docstring)."""
         now = self._now_s()
-        age = self._odom.age_s(now)
+        with self._odom_lock:
+            age = self._odom.age_s(now)
         self._diag.set("odometry_age_s", "none" if age is None else f"{age:.3f}")
         ready, events = self._sync.ready(now)
         for event in events:
@@ -294,7 +310,8 @@ class StructureVerifierNode(Node):
         occupied, which = self._voxels.take(key)
         if which != "own":
             self._diag.count("held_voxels" if which == "held" else "no_voxels")
-        pose = self._odom.pose_at(entry.stamp_s)
+        with self._odom_lock:
+            pose = self._odom.pose_at(entry.stamp_s)
         if occupied is None and self._voxels.seen and self._verifier.config.uses_voxels:
             # The voxel checks are what keep a table or a stool out: no chair without them.
             verified: list[Chair] = []
