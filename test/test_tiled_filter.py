@@ -142,3 +142,45 @@ def test_deduplicate_keeps_the_more_probable():
     est = PartEstimates("leg", 0.0, c, np.full((4, 3), 0.03), np.zeros(4),
                         np.array([0.6, 0.9, 0.7, 0.8]), np.zeros((4, 3)), np.ones(1))
     np.testing.assert_array_equal(deduplicate(est, 0.12, 0.3), [1, 2, 3])
+
+
+class _TileByTile(TiledPartFilter):
+    """The bank as it stepped before batching: each tile's whole step, one after another,
+    each scoring its own boxes."""
+
+    def step(self, frame):
+        band = _TileBand.of(frame, self.config)
+        active = self._select_tiles(frame, band)
+        self._tiles = {k: self._tiles.get(k) or self._new_tile(k) for k in active}
+        estimates = []
+        if self._tiles:
+            from chair_perception.core.features import VoxelIndex
+
+            index = VoxelIndex.from_frame(frame, next(iter(self._tiles.values())).feature_spec)
+            estimates = [self._tiles[k].step_indexed(frame, index, band.voxels_of(k))
+                         for k in sorted(self._tiles)]
+        self._last = self._join(estimates, frame.stamp_s)
+        return self._last
+
+
+def test_the_tiles_boxes_scored_in_one_call_give_the_tile_by_tile_numbers():
+    calls = []
+
+    class Counting(StickScorer):
+        def box_probabilities(self, index, boxes):
+            calls.append(len(boxes))
+            return super().box_probabilities(index, boxes)
+
+    frames_rng = np.random.default_rng(100)
+    frames = [_room_frame(frames_rng, 0.5 * k) for k in range(8)]
+    batched = TiledPartFilter(TILED, Counting(ROOM), np.random.default_rng(3))
+    single = _TileByTile(TILED, StickScorer(ROOM), np.random.default_rng(3))
+    for frame in frames:
+        a, b = batched.step(frame), single.step(frame)
+        np.testing.assert_array_equal(a.centers_m, b.centers_m)
+        np.testing.assert_array_equal(a.probabilities, b.probabilities)
+        np.testing.assert_array_equal(a.count_probabilities, b.count_probabilities)
+    for x, y in zip(batched.particles(), single.particles(), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert len(batched.tiles) == 4
+    assert len(calls) == 2 * len(frames)  # births, then particles: one call each a frame

@@ -434,7 +434,29 @@ def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
                    voxels: NDArray[np.int64] | None = None) -> BirthProposal | None:
     """Draw and score birth candidates at occupied in-band voxels (None if there are none);
     with ``region`` (x_min, x_max, y_min, y_max) only at voxels inside it; ``voxels``, when
-    given, are those voxels already (:func:`birth_voxels`; tiles share one pass a frame)."""
+    given, are those voxels already (:func:`birth_voxels`; tiles share one pass a frame).
+    :func:`birth_candidates` then :func:`scored_proposal`."""
+    boxes = birth_candidates(frame, config, rng, region, voxels)
+    if boxes is None:
+        return None
+    return scored_proposal(boxes, score(index, boxes), config)
+
+
+def scored_proposal(boxes: NDArray[np.float64], scores: ArrayLike,
+                    config: PartFilterConfig) -> BirthProposal:
+    """Birth candidates (C, 7) with their classifier scores (C,) as a proposal: each picked
+    with probability ∝ ``birth_score_floor`` + score."""
+    a = np.asarray(scores, dtype=np.float64)
+    p = config.birth_score_floor + np.clip(a, 0.0, 1.0)
+    if not np.any(p > 0):
+        p = np.ones(len(boxes))
+    return BirthProposal(boxes, p / p.sum())
+
+
+def birth_candidates(frame: VoxelFrame, config: PartFilterConfig, rng: np.random.Generator,
+                     region: tuple[float, float, float, float] | None = None,
+                     voxels: NDArray[np.int64] | None = None) -> NDArray[np.float64] | None:
+    """The unscored birth candidates (C, 7) of :func:`birth_proposal` (None if no voxel)."""
     centers = frame.centers_m
     band = birth_voxels(frame, config, region) if voxels is None else voxels
     if band.size == 0:
@@ -475,11 +497,7 @@ def birth_proposal(frame: VoxelFrame, index: VoxelIndex, score: ScoreFn,
             turn = elongation > _ELONGATED
             boxes[turn, 6] = (yaw[turn] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
         boxes[:, 2] = np.clip(boxes[:, 2], model.height_min_m, model.height_max_m)
-    a = np.asarray(score(index, boxes), dtype=np.float64)
-    p = config.birth_score_floor + np.clip(a, 0.0, 1.0)
-    if not np.any(p > 0):
-        p = np.ones(c)
-    return BirthProposal(boxes, p / p.sum())
+    return boxes
 
 
 #: (λ1 − λ2)/(λ1 + λ2) of the horizontal covariance above which voxels have a main axis.
@@ -872,6 +890,7 @@ class PartFilter:
         self._state = ParticleState.empty(config.num_particles, config.max_parts)
         self._last: PartEstimates | None = None
         self._shown = (self._state, self._engine.weights)
+        self._candidates: NDArray[np.float64] | None = None
 
     @property
     def transition(self) -> NDArray[np.float64]:
@@ -885,6 +904,7 @@ class PartFilter:
         self._state = ParticleState.empty(self.config.num_particles, self.config.max_parts)
         self._last = None
         self._shown = (self._state, self._engine.weights)
+        self._candidates = None
 
     def particles(self) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
         """Copies of boxes (N, M, 7), counts (N,), normalised weights (N,) after the last
@@ -908,14 +928,46 @@ class PartFilter:
     def step_indexed(self, frame: VoxelFrame, index: VoxelIndex,
                      birth_from: NDArray[np.int64] | None = None) -> PartEstimates:
         """:meth:`step` with the frame's :class:`VoxelIndex` already built (tiles share it)
-        and, optionally, the voxels births start from (:func:`birth_voxels` of the region)."""
-        proposal = birth_proposal(frame, index, self._score, self.config, self._rng,
-                                  self.region, birth_from) if len(frame) else None
+        and, optionally, the voxels births start from (:func:`birth_voxels` of the region).
+
+        The step's three phases, each of which a bank of filters may run for all its filters
+        before the next, scoring the boxes of all of them in one call (the same numbers: a
+        box's score depends on the box alone): :meth:`begin_step` (birth candidates),
+        :meth:`predict_step` (the particles' boxes), :meth:`finish_step`."""
+        candidates = self.begin_step(frame, birth_from)
+        boxes = self.predict_step(None if candidates is None
+                                  else self._score(index, candidates))
+        return self.finish_step(frame, self._score(index, boxes) if len(boxes)
+                                else np.zeros(0))
+
+    def begin_step(self, frame: VoxelFrame,
+                   birth_from: NDArray[np.int64] | None = None) -> NDArray[np.float64] | None:
+        """Phase 1 of :meth:`step_indexed`: the frame's birth candidates (C, 7), to be scored
+        (None when the frame has no voxel to start one from)."""
+        self._candidates = (birth_candidates(frame, self.config, self._rng, self.region,
+                                             birth_from) if len(frame) else None)
+        return self._candidates
+
+    def predict_step(self, candidate_scores: ArrayLike | None) -> NDArray[np.float64]:
+        """Phase 2: the transition with the scored candidates as birth proposal; returns the
+        boxes (B, 7) of the predicted particles' parts, in slot order, to be scored."""
+        candidates, self._candidates = self._candidates, None
+        if candidates is None or candidate_scores is None:
+            proposal = None
+        else:
+            proposal = scored_proposal(candidates, candidate_scores, self.config)
         self._state = predict_parts(self._state, self._transition, proposal, self.config,
                                     self._rng)
         if self.region is not None:
             _clip_to_region(self._state, self.region, self.config.tile_margin_m)
-        a = part_probabilities(self._state, index, self._score)
+        return np.asarray(self._state.boxes[self._state.valid()])
+
+    def finish_step(self, frame: VoxelFrame, part_scores: ArrayLike) -> PartEstimates:
+        """Phase 3: weights from the scores of :meth:`predict_step`'s boxes, the estimate,
+        resampling."""
+        valid = self._state.valid()
+        a = np.zeros(valid.shape)
+        a[valid] = np.asarray(part_scores, dtype=np.float64)
         self._engine.update(part_log_likelihood(a, self._state.counts, self.config.likelihood_b,
                                                 self.config.likelihood_c))
         weights = self._engine.weights

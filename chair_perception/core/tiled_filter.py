@@ -43,6 +43,7 @@ from chair_perception.core.particle_filter import (
     PartFilterConfig,
     birth_voxels,
     check_voxel_size,
+    classifier_score_fn,
 )
 from chair_perception.core.parts import PartEstimates
 from chair_perception.core.voxels import VoxelFrame
@@ -134,6 +135,7 @@ class TiledPartFilter:
             raise ValueError("TiledPartFilter needs tile_size_m > 0")
         self.config = config
         self._classifier = classifier
+        self._score = classifier_score_fn(classifier, config.feature_threads)
         self._tiles: dict[Tile, PartFilter] = {}
         self._last: PartEstimates | None = None
         self.reset(rng)
@@ -177,15 +179,40 @@ class TiledPartFilter:
         self._tiles = {k: self._tiles.get(k) or self._new_tile(k) for k in active}
         estimates: list[PartEstimates] = []
         if self._tiles:
-            spec = next(iter(self._tiles.values())).feature_spec
-            index = VoxelIndex.from_frame(frame, spec)
-            for k in sorted(self._tiles):
-                estimates.append(self._tiles[k].step_indexed(frame, index, band.voxels_of(k)))
+            keys = sorted(self._tiles)
+            tiles = [self._tiles[k] for k in keys]
+            index = VoxelIndex.from_frame(frame, tiles[0].feature_spec)
+            # Each tile's step in its three phases, the boxes of every tile scored in one
+            # call a phase (the same numbers as tile by tile, in far fewer, larger calls).
+            candidates = [f.begin_step(frame, band.voxels_of(k))
+                          for f, k in zip(tiles, keys, strict=True)]
+            scores = self._score_all(index, candidates)
+            boxes = [f.predict_step(a) for f, a in zip(tiles, scores, strict=True)]
+            scores = self._score_all(index, boxes)
+            estimates = [f.finish_step(frame, np.zeros(0) if a is None else a)
+                         for f, a in zip(tiles, scores, strict=True)]
         est = self._join(estimates, frame.stamp_s)
         self._last = est
         return est
 
     # -- tiles
+    def _score_all(self, index: VoxelIndex, groups: list[NDArray[np.float64] | None]
+                   ) -> list[NDArray[np.float64] | None]:
+        """Scores of each group of boxes (None stays None), all boxes in one call."""
+        given = [g for g in groups if g is not None and len(g)]
+        if not given:
+            return [None if g is None else np.zeros(0) for g in groups]
+        scores = np.asarray(self._score(index, np.concatenate(given)), dtype=np.float64)
+        out: list[NDArray[np.float64] | None] = []
+        start = 0
+        for g in groups:
+            if g is None:
+                out.append(None)
+            else:
+                out.append(scores[start:start + len(g)])
+                start += len(g)
+        return out
+
     def _new_tile(self, key: Tile) -> PartFilter:
         s = self.config.tile_size_m
         region = (key[0] * s, (key[0] + 1) * s, key[1] * s, (key[1] + 1) * s)
