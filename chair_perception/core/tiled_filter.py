@@ -31,6 +31,7 @@ the paper's particles; only their support is local.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -196,7 +197,7 @@ class TiledPartFilter:
         return est
 
     # -- tiles
-    def _score_all(self, index: VoxelIndex, groups: list[NDArray[np.float64] | None]
+    def _score_all(self, index: VoxelIndex, groups: Sequence[NDArray[np.float64] | None]
                    ) -> list[NDArray[np.float64] | None]:
         """Scores of each group of boxes (None stays None), all boxes in one call."""
         given = [g for g in groups if g is not None and len(g)]
