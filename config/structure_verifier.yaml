@@ -72,6 +72,11 @@
                                         #   square's empty cells or more are hidden (a seat
                                         #   hidden whole, not a few cells behind a stray voxel:
                                         #   without it a table became a chair; see README)
+    seat_hidden_min_parts: 0            # any (off); 3: hidden cells only for three matched
+                                        #   parts or more. It keeps an open shelf's side and
+                                        #   upright out (a live run's false chair), but loses
+                                        #   true chairs behind tables at half the noise:
+                                        #   recall 0.806 -> 0.693 (README)
     seat_hidden_mirror_check: true      # a seat passing only through hidden cells is refused
                                         #   when the camera sees more seat on its back's other
                                         #   side: the same back, the chair facing the other

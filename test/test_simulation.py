@@ -235,3 +235,25 @@ def test_simulated_mount_reaches_tf_static_and_the_cloud(tmp_path) -> None:
     assert mount.xyz == (0.0, 0.05, 0.8) and mount.rpy == (0.0, 0.4363, 0.0)
     gt = load_ground_truth(out)
     assert gt.mount_xyz == (0.0, 0.05, 0.8)
+
+
+def test_simulate_takes_the_cameras_field_of_view(tmp_path) -> None:
+    pytest.importorskip("rclpy")
+    import math
+
+    from chair_perception.core.preprocess import cloud_focal_px
+    from chair_perception.io.bags import BagReader
+    from chair_perception.io.pointcloud import read_xyz
+    from chair_perception.tools.cli import main
+
+    out = tmp_path / "wide"
+    assert main(["simulate", "--scene", "single_chair", "--seed", "4", "--frames", "2",
+                 "--width", "88", "--height", "72", "--hfov-deg", "70", "--vfov-deg", "55",
+                 "--output", str(out), "--quiet"]) == 0
+    with BagReader(out, topics=["/camera/points"]) as reader:
+        cloud = reader.deserialize(next(iter(reader.messages())))
+    fx = 44 / math.tan(math.radians(35.0))
+    fy = 36 / math.tan(math.radians(27.5))
+    assert cloud_focal_px(read_xyz(cloud)) == pytest.approx(math.sqrt(fx * fy), rel=0.02)
+    assert main(["simulate", "--scene", "single_chair", "--frames", "2", "--hfov-deg", "0",
+                 "--output", str(tmp_path / "bad"), "--quiet"]) == 2

@@ -855,6 +855,27 @@ def test_hidden_cells_count_only_when_most_of_the_square_is_hidden() -> None:
     assert share(strict, strip) == 0.0        # not most of the square: nothing hidden
 
 
+def test_a_leg_and_a_back_alone_do_not_take_a_hidden_square_for_a_seat() -> None:
+    """seat_hidden_min_parts: a chair behind a table (its seat hidden by the top) shows its
+    back and its legs; a hypothesis of one leg and a back, no seat seen, is too little to
+    take the hidden square for a seat (an open shelf's side and upright over a compartment
+    its board hides)."""
+    chair = _chair_voxels()
+    top = _grid((0.6, 1.4), (-0.5, 0.5), (0.70, 0.76), 0.02)
+    behind_table = np.concatenate([chair[np.abs(chair[:, 2] - SEAT_H) > 0.1], top])
+    camera = np.array([2.5, 0.0, 1.1])
+    bare = chair_parts(0.0, 0.0, 0.0)
+    bare["seat"] = []
+    two = {**bare, "leg": bare["leg"][:1]}
+    # A threshold two parts reach (the shipped one is reached with the learned weights).
+    on = {**CHECKS, "required_part_types": ("back",), "seatless_over_clearance_min": -0.1,
+          "seat_hidden_weight": 0.25, "vote_threshold": 1.5}
+    assert len(verifier(**on).verify(as_estimates([two]), behind_table, camera)) == 1
+    strict = {**on, "seat_hidden_min_parts": 3}
+    assert verifier(**strict).verify(as_estimates([two]), behind_table, camera) == []
+    assert len(verifier(**strict).verify(as_estimates([bare]), behind_table, camera)) == 1
+
+
 def test_a_chair_mirrored_through_its_back_is_refused_when_its_seat_is_seen() -> None:
     """seat_hidden_mirror_check: a chair seen over a table, its seat in view; the square
     behind its back is hidden by the table's top. A hypothesis of the same back and two legs,

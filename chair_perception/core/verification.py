@@ -340,6 +340,12 @@ class VerifierConfig:
         "is hidden (a seat hidden whole or mostly, not a few cells behind a stray voxel; "
         "0 = any)", low=0.0, high=1.0,
     )
+    seat_hidden_min_parts: int = param(
+        0, "hidden cells count only for a hypothesis of at least this many matched parts "
+        "(a chair behind a table shows its back and legs; a leg and a back alone, with no "
+        "seat seen, is too little to take the unseen square for a seat: an open shelf's "
+        "side and upright over a compartment its board hides); 0 = any", low=0, high=64,
+    )
     seat_hidden_mirror_check: bool = param(
         False, "a seat that passes only through hidden cells is refused when the square "
         "mirrored through a matched back's centre (the back's other side) shows more seat "
@@ -1113,7 +1119,7 @@ class StructureVerifier:
             margin = max(margin, cfg.seatless_over_clearance_min)
         needed = max(min_support, clearance + margin)
         support = seat_support_share(centre, occupied, cfg)
-        if support < needed and sight is not None:
+        if support < needed and sight is not None and members.size >= cfg.seat_hidden_min_parts:
             # Only now the line of sight (the costly part): a seat the camera cannot see.
             seen = support
             support = seat_support_share(centre, occupied, cfg, sight)

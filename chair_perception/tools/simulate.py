@@ -41,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="odometry messages per frame (>= 2)")
     parser.add_argument("--width", type=int, default=176, help="image width, pixels")
     parser.add_argument("--height", type=int, default=144, help="image height, pixels")
+    parser.add_argument("--hfov-deg", type=float, default=47.5,
+                        help="horizontal field of view, degrees (default: the SR-3000's)")
+    parser.add_argument("--vfov-deg", type=float, default=39.6,
+                        help="vertical field of view, degrees")
     parser.add_argument("--speed", type=float, default=None, help="robot speed, m/s")
     parser.add_argument("--noise-scale", type=float, default=1.0,
                         help="range noise sigma as a multiple of the ToF model's (0: exact "
@@ -179,8 +183,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.noise_scale >= 0.0 or args.noise_scale == float("inf"):
         raise ConfigError(f"--noise-scale is {args.noise_scale}; allowed: >= 0, finite")
     try:
-        camera = CameraModel(width=args.width, height=args.height).with_noise(
-            args.noise_scale, args.ideal)
+        camera = CameraModel(width=args.width, height=args.height, hfov_deg=args.hfov_deg,
+                             vfov_deg=args.vfov_deg).with_noise(args.noise_scale, args.ideal)
         robot = RobotConfig() if args.speed is None else replace(RobotConfig(),
                                                                  speed_mps=args.speed)
     except ValueError as exc:
