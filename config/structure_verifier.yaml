@@ -73,7 +73,7 @@
                                         #   hidden whole, not a few cells behind a stray voxel:
                                         #   without it a table became a chair; see README)
     seat_hidden_min_parts: 0            # any (off); 3: hidden cells only for three matched
-                                        #   parts or more. It keeps an open shelf's side and
+                                        #   parts or more. It keeps an open shelf's "back" and
                                         #   upright out (a live run's false chair), but loses
                                         #   true chairs behind tables at half the noise:
                                         #   recall 0.806 -> 0.693 (README)

@@ -858,8 +858,8 @@ def test_hidden_cells_count_only_when_most_of_the_square_is_hidden() -> None:
 def test_a_leg_and_a_back_alone_do_not_take_a_hidden_square_for_a_seat() -> None:
     """seat_hidden_min_parts: a chair behind a table (its seat hidden by the top) shows its
     back and its legs; a hypothesis of one leg and a back, no seat seen, is too little to
-    take the hidden square for a seat (an open shelf's side and upright over a compartment
-    its board hides)."""
+    take the hidden square for a seat (an open shelf's upright and a "back" on it that hid
+    the square in a live run)."""
     chair = _chair_voxels()
     top = _grid((0.6, 1.4), (-0.5, 0.5), (0.70, 0.76), 0.02)
     behind_table = np.concatenate([chair[np.abs(chair[:, 2] - SEAT_H) > 0.1], top])

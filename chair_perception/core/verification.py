@@ -344,7 +344,7 @@ class VerifierConfig:
         0, "hidden cells count only for a hypothesis of at least this many matched parts "
         "(a chair behind a table shows its back and legs; a leg and a back alone, with no "
         "seat seen, is too little to take the unseen square for a seat: an open shelf's "
-        "side and upright over a compartment its board hides); 0 = any", low=0, high=64,
+        "upright and a 'back' on it that hides the square); 0 = any", low=0, high=64,
     )
     seat_hidden_mirror_check: bool = param(
         False, "a seat that passes only through hidden cells is refused when the square "
