@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -213,3 +214,30 @@ def test_bad_bag_is_one_line_and_nonzero(tmp_path: Path, ros_domain: int) -> Non
     proc = start("bag_player", f"bag:={garbage}", "rate:=0.0")
     code, err = stop(proc)
     assert code == 2 and "Traceback" not in err and "rate" in err
+
+
+def test_recorder_writes_what_its_callbacks_queued_in_order(tmp_path) -> None:
+    """The callbacks only stamp and queue; the writer thread writes, and close() writes what
+    is still queued before the recording is finalised."""
+    from rclpy.serialization import serialize_message
+
+    from chair_perception.io.messages import pose_to_odometry
+    from chair_perception.nodes.recorder import Recorder
+
+    out = tmp_path / "rec"
+    rclpy.init(args=["--ros-args", "-p", f"output:={out}", "-p", "tf_from_odom:=false"],
+               domain_id=random.Random().randint(100, 230))
+    try:
+        node = Recorder()
+        node.writer.add_topic("/odom", "nav_msgs/msg/Odometry", offered_qos=[])
+        for k in range(300):
+            msg = pose_to_odometry(1.0 + 0.01 * k, [0.01 * k, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+            node._enqueue("/odom", "nav_msgs/msg/Odometry", serialize_message(msg))
+        node.close()
+        node.close()  # idempotent
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    with BagReader(out, topics=["/odom"]) as reader:
+        xs = [reader.deserialize(m).pose.pose.position.x for m in reader.messages()]
+    assert xs == [0.01 * k for k in range(300)]

@@ -9,6 +9,11 @@ publishers' offered QoS profiles are recorded so that ``bag_player`` can offer t
 The MCAP is finalised (summary, CRCs, ``metadata.yaml``) in the shutdown path: Ctrl-C, SIGTERM,
 an external shutdown or the end of ``duration_s`` all leave a valid recording.
 
+A callback only stamps a message and queues it; a thread of its own writes (and compresses)
+the queue. rclpy takes one message a subscription each time it waits, so with the writing in
+the callbacks the small, frequent topics (``/odom``, ``/clock``) waited behind the clouds'
+compression, fell seconds behind, overflowed their queues and got late log times.
+
 With ``tf_from_odom`` (default), while no node of the graph publishes ``/tf`` itself, each
 recorded ``/odom`` message is also written as ``/tf`` (odom → base_link at the odometry's
 stamp) and the camera mount parameters once as ``/tf_static`` (base_link → the camera's
@@ -21,7 +26,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import queue
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -103,6 +110,10 @@ class RecorderConfig:
                             "child frame (else the odometry's child frame)", read_only=True)
     camera_frame: str = param("camera_optical_frame", "frame of /camera/points",
                               read_only=True)
+    write_queue_messages: int = param(
+        2000, "messages received and not yet written (compressed) that are held; more are "
+        "dropped and counted (queue_full)", low=1, high=1_000_000, read_only=True,
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -163,6 +174,12 @@ class Recorder(Node):
         self._static_written = False
         self._graph_tf = False
         self.diagnostics = Diagnostics(self)
+        # (topic, type, CDR bytes, receive time ns); None asks the writer thread to stop.
+        self._queue: queue.Queue[tuple[str, str, bytes, int] | None] = queue.Queue(
+            cfg.write_queue_messages)
+        self._writer_thread = threading.Thread(target=self._drain, name="recorder-writer",
+                                               daemon=True)
+        self._writer_thread.start()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._started = time.monotonic()
         self._poll_timer = self.create_timer(cfg.poll_period_s, self._poll, clock=self._steady)
@@ -207,22 +224,39 @@ class Recorder(Node):
         self.writer.add_topic(topic, type_name, offered_qos=offered)
 
         def on_message(data: bytes, topic: str = topic, type_name: str = type_name) -> None:
-            self._write(topic, type_name, data)
+            self._enqueue(topic, type_name, data)
 
         self.create_subscription(cls, topic, on_message, subscription_qos(offered), raw=True)
         self._subscribed[topic] = type_name
         self.get_logger().info(f"subscribed to {topic} [{type_name}]")
 
-    def _write(self, topic: str, type_name: str, data: bytes) -> None:
+    def _enqueue(self, topic: str, type_name: str, data: bytes) -> None:
+        """A received message, stamped with the receive time, for the writer thread."""
         stamp_ns = max(0, self.get_clock().now().nanoseconds)
+        try:
+            self._queue.put_nowait((topic, type_name, data, stamp_ns))
+        except queue.Full:
+            self.diagnostics.count("queue_full")
+            self.diagnostics.warn(f"{topic}: writing falls behind; message dropped",
+                                  key="queue_full")
+            return
+        self.diagnostics.tick(topic)
+
+    def _drain(self) -> None:
+        """The writer thread: write the queued messages in order until asked to stop."""
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            self._write(*item)
+
+    def _write(self, topic: str, type_name: str, data: bytes, stamp_ns: int) -> None:
         try:
             self.writer.write_raw(topic, type_name, data, stamp_ns)
             if topic == self._odom_topic and self.config.tf_from_odom and not self._graph_tf:
                 self._write_tf(data, stamp_ns)
         except BagError:
             self.diagnostics.count("dropped_after_close")
-            return
-        self.diagnostics.tick(topic)
 
     def _write_tf(self, odom_data: bytes, stamp_ns: int) -> None:
         """/tf from one recorded odometry message (and /tf_static before the first)."""
@@ -250,7 +284,10 @@ class Recorder(Node):
         self.writer.write_raw(tf.TF_TOPIC, tf.TF_TYPE, tf_data, stamp_ns)
 
     def close(self) -> None:
-        """Finalise the recording (idempotent)."""
+        """Write what is queued, then finalise the recording (idempotent)."""
+        if self._writer_thread.is_alive():
+            self._queue.put(None)
+            self._writer_thread.join()
         self.writer.close()
         text = (f"wrote {self.writer.message_count} messages on {len(self.writer.topics)} topics "
                 f"to {self.config.output}")
