@@ -1,4 +1,5 @@
-"""The scripts: compare_options (options against the shipped files) and classifier_size_profile."""
+"""The scripts: compare_options (options against the shipped files), classifier_size_profile
+and replay_verifier (the verifier on a live run's recorded part tables)."""
 
 from __future__ import annotations
 
@@ -109,3 +110,45 @@ def test_verified_parts_lists_every_verification_by_its_parts(tmp_path, capsys):
     assert "missing.yaml" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         mod.main([str(BAG), "--jobs", "0"])
+
+
+def test_replay_verifier_runs_the_verifier_on_recorded_part_tables(tmp_path):
+    """Three part tables of a chair at two stamps, and odometry, as a live graph's recording
+    holds them: the replay verifies the chair (the map reports it once seen twice) and a
+    parameter file that raises the threshold out of reach verifies nothing."""
+    pytest.importorskip("rclpy")
+    from rclpy.serialization import serialize_message
+    from test_verifier_node import SEAT, chair_tables
+
+    from chair_perception.io.bags import BagWriter
+    from chair_perception.io.messages import make_header, pose_to_odometry
+    from chair_perception.io.pointcloud import make_cloud
+
+    rec = tmp_path / "graph"
+    tables = chair_tables()
+    with BagWriter(rec) as writer:
+        writer.add_topic("/odom", "nav_msgs/msg/Odometry", offered_qos=[])
+        for t in tables:
+            writer.add_topic(f"/parts/{t}", "sensor_msgs/msg/PointCloud2", offered_qos=[])
+        for k in range(12):
+            s = 10.0 + 0.05 * k
+            odom = pose_to_odometry(s, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+            writer.write_raw("/odom", "nav_msgs/msg/Odometry", serialize_message(odom),
+                             round(s * 1e9))
+        for k, s in enumerate((10.1, 10.2, 10.3)):
+            for t, table in tables.items():
+                cloud = make_cloud(table, make_header("odom", s))
+                writer.write_raw(f"/parts/{t}", "sensor_msgs/msg/PointCloud2",
+                                 serialize_message(cloud), round((s + 0.3) * 1e9) + k)
+    mod = _load_script("replay_verifier")
+    assert mod.main([str(rec), "--output", str(tmp_path / "a")]) == 0
+    lines = [json.loads(x) for x in (tmp_path / "a" / "detections.jsonl").read_text().splitlines()]
+    assert [line["stamp"] for line in lines] == pytest.approx([10.1, 10.2, 10.3])
+    assert lines[0]["chairs"] == []  # seen once
+    chair = lines[-1]["chairs"][0]
+    assert chair["position"] == pytest.approx(list(SEAT), abs=0.03)
+    never = tmp_path / "never.yaml"
+    never.write_text("structure_verifier:\n  ros__parameters:\n    vote_threshold: 100.0\n")
+    assert mod.main([str(rec), "--output", str(tmp_path / "b"), "--params", str(never)]) == 0
+    assert all(not json.loads(x)["chairs"]
+               for x in (tmp_path / "b" / "detections.jsonl").read_text().splitlines())
