@@ -4,8 +4,8 @@
 made with ``launch ... --record`` (its ``/parts/<type>``, ``/voxels`` and ``/odom``) and runs
 the verifier's core on it as the node does — the part tables collected by stamp
 (:class:`~chair_perception.core.part_sync.PartSync`, with the node's default ``hold_parts_s``
-and ``sync_timeout_s``), each stamp's voxels (``VoxelFrames``), the odometry at the stamp,
-:class:`~chair_perception.core.verification.StructureVerifier` and the chair map — and writes
+and ``sync_timeout_s``), each stamp's voxels (``VoxelFrames``), the odometry at the stamp and
+:func:`~chair_perception.core.chair_map.verify_stamp` (the node's own step) — and writes
 ``DIR/detections.jsonl`` in ``detect``'s form, for ``evaluate DIR --truth REC_SOURCE``.
 
 The same tables with other verifier or chair-map parameters (``--params``, as ``detect``
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from chair_perception.core.chair_map import ChairMap
+from chair_perception.core.chair_map import ChairMap, verify_stamp
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.part_sync import PartSync, VoxelFrames
 from chair_perception.core.verification import StructureVerifier, load_shape_model
@@ -85,13 +85,9 @@ def replay(recording: Path, params: list[str], lead_s: float = 0.1) -> list[dict
         ready, _ = sync.ready(log_ns * 1e-9)
         for entry in ready:
             occupied, _ = voxels.take(entry.key_ns)
-            pose = odom.pose_at(entry.stamp_s)
-            if occupied is None and voxels.seen and verifier.config.uses_voxels:
-                verified = []
-            else:
-                verified = verifier.verify(entry.parts, occupied,
-                                           chair_map.camera_position(pose))
-            chairs = chair_map.update_from_base(verified, entry.stamp_s, pose, occupied)
+            _, chairs = verify_stamp(verifier, chair_map, entry.parts, entry.stamp_s,
+                                     odom.pose_at(entry.stamp_s), occupied,
+                                     voxels_expected=voxels.seen)
             lines.append({"stamp": entry.stamp_s, "chairs": [chair_to_json(c) for c in chairs]})
     return lines
 

@@ -39,7 +39,8 @@ from chair_perception.core.geometry import (
     camera_mount_transform,
     invert_transform,
 )
-from chair_perception.core.verification import Chair, ChairPart
+from chair_perception.core.parts import PartEstimates
+from chair_perception.core.verification import Chair, ChairPart, StructureVerifier
 from chair_perception.errors import ConfigError
 
 
@@ -477,3 +478,20 @@ def newly_reported(before: Sequence[Chair], after: Sequence[Chair]) -> list[Chai
     """Chairs of ``after`` whose track id is not in ``before`` (first reported now)."""
     seen = {c.track_id for c in before}
     return [replace(c) for c in after if c.track_id not in seen]
+
+
+def verify_stamp(
+    verifier: StructureVerifier, chair_map: ChairMap, parts: dict[str, PartEstimates],
+    stamp_s: float, T_odom_base: NDArray[np.float64] | None,
+    occupied_m: NDArray[np.float64] | None, *, voxels_expected: bool,
+) -> tuple[list[Chair], list[Chair]]:
+    """One stamp of the graph's verifier: the chairs verified from ``parts`` and the chair
+    map after them. ``occupied_m`` is the stamp's voxels (or None); when none came although
+    the graph has a voxel stream (``voxels_expected``) and the verifier's voxel checks are
+    on, no chair is verified — those checks are what keep a table or a stool out — and the
+    map only ages."""
+    if occupied_m is None and voxels_expected and verifier.config.uses_voxels:
+        verified: list[Chair] = []
+    else:
+        verified = verifier.verify(parts, occupied_m, chair_map.camera_position(T_odom_base))
+    return verified, chair_map.update_from_base(verified, stamp_s, T_odom_base, occupied_m)

@@ -60,7 +60,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from chair_perception.core.chair_map import ChairMap, ChairMapConfig
+from chair_perception.core.chair_map import ChairMap, ChairMapConfig, verify_stamp
 from chair_perception.core.config import param, validate
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.part_sync import PartSync, SyncedStamp, VoxelFrames
@@ -312,17 +312,12 @@ class StructureVerifierNode(Node):
             self._diag.count("held_voxels" if which == "held" else "no_voxels")
         with self._odom_lock:
             pose = self._odom.pose_at(entry.stamp_s)
-        if occupied is None and self._voxels.seen and self._verifier.config.uses_voxels:
-            # The voxel checks are what keep a table or a stool out: no chair without them.
-            verified: list[Chair] = []
-        else:
-            verified = self._verifier.verify(entry.parts, occupied,
-                                             self._map.camera_position(pose))
+        verified, chairs = verify_stamp(self._verifier, self._map, entry.parts, entry.stamp_s,
+                                        pose, occupied, voxels_expected=self._voxels.seen)
         if pose is None:
             self._diag.warn("no odometry at the parts' stamp; in-view test skipped",
                             key="no_odometry")
             self._diag.count("no_odometry")
-        chairs = self._map.update_from_base(verified, entry.stamp_s, pose, occupied)
         self._publish(verified, chairs, ns_to_stamp(key))
         self._diag.timing(1e3 * (time.perf_counter() - t0))
         self._diag.count("processed")
