@@ -129,9 +129,14 @@ def test_layout_names_fixed():
     assert len(feature_names(FeatureSpec(n_bins=3))) == 9 + 18
 
 
-@pytest.mark.parametrize("yaw", [False, True])
+#: Turns where a row's span of columns is worked out on an edge case (axes swapped, a turn
+#: of a hair either way, half a turn).
+SPECIAL_YAWS = (np.pi / 2, -np.pi / 2, np.pi, 1e-13, -1e-13, np.pi / 4, -3 * np.pi / 4, 0.3)
+
+
+@pytest.mark.parametrize("yaw", ["none", "random", "special"])
 def test_features_match_brute_force(yaw):
-    rng = np.random.default_rng(3 + yaw)
+    rng = np.random.default_rng({"none": 3, "random": 4, "special": 5}[yaw])
     frame = _random_frame(rng)
     spec = FeatureSpec()
     n = 40
@@ -139,7 +144,8 @@ def test_features_match_brute_force(yaw):
     centres[:, 2] = rng.uniform(0.2, 1.2, n)
     sizes = rng.uniform([0.02, 0.02, 0.1], [0.5, 0.5, 0.6], (n, 3))
     sizes[::4, 2] = rng.uniform(0.01, 0.06, len(sizes[::4]))  # thinner than a voxel layer
-    yaws = rng.uniform(-np.pi, np.pi, n) if yaw else np.zeros(n)
+    yaws = {"none": np.zeros(n), "random": rng.uniform(-np.pi, np.pi, n),
+            "special": np.resize(SPECIAL_YAWS, n)}[yaw]
     boxes = bx.make_boxes(centres, sizes, yaws)
     got = frame_box_features(frame, boxes, spec)
     assert got.shape == (n, len(feature_names(spec)))

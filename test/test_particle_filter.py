@@ -1,6 +1,7 @@
 """Multi-part SIR filter: transition chain, births, deaths, convergence, label switching."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -390,3 +391,43 @@ def test_matching_takes_the_permutation_of_least_cost(r):
                         for j in range(r)) for p in itertools.permutations(range(r))}
         best = min(costs, key=costs.get)
         np.testing.assert_array_equal(out[n], boxes[n, list(best)])
+
+
+@pytest.mark.parametrize("part_type", ["leg", "seat", "back"])
+def test_an_index_of_the_types_height_band_gives_every_box_of_the_type_the_same_features(
+        part_type):
+    """The filters index only the voxels their boxes can count (feature_band_m): for boxes
+    inside the shipped type's bounds, the features of the whole frame, to the bit."""
+    from chair_perception.core.classifier import PartClassifier
+    from chair_perception.core.features import box_features
+    from chair_perception.core.particle_filter import feature_band_m
+    from chair_perception.tools.detect import load_pipeline_config
+
+    config = load_pipeline_config([])
+    cfg = next(c for c in config.part_filters if c.part_type == part_type)
+    spec = PartClassifier.load(Path(config.config_dir) / cfg.model_path, part_type=part_type
+                               ).feature_spec
+    rng = np.random.default_rng(12)
+    size = np.array([0.015, 0.015, 0.07])
+    ijk = np.unique(rng.integers([-40, -40, 0], [40, 40, 30], (20000, 3)), axis=0)
+    frame = VoxelFrame(1.0, size, ijk.astype(np.int32), np.full(len(ijk), 3, np.int32),
+                       rng.dirichlet([1, 1, 1], len(ijk)).astype(np.float32))
+    model = cfg.part_model()
+    n = 2000
+    boxes = np.zeros((n, 7))
+    boxes[:, :2] = rng.uniform(-0.6, 0.6, (n, 2))
+    boxes[:, 2] = rng.uniform(model.height_min_m, model.height_max_m, n)
+    boxes[:4, 2] = [model.height_min_m, model.height_max_m] * 2  # the band's very ends
+    boxes[:, 3:6] = rng.uniform(model.size_min_m, model.size_max_m, (n, 3))
+    boxes[:2, 3:6] = model.size_max_m
+    boxes[2:4, 3:6] = model.size_min_m
+    boxes[:, 6] = rng.uniform(-np.pi / 2, np.pi / 2, n) if model.has_yaw else 0.0
+    lo, hi = feature_band_m(cfg, spec, size)
+    band = VoxelIndex.from_frame(frame, spec, (lo, hi))
+    full = VoxelIndex.from_frame(frame, spec)
+    assert len(band.k_sorted) < 0.8 * len(full.k_sorted)  # it leaves voxels out
+    np.testing.assert_array_equal(box_features(band, boxes, spec),
+                                  box_features(full, boxes, spec))
+    # The boxes reach the band's ends: two layers less on either side change features.
+    narrow = VoxelIndex.from_frame(frame, spec, (max(lo, 0.0) + 0.14, hi - 0.14))
+    assert not np.array_equal(box_features(narrow, boxes, spec), box_features(full, boxes, spec))

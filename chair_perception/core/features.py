@@ -35,8 +35,11 @@ N_b = 5 the linear SVM copes with 15 bins and the layout stays readable).
 
 Speed: :class:`VoxelIndex` sorts the voxels once per frame into a dense (i, j) column table
 (int32 start offsets over the occupied bounding box, a counting sort), and a numba kernel visits,
-for each box, the columns of the axis-aligned cover of its footprint (plus the shell), tests
-each column centre against the oriented footprint, and walks the few voxels of that column.
+for each box, the rows of the axis-aligned cover of its footprint (plus the shell) and in each
+row only the span of columns that can fall in the turned box, tests each column centre against
+the oriented footprint, and walks the few voxels of that column. A part filter indexes only the
+voxels its boxes can count (its type's height band, see
+:func:`chair_perception.core.particle_filter.feature_band_m`): same features, shorter walks.
 Empty cells are counted analytically (columns inside × cells per column), so the cost of a box
 grows with its footprint columns and the voxels it holds, not with its empty volume. The same
 kernel serves axis-aligned boxes (legs) and boxes turned about z (seats, backs). Large boxes
@@ -225,9 +228,20 @@ class VoxelIndex:
         return VoxelIndex(size, i0, j0, ni, nj, start, k_sorted, bins, n_bins)
 
     @staticmethod
-    def from_frame(frame: VoxelFrame, spec: FeatureSpec | None = None) -> VoxelIndex:
+    def from_frame(frame: VoxelFrame, spec: FeatureSpec | None = None,
+                   z_band_m: tuple[float, float] | None = None) -> VoxelIndex:
+        """The index of ``frame``; with ``z_band_m`` (lo, hi) only of the voxels whose centre
+        z lies in it. A box whose layers and shell slabs lie inside the band gets the features
+        of the whole frame, to the bit (the voxels left out are those it never counts; the
+        others are visited in the same order), from a smaller index walked faster."""
         spec = spec or FeatureSpec()
-        return VoxelIndex.build(frame.ijk, frame.shape_factors, frame.voxel_size_m, spec.n_bins)
+        if z_band_m is None:
+            return VoxelIndex.build(frame.ijk, frame.shape_factors, frame.voxel_size_m,
+                                    spec.n_bins)
+        z = (frame.ijk[:, 2] + 0.5) * frame.voxel_size_m[2]
+        keep = np.flatnonzero((z >= z_band_m[0]) & (z <= z_band_m[1]))
+        return VoxelIndex.build(frame.ijk[keep], frame.shape_factors[keep], frame.voxel_size_m,
+                                spec.n_bins)
 
 
 # --------------------------------------------------------------------------- kernel
@@ -361,6 +375,36 @@ def _write_features(out: NDArray[np.float64], b: int, n_bins: int,
         out[b, g + 15] = below / (ncol_in * nkb)
 
 
+@numba.njit(cache=True, inline="always")
+def _row_span(x: float, c: float, s: float, ex: float, ey: float, cy: float, dy: float,
+              ja: int, jb: int) -> tuple[int, int]:
+    """Columns j (within ja..jb) of a row at offset ``x`` from the box centre whose centres
+    can satisfy |u| <= ex and |v| <= ey for u = c·x + s·y, v = −s·x + c·y (a hair wider:
+    the caller's exact test decides). An empty span has jhi < jlo."""
+    if s == 0.0:
+        return ja, jb  # axis-aligned: the cover is the ring's outline
+    eps = 1e-9
+    ylo, yhi = -math.inf, math.inf
+    if abs(s) > 1e-12:
+        a, b = (-ex - c * x) / s, (ex - c * x) / s
+        ylo, yhi = max(ylo, min(a, b)), min(yhi, max(a, b))
+    elif abs(c * x) > ex + eps:
+        return ja, ja - 1
+    if abs(c) > 1e-12:
+        a, b = (-ey + s * x) / c, (ey + s * x) / c
+        ylo, yhi = max(ylo, min(a, b)), min(yhi, max(a, b))
+    elif abs(s * x) > ey + eps:
+        return ja, ja - 1
+    if ylo > yhi:
+        return ja, ja - 1
+    jlo, jhi = ja, jb
+    if ylo > -math.inf:
+        jlo = max(ja, int(math.ceil((cy + ylo - eps) / dy - 0.5)))  # noqa: RUF046
+    if yhi < math.inf:
+        jhi = min(jb, int(math.floor((cy + yhi + eps) / dy - 0.5)))  # noqa: RUF046
+    return jlo, jhi
+
+
 @numba.njit(cache=True)
 def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.float64], i0: int,
                          j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
@@ -393,7 +437,10 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
         sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         for i in range(ia, ib + 1):
             x = (i + 0.5) * dx - cx
-            for j in range(ja, jb + 1):
+            # The columns of this row that can lie in the footprint or the ring (a turned box
+            # covers a fraction of its axis-aligned cover); each is still tested exactly.
+            jlo, jhi = _row_span(x, c, s, ex, ey, cy, dy, ja, jb)
+            for j in range(jlo, jhi + 1):
                 y = (j + 0.5) * dy - cy
                 u = c * x + s * y
                 v = -s * x + c * y

@@ -414,6 +414,19 @@ class BirthProposal:
     probabilities: NDArray[np.float64]
 
 
+def feature_band_m(config: PartFilterConfig, spec: FeatureSpec,
+                   voxel_size_m: ArrayLike) -> tuple[float, float]:
+    """The heights (lo, hi) of the voxel centres any box of this part type can count: its
+    centre within the height band, half its largest height and the shell slab beyond, and a
+    voxel layer more (a box thinner than a layer counts the layer of its centre). Every box
+    the filter scores is clipped to those bounds first (:func:`_clip_box`, births too), so an
+    index of the voxels in this band gives the same features (:meth:`VoxelIndex.from_frame`)."""
+    model = config.part_model()
+    reach = 0.5 * float(model.size_max_m[2]) + spec.shell_height_m + float(
+        np.asarray(voxel_size_m, dtype=np.float64).reshape(3)[2])
+    return model.height_min_m - reach, model.height_max_m + reach
+
+
 def birth_voxels(frame: VoxelFrame, config: PartFilterConfig,
                  region: tuple[float, float, float, float] | None = None
                  ) -> NDArray[np.int64]:
@@ -919,7 +932,8 @@ class PartFilter:
     def step(self, frame: VoxelFrame) -> PartEstimates:
         """One predict–update–estimate–resample cycle on a voxel frame."""
         check_voxel_size(frame, self.config)
-        return self.step_indexed(frame, VoxelIndex.from_frame(frame, self._spec))
+        band = feature_band_m(self.config, self._spec, frame.voxel_size_m)
+        return self.step_indexed(frame, VoxelIndex.from_frame(frame, self._spec, band))
 
     @property
     def feature_spec(self) -> FeatureSpec:

@@ -45,6 +45,7 @@ from chair_perception.core.particle_filter import (
     birth_voxels,
     check_voxel_size,
     classifier_score_fn,
+    feature_band_m,
 )
 from chair_perception.core.parts import PartEstimates
 from chair_perception.core.voxels import VoxelFrame
@@ -182,7 +183,9 @@ class TiledPartFilter:
         if self._tiles:
             keys = sorted(self._tiles)
             tiles = [self._tiles[k] for k in keys]
-            index = VoxelIndex.from_frame(frame, tiles[0].feature_spec)
+            spec = tiles[0].feature_spec
+            index = VoxelIndex.from_frame(
+                frame, spec, feature_band_m(self.config, spec, frame.voxel_size_m))
             # Each tile's step in its three phases, the boxes of every tile scored in one
             # call a phase (the same numbers as tile by tile, in far fewer, larger calls).
             candidates = [f.begin_step(frame, band.voxels_of(k))
