@@ -19,9 +19,9 @@ Outputs, with the input stamp, in ``frame_id`` (odom):
 - ``/chairs`` (PoseArray): one pose a chair (seat centre, heading as a yaw quaternion). With
   ``publish_map`` (the default) these are all chairs the chair map knows (also those out of
   view); without it only the chairs verified at this stamp.
-- ``/chairs/markers`` (MarkerArray): DELETEALL, then per map chair (namespace
-  ``chair_<id>``): legs red, seat green, back blue boxes, other parts grey, and a text with
-  the id and the score (faded when the chair is out of view).
+- ``/chairs/markers`` (MarkerArray, built only while something subscribes): DELETEALL, then
+  per map chair (namespace ``chair_<id>``): legs red, seat green, back blue boxes, other
+  parts grey, and a text with the id and the score (faded when the chair is out of view).
 
 Each chair is printed when the map first reports it. ``/odom`` gives the camera pose for the
 map's in-view test (mount and field of view are parameters) and the verifier's seat cells the
@@ -340,6 +340,8 @@ class StructureVerifierNode(Node):
         pos = np.array([c.position_m for c in shown]).reshape(-1, 3)
         yaws = np.array([c.yaw_rad for c in shown], dtype=np.float64)
         self._chairs_pub.publish(pose_array(pos, yaws, frame, stamp))
+        if self._marker_pub.get_subscription_count() == 0:
+            return  # markers are slow to build in Python; nobody is looking
         markers = []
         for c in chairs:
             ns = f"chair_{c.track_id}"
