@@ -46,16 +46,21 @@ def test_rcl_error_after_shutdown_is_a_clean_stop(case, code, error):
 SLOW = textwrap.dedent("""
     import sys, time
     from rclpy.node import Node
+    from std_msgs.msg import String
     from chair_perception.nodes.common import run_node
 
     class Slow(Node):
+        executor_threads = int(sys.argv[2])
+
         def __init__(self):
             super().__init__("slow")
+            self.pub = self.create_publisher(String, "slow", 1)
             self.create_timer(0.01, self.tick)
 
         def tick(self):
             print("busy", flush=True)
             time.sleep(float(sys.argv[1]))
+            self.pub.publish(String(data="done"))  # fails on a node destroyed meanwhile
             print("done", flush=True)
 
         def close(self):
@@ -65,26 +70,30 @@ SLOW = textwrap.dedent("""
 """)
 
 
-def _start_slow(seconds: float) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-c", SLOW, str(seconds)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+def _start_slow(seconds: float, threads: int = 1) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", SLOW, str(seconds), str(threads)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     assert proc.stdout.readline().strip() == "busy"  # inside the callback now
     return proc
 
 
-def test_ctrl_c_lets_the_running_callback_finish_and_stops_cleanly():
+@pytest.mark.parametrize("threads", [1, 2])
+def test_ctrl_c_lets_the_running_callback_finish_and_stops_cleanly(threads):
     """SIGINT (and SIGTERM) only ask the spin loop to stop: the callback that runs finishes,
-    close() runs, the exit code is 0 and nothing is printed from inside rclpy."""
+    close() runs, the exit code is 0 and nothing is printed from inside rclpy. On two
+    executor threads (the verifier) the callback runs on a thread of the executor's own, and
+    the node is not destroyed under it (rclpy would print "The following exception was never
+    retrieved: cannot use Destroyable because destruction was requested")."""
     import signal
 
     for sig in (signal.SIGINT, signal.SIGTERM):
-        proc = _start_slow(0.5)
+        proc = _start_slow(0.5, threads)
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
         assert out.split() == ["done", "closed"]  # the callback was not cut short
-        assert "Traceback" not in err and "Exception" not in err
+        assert "Traceback" not in err and "xception" not in err, err
 
 
 def test_a_second_ctrl_c_stops_at_once():
@@ -98,3 +107,65 @@ def test_a_second_ctrl_c_stops_at_once():
     out, err = proc.communicate(timeout=30)  # well before the 60 s callback ends
     assert proc.returncode == 0, err
     assert "done" not in out.split() and "closed" in out.split()
+
+
+def test_the_threaded_executor_runs_one_group_while_another_is_busy_without_spinning():
+    """A callback of one group runs on while another group's sleeps: a 100 Hz topic is
+    taken as it comes, and the executor waits for work instead of handing a callback to its
+    threads again and again (rclpy's MultiThreadedExecutor in Jazzy took 3 of the 100
+    messages here)."""
+    import threading
+    import time
+
+    import rclpy
+    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+    from std_msgs.msg import String
+
+    from chair_perception.nodes.common import ThreadedExecutor
+
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    executor = None
+    try:
+        node = rclpy.create_node("busy", context=ctx)
+        fast_calls: list[float] = []
+        during: list[int] = []
+
+        def slow() -> None:
+            before = len(fast_calls)
+            time.sleep(1.0)
+            during.append(len(fast_calls) - before)
+            slow_timer.cancel()
+
+        slow_timer = node.create_timer(0.05, slow)
+        node.create_timer(0.05, lambda: None)  # in the slow one's group, as the verifier's flush
+        node.create_subscription(String, "fast", lambda _: fast_calls.append(time.monotonic()),
+                                 50, callback_group=MutuallyExclusiveCallbackGroup())
+        source = rclpy.create_node("source", context=ctx)
+        pub = source.create_publisher(String, "fast", 50)
+        sending = threading.Event()
+
+        def send() -> None:  # 100 Hz until the slow callback is over
+            while not sending.is_set():
+                pub.publish(String(data="x"))
+                time.sleep(0.01)
+
+        sender = threading.Thread(target=send, daemon=True)
+        sender.start()
+        executor = ThreadedExecutor(2, context=ctx)
+        executor.add_node(node)
+        wakes = 0
+        deadline = time.monotonic() + 10.0
+        while not during and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+            wakes += 1
+        sending.set()
+        sender.join()
+        assert during, "the slow callback never ended"
+        assert during[0] >= 50, during  # about 100 while the other group slept a second
+        assert wakes < 20 * len(fast_calls), (wakes, len(fast_calls))
+        assert executor.wait_for_callbacks(2.0) == []
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown(context=ctx)

@@ -168,16 +168,26 @@ def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
                 or any(p.get_subscription_count() == 0 for p in part_pubs.values())):
             time.sleep(0.05)
         time.sleep(0.3)
+        stop_odom = threading.Event()
+
+        def publish_odom() -> None:  # 50 Hz until the verification is over (at most 4 s:
+            for k in range(200):     # the buffer keeps 5 s, so none is dropped meanwhile)
+                if stop_odom.is_set():
+                    return
+                odom_pub.publish(pose_to_odometry(10.0 + 0.02 * k, [0.02 * k, 0.0, 0.0],
+                                                  [0.0, 0.0, 0.0, 1.0]))
+                time.sleep(0.02)
+
+        odom_thread = threading.Thread(target=publish_odom, daemon=True)
+        odom_thread.start()
         tables = chair_tables()
         for t, pub in part_pubs.items():
             pub.publish(make_cloud(tables[t], make_header("odom", 10.0)))
-        for k in range(75):  # 50 Hz for 1.5 s, while the stamp is verified
-            odom_pub.publish(pose_to_odometry(10.0 + 0.02 * k, [0.02 * k, 0.0, 0.0],
-                                              [0.0, 0.0, 0.0, 1.0]))
-            time.sleep(0.02)
         deadline = time.monotonic() + 10.0
         while not taken_while_verifying and time.monotonic() < deadline:
             time.sleep(0.05)
+        stop_odom.set()
+        odom_thread.join()
         assert taken_while_verifying, "the parts' stamp was never verified"
         # About 50 messages arrive during the second the verification sleeps.
         assert taken_while_verifying[0] >= 30, taken_while_verifying

@@ -14,6 +14,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
 import rclpy
@@ -30,8 +31,9 @@ from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import (
     Executor,
     ExternalShutdownException,
-    MultiThreadedExecutor,
+    ShutdownException,
     SingleThreadedExecutor,
+    TimeoutException,
 )
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -73,6 +75,8 @@ OUTPUT_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+#: How long a stopping node waits for the callbacks running on its executor's threads.
+CALLBACK_DRAIN_S = 10.0
 
 
 def stamp_to_seconds(stamp: TimeMsg) -> float:
@@ -430,12 +434,82 @@ def node_executor(node: Node) -> Executor:
     (odometry) in a callback group of its own and asks for two threads, so that input is
     taken while a long callback runs instead of waiting in its queue — rclpy takes one message
     a subscription each time it waits, so behind a slow callback a 30 Hz topic falls behind
-    and its queue overflows. Callbacks of one group never run at once.
+    and its queue overflows. Callbacks of one group never run at once. The threads are a
+    :class:`ThreadedExecutor`'s, not rclpy's ``MultiThreadedExecutor`` (see there).
     """
     threads = int(getattr(node, "executor_threads", 1))
     if threads > 1:
-        return MultiThreadedExecutor(num_threads=threads, context=node.context)
+        return ThreadedExecutor(num_threads=threads, context=node.context)
     return SingleThreadedExecutor(context=node.context)
+
+
+class ThreadedExecutor(Executor):
+    """Callbacks on a pool of threads, as rclpy's ``MultiThreadedExecutor``, without two of
+    its faults in Jazzy. It hands a callback to its pool again each time it wakes until a
+    thread has begun it, a busy loop that holds the interpreter while a long callback runs
+    (odometry taken at a few hertz of 30 while a stamp was verified); here a callback handed
+    once is waited for. And its ``shutdown`` returns while callbacks run: one that runs on
+    while its node is destroyed fails ("cannot use Destroyable because destruction was
+    requested", printed at exit); :meth:`wait_for_callbacks` waits for them first, as
+    ``run_node`` does before it closes the node. Built on ``wait_for_ready_callbacks``, the
+    way rclpy's ``Executor`` says custom executors are."""
+
+    def __init__(self, num_threads: int, *, context: Any = None) -> None:
+        super().__init__(context=context)
+        self._pool = ThreadPoolExecutor(max_workers=num_threads,
+                                        thread_name_prefix="callbacks")
+        self._handed: dict[Any, threading.Event] = {}  # task -> begun by a pool thread
+        self._handed_lock = threading.Lock()
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        try:
+            task, _, _ = self.wait_for_ready_callbacks(timeout_sec=timeout_sec)
+        except (ShutdownException, TimeoutException):
+            return
+        with self._handed_lock:
+            begun = self._handed.get(task)
+            if begun is None or begun.is_set():  # new, or a coroutine to resume
+                begun = threading.Event()
+                self._handed[task] = begun
+                self._pool.submit(self._run, task, begun)
+                begun = None
+        if begun is not None:
+            begun.wait(0.1)  # handed already and not begun: wait instead of handing it again
+        self._collect()
+
+    def spin_once_until_future_complete(self, future: Any,
+                                        timeout_sec: float | None = None) -> None:
+        future.add_done_callback(lambda _: self.wake())
+        self.spin_once(timeout_sec)
+
+    @staticmethod
+    def _run(task: Any, begun: threading.Event) -> None:
+        begun.set()
+        task()
+
+    def _collect(self) -> None:
+        """Forget finished callbacks; raise the first one's exception (as a spin would)."""
+        with self._handed_lock:
+            done = [t for t in self._handed if t.done()]
+            for t in done:
+                del self._handed[t]
+        for t in done:
+            t.result()
+
+    def wait_for_callbacks(self, timeout_s: float) -> list[BaseException]:
+        """Wait up to ``timeout_s`` for the running callbacks; the exceptions they raised."""
+        end = time.monotonic() + timeout_s
+        with self._handed_lock:
+            tasks = list(self._handed)
+        for task in tasks:
+            while not task.done() and time.monotonic() < end:
+                time.sleep(0.01)
+        return [exc for task in tasks if task.done() and (exc := task.exception()) is not None]
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        finished = super().shutdown(timeout_sec)
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        return finished
 
 
 def run_node(
@@ -520,6 +594,13 @@ def run_node(
         print(f"{prefix}{text}", file=sys.stderr, flush=True)
         code = 2
     finally:
+        if isinstance(executor, ThreadedExecutor) and node is not None:
+            try:
+                errors = executor.wait_for_callbacks(CALLBACK_DRAIN_S)
+            except KeyboardInterrupt:  # a second Ctrl-C: stop at once
+                errors = []
+            for exc in errors:
+                node.get_logger().error(f"a callback failed while stopping: {exc!r}")
         if node is not None:
             close = getattr(node, "close", None)
             if callable(close):
