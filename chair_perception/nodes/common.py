@@ -447,12 +447,13 @@ class ThreadedExecutor(Executor):
     """Callbacks on a pool of threads, as rclpy's ``MultiThreadedExecutor``, without two of
     its faults in Jazzy. It hands a callback to its pool again each time it wakes until a
     thread has begun it, a busy loop that holds the interpreter while a long callback runs
-    (odometry taken at a few hertz of 30 while a stamp was verified); here a callback handed
-    once is waited for. And its ``shutdown`` returns while callbacks run: one that runs on
-    while its node is destroyed fails ("cannot use Destroyable because destruction was
-    requested", printed at exit); :meth:`wait_for_callbacks` waits for them first, as
-    ``run_node`` does before it closes the node. Built on ``wait_for_ready_callbacks``, the
-    way rclpy's ``Executor`` says custom executors are."""
+    (in the verifier's test 0–29 of 50 odometry messages were taken during a one-second
+    verification); here a callback handed once is waited for. And its ``shutdown`` returns
+    while callbacks run: one that runs on while its node is destroyed fails ("cannot use
+    Destroyable because destruction was requested", printed at exit);
+    :meth:`wait_for_callbacks` waits for them first, as ``run_node`` does before it closes the
+    node. Built on ``wait_for_ready_callbacks``, the way rclpy's ``Executor`` says custom
+    executors are."""
 
     def __init__(self, num_threads: int, *, context: Any = None) -> None:
         super().__init__(context=context)

@@ -40,7 +40,7 @@ a verification takes tens of milliseconds, and rclpy takes one message a subscri
 time it waits, so behind it a 30 Hz ``/odom`` fell behind, overflowed its queue, and a stamp
 found no odometry covering it — its in-view test and line of sight skipped. The two threads
 are :class:`~chair_perception.nodes.common.ThreadedExecutor`'s: on rclpy's own
-``MultiThreadedExecutor`` the node's test took as few as 0–26 of the 50 odometry messages
+``MultiThreadedExecutor`` the node's test took as few as 0–29 of the 50 odometry messages
 sent while a stamp was verified for a second (it hands a waiting callback to its threads
 again each time it wakes: a busy loop that holds the interpreter).
 """
