@@ -36,6 +36,7 @@ from rclpy.executors import (
     TimeoutException,
 )
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -450,10 +451,10 @@ class ThreadedExecutor(Executor):
     (in the verifier's test 0–29 of 50 odometry messages were taken during a one-second
     verification); here a callback handed once is waited for. And its ``shutdown`` returns
     while callbacks run: one that runs on while its node is destroyed fails ("cannot use
-    Destroyable because destruction was requested", printed at exit);
-    :meth:`wait_for_callbacks` waits for them first, as ``run_node`` does before it closes the
-    node. Built on ``wait_for_ready_callbacks``, the way rclpy's ``Executor`` says custom
-    executors are."""
+    Destroyable because destruction was requested", printed at exit); this one's waits for
+    them, as rclpy's ``Executor.shutdown`` says it should, and ``run_node`` shuts the executor
+    down before it closes the node. Built on ``wait_for_ready_callbacks``, the way rclpy's
+    ``Executor`` says custom executors are."""
 
     def __init__(self, num_threads: int, *, context: Any = None) -> None:
         super().__init__(context=context)
@@ -508,7 +509,15 @@ class ThreadedExecutor(Executor):
         return [exc for task in tasks if task.done() and (exc := task.exception()) is not None]
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
-        finished = super().shutdown(timeout_sec)
+        """Wait up to ``timeout_sec`` (``None``: as long as it takes) for the running callbacks,
+        logging what they raised, then stop; whether they all finished."""
+        wait_s = float("inf") if timeout_sec is None or timeout_sec < 0 else timeout_sec
+        for exc in self.wait_for_callbacks(wait_s):
+            get_logger("executor").error(
+                f"a callback failed while stopping: {exc!r}")
+        with self._handed_lock:
+            finished = all(t.done() for t in self._handed)
+        finished = super().shutdown(0) and finished
         self._pool.shutdown(wait=False, cancel_futures=True)
         return finished
 
@@ -595,22 +604,16 @@ def run_node(
         print(f"{prefix}{text}", file=sys.stderr, flush=True)
         code = 2
     finally:
-        if isinstance(executor, ThreadedExecutor) and node is not None:
+        if executor is not None:  # first, so no callback runs on as the node is destroyed
             try:
-                errors = executor.wait_for_callbacks(CALLBACK_DRAIN_S)
+                executor.shutdown(timeout_sec=CALLBACK_DRAIN_S)
             except KeyboardInterrupt:  # a second Ctrl-C: stop at once
-                errors = []
-            for exc in errors:
-                node.get_logger().error(f"a callback failed while stopping: {exc!r}")
+                pass
         if node is not None:
             close = getattr(node, "close", None)
             if callable(close):
                 close()
-            if executor is not None:
-                executor.remove_node(node)
             node.destroy_node()
-        if executor is not None:
-            executor.shutdown(timeout_sec=0.5)
         rclpy.try_shutdown()
         for s, handler in previous.items():
             signal.signal(s, handler)
