@@ -141,6 +141,7 @@ def test_a_recording_of_chairs_scores_as_its_lines(tmp_path: Path) -> None:
     assert fa["in_view_recall"] == fb["in_view_recall"] == pytest.approx(10 / 13)
     assert fa["false_chairs_per_frame"] == fb["false_chairs_per_frame"] == pytest.approx(1 / 20)
     assert fa["yaw_error_deg_median"] == pytest.approx(fb["yaw_error_deg_median"])
+    assert fa["parts"] == fb["parts"] == {}  # not measured, rather than a recall of 0
     empty = tmp_path / "empty"
     with BagWriter(empty) as w:
         w.add_topic("/odom", "nav_msgs/msg/Odometry")

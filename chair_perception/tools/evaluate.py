@@ -6,7 +6,8 @@ several pairs (``evaluate A.jsonl B.jsonl --truth A/ --truth B/``) or a folder o
 ``<sub>/detections.jsonl`` or ``DIR/<sub>.jsonl``). A detections argument may also be a
 recording of the graph (a rosbag2 folder or ``.mcap`` file with ``/chairs``, as ``launch
 --record`` writes it): each ``/chairs`` message is one line, its header stamp and each pose's
-position and yaw (a PoseArray carries no score and no parts, so the part figures are empty).
+position and yaw (a PoseArray carries no score and no parts, so the part figures are empty:
+parts are scored only for chairs whose line lists them).
 
 Every detection line (the chair map after one cloud, odom frame) is compared with the ground
 truth of the frame with that stamp, moved into odom with the frame's ``T_odom_world``. Reported
@@ -301,8 +302,8 @@ def evaluate_scene(
                 abs(math.degrees(math.remainder(yaw - true_yaw[c], 2 * math.pi)))
             )
             first_detected.setdefault(chair_ids[c], k)
-            _match_parts(score, list(reported[r].get("parts", [])),
-                         chairs[c].transformed(t))
+            if "parts" in reported[r]:  # a /chairs PoseArray has none: nothing to score
+                _match_parts(score, list(reported[r]["parts"]), chairs[c].transformed(t))
         last_pairs = set(paired_truth)
     for j, cid in enumerate(chair_ids):
         if view_counts[-1, j] >= min_view_frames:
