@@ -350,28 +350,41 @@ def test_centred_births_sit_on_the_board_and_follow_its_axis(yaw):
     np.testing.assert_array_equal(same_draws.boxes[:, 6], plain.boxes[:, 6])  # random yaw
 
 
-def test_centring_over_x_sorted_voxels_reads_a_slab_and_gives_the_same_bits():
-    from chair_perception.core.particle_filter import _centre_on_voxels
+def test_centring_over_grid_rows_reads_only_near_runs_and_gives_the_same_bits():
+    from chair_perception.core.particle_filter import _centre_on_voxels, grid_rows
 
     rng = np.random.default_rng(4)
-    # Clusters and a scatter, with ties in x (voxel centres share grid columns).
+    # Clusters and a scatter, with ties in x and y (voxel centres share grid columns).
     pts = np.concatenate([rng.normal([1.0, 0.5, 0.8], 0.08, (400, 3)),
                           rng.normal([2.2, -0.3, 0.6], 0.05, (300, 3)),
                           rng.uniform([-1, -2, 0], [4, 2, 1.5], (800, 3))])
-    pts[:, 0] = np.round(pts[:, 0] / 0.015) * 0.015
-    pts = pts[np.argsort(pts[:, 0], kind="stable")]
+    pts[:, :2] = np.round(pts[:, :2] / 0.015) * 0.015
+    pts = pts[np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))]  # as the grid index (i, j, k)
+    rows = grid_rows(pts)
+    assert rows[0] == 0 and rows[-1] == len(pts) and len(rows) > 100
+    assert np.all(np.diff(pts[rows[:-1], 0]) > 0)
     boxes = np.zeros((200, 7))
     boxes[:, :3] = rng.uniform([-1, -2, 0.3], [4, 2, 1.2], (200, 3))
     boxes[:50, :2] = rng.normal([1.0, 0.5], 0.1, (50, 2))
     boxes[:, 3:6] = [0.4, 0.05, 0.4]
     out = []
-    for x_sorted in (False, True):
+    for r in (np.zeros(0, dtype=np.int64), rows):
         b, yaw, el = boxes.copy(), np.empty(200), np.empty(200)
-        _centre_on_voxels(b, pts, 0.2, 0.035, 4, yaw, el, x_sorted)
+        _centre_on_voxels(b, pts, 0.2, 0.035, 4, yaw, el, r)
         out.append((b, yaw, el))
-    for full, slab in zip(out[0], out[1], strict=True):
-        np.testing.assert_array_equal(full, slab)
+    for full, by_rows in zip(out[0], out[1], strict=True):
+        np.testing.assert_array_equal(full, by_rows)
     assert np.mean(np.hypot(*(out[1][0][:50, :2] - [1.0, 0.5]).T)) < 0.05  # moved onto it
+
+
+def test_grid_rows_are_empty_unless_the_points_come_in_grid_order():
+    from chair_perception.core.particle_filter import grid_rows
+
+    pts = np.array([[0.0, 0.0, 0.1], [0.0, 0.3, 0.1], [0.5, -1.0, 0.1], [0.5, 0.2, 0.1]])
+    np.testing.assert_array_equal(grid_rows(pts), [0, 2, 4])
+    assert grid_rows(pts[::-1]).size == 0            # x decreases
+    assert grid_rows(pts[[1, 0, 2, 3]]).size == 0    # y decreases within a row
+    assert grid_rows(np.zeros((0, 3))).size == 0
 
 
 @pytest.mark.parametrize("r", [2, 3, 4])

@@ -500,12 +500,9 @@ def birth_candidates(frame: VoxelFrame, config: PartFilterConfig, rng: np.random
         pts = np.ascontiguousarray(centers[band], dtype=np.float64)
         yaw = np.empty(c)
         elongation = np.empty(c)
-        # Voxels come sorted by their grid index (i, j, k), so x never decreases along them;
-        # the kernel then reads only the slab of x within the radius (same sums, same order).
-        x_sorted = bool(np.all(pts[1:, 0] >= pts[:-1, 0]))
         _centre_on_voxels(boxes, pts, 0.5 * float(max(typical[0], typical[1])),
                           0.5 * float(vs[2]), int(config.birth_centering_iterations), yaw,
-                          elongation, x_sorted)
+                          elongation, grid_rows(pts))
         if model.has_yaw and config.birth_yaw_from_voxels:
             turn = elongation > _ELONGATED
             boxes[turn, 6] = (yaw[turn] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
@@ -517,43 +514,68 @@ def birth_candidates(frame: VoxelFrame, config: PartFilterConfig, rng: np.random
 _ELONGATED = 0.3
 
 
+def grid_rows(points: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Where the rows of ``points`` (V, 3) start, for :func:`_centre_on_voxels`: the indices
+    (R + 1,) at which x changes, with the end last, when x never decreases along the points
+    and y never decreases within a row of equal x — as voxel centres sorted by their grid
+    index (i, j, k) come. Empty otherwise (the kernel then reads every point)."""
+    x, y = points[:, 0], points[:, 1]
+    if len(x) == 0 or np.any(x[1:] < x[:-1]):
+        return np.zeros(0, dtype=np.int64)
+    new_row = x[1:] != x[:-1]
+    if np.any((y[1:] < y[:-1]) & ~new_row):
+        return np.zeros(0, dtype=np.int64)
+    return np.concatenate(([0], np.flatnonzero(new_row) + 1, [len(x)])).astype(np.int64)
+
+
 @numba.njit(cache=True)
 def _centre_on_voxels(boxes: NDArray[np.float64], points: NDArray[np.float64], radius: float,
                       min_half_height: float, iterations: int, yaw: NDArray[np.float64],
-                      elongation: NDArray[np.float64], x_sorted: bool = False) -> None:
+                      elongation: NDArray[np.float64], rows: NDArray[np.int64]) -> None:
     """Mean shift of each box centre (in place) to the centroid of ``points`` (V, 3) within
     ``radius`` horizontally and the box's half height (at least ``min_half_height``)
     vertically, ``iterations`` times (a box with no point near stays); ``yaw`` /
     ``elongation`` get the main horizontal axis of the last neighbourhood and
-    (λ1 − λ2)/(λ1 + λ2) of its covariance (0 with fewer than 3 points). With ``x_sorted``
-    (``points[:, 0]`` non-decreasing) only the points with x within the radius (and a hair)
-    are visited, in the same order: the result is the same to the bit."""
+    (λ1 − λ2)/(λ1 + λ2) of its covariance (0 with fewer than 3 points). With ``rows``
+    (:func:`grid_rows`, not empty) only the rows of x within the radius (and a hair) are
+    visited, and in each only the run of y within it, in the same order as a full pass: the
+    result is the same to the bit."""
     r2 = radius * radius
     reach = radius * (1.0 + 1e-9) + 1e-12
-    xs = points[:, 0]
+    n_rows = rows.shape[0] - 1
+    xs = np.ascontiguousarray(points[:, 0])
+    ys = np.ascontiguousarray(points[:, 1])
+    row_x = xs[rows[:-1]] if n_rows > 0 else xs[:0]
     for b in range(boxes.shape[0]):
         x, y, z = boxes[b, 0], boxes[b, 1], boxes[b, 2]
         half_height = max(0.5 * boxes[b, 5], min_half_height)
+        sx = sy = sz = 0.0
         sxx = syy = sxy = 0.0
         n = 0
         for _ in range(iterations):
             sx = sy = sz = 0.0
             sxx = syy = sxy = 0.0
             n = 0
-            first, last = 0, points.shape[0]
-            if x_sorted:
-                first = np.searchsorted(xs, x - reach)
-                last = np.searchsorted(xs, x + reach, side="right")
-            for v in range(first, last):
-                dx, dy = points[v, 0] - x, points[v, 1] - y
-                if dx * dx + dy * dy <= r2 and abs(points[v, 2] - z) <= half_height:
-                    sx += dx
-                    sy += dy
-                    sz += points[v, 2] - z
-                    sxx += dx * dx
-                    syy += dy * dy
-                    sxy += dx * dy
-                    n += 1
+            r_first, r_last = 0, 1
+            if n_rows > 0:
+                r_first = np.searchsorted(row_x, x - reach)
+                r_last = np.searchsorted(row_x, x + reach, side="right")
+            for r in range(r_first, r_last):
+                first, last = 0, points.shape[0]
+                if n_rows > 0:
+                    s, e = rows[r], rows[r + 1]
+                    first = s + np.searchsorted(ys[s:e], y - reach)
+                    last = s + np.searchsorted(ys[s:e], y + reach, side="right")
+                for v in range(first, last):
+                    dx, dy = xs[v] - x, ys[v] - y
+                    if dx * dx + dy * dy <= r2 and abs(points[v, 2] - z) <= half_height:
+                        sx += dx
+                        sy += dy
+                        sz += points[v, 2] - z
+                        sxx += dx * dx
+                        syy += dy * dy
+                        sxy += dx * dy
+                        n += 1
             if n == 0:
                 break
             mx, my = sx / n, sy / n
@@ -1010,5 +1032,6 @@ def warmup(threads: int = 1) -> None:
     state = predict_parts(ParticleState.empty(4, 2), cfg.transition(), proposal, cfg,
                           np.random.default_rng(0))
     predict_parts(state, cfg.transition(), None, cfg, np.random.default_rng(0))
-    _centre_on_voxels(np.zeros((1, 7)), np.zeros((3, 3)), 0.2, 0.035, 2, np.zeros(1),
-                      np.zeros(1), True)
+    points = np.zeros((3, 3))
+    _centre_on_voxels(np.zeros((1, 7)), points, 0.2, 0.035, 2, np.zeros(1), np.zeros(1),
+                      grid_rows(points))
