@@ -1,5 +1,7 @@
 """Box features against a brute-force computation over every cell of the box."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -214,3 +216,27 @@ def test_threads_give_the_serial_features(step):
     np.testing.assert_array_equal(box_features(index, boxes[:5], spec, threads=2),
                                   serial[:5])
     assert box_features(index, boxes[:0], spec, threads=2).shape == (0, n_features(spec))
+
+
+@pytest.mark.parametrize("step", [0.0, 0.03])
+def test_a_walk_stopped_over_the_box_gives_the_bits_of_a_whole_walk(step):
+    # Voxels in grid order: each column's walk ends above the last layer a box counts, with
+    # the features of walking every voxel; in any other order the index says so and the
+    # walk reads them all.
+    rng = np.random.default_rng(12)
+    frame = _random_frame(rng, 6000)
+    spec = FeatureSpec(sample_step_m=step)
+    index = VoxelIndex.from_frame(frame, spec)
+    assert index.k_ascending
+    n = 200
+    boxes = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(0.1, 1.2, n),
+                             rng.uniform(0.03, 0.5, (n, 3)), rng.uniform(-1.5, 1.5, n)])
+    stopped = box_features(index, boxes, spec)
+    whole = box_features(dataclasses.replace(index, k_ascending=False), boxes, spec)
+    np.testing.assert_array_equal(stopped, whole)
+    order = rng.permutation(len(frame))
+    shuffled = VoxelFrame(1.0, SIZE, frame.ijk[order], frame.counts[order],
+                          frame.shape_factors[order])
+    shuffled_index = VoxelIndex.from_frame(shuffled, spec)
+    assert not shuffled_index.k_ascending
+    np.testing.assert_allclose(box_features(shuffled_index, boxes, spec), stopped, atol=1e-12)

@@ -156,7 +156,7 @@ def n_features(spec: FeatureSpec | None = None) -> int:
 @numba.njit(cache=True)
 def _build_columns(ijk: NDArray[np.int32], bins_in: NDArray[np.int32], imin: int, jmin: int,
                    ni: int, nj: int) -> tuple[NDArray[np.int32], NDArray[np.int32],
-                                              NDArray[np.int32]]:
+                                              NDArray[np.int32], bool]:
     v = ijk.shape[0]
     start = np.zeros(ni * nj + 1, dtype=np.int32)
     for n in range(v):
@@ -167,15 +167,18 @@ def _build_columns(ijk: NDArray[np.int32], bins_in: NDArray[np.int32], imin: int
     fill = start[:-1].copy()
     k_sorted = np.empty(v, dtype=np.int32)
     bins = np.empty((v, 3), dtype=np.int32)
+    ascending = True
     for n in range(v):
         col = (ijk[n, 0] - imin) * nj + (ijk[n, 1] - jmin)
         dst = fill[col]
         fill[col] += 1
+        if dst > start[col] and ijk[n, 2] < k_sorted[dst - 1]:
+            ascending = False
         k_sorted[dst] = ijk[n, 2]
         bins[dst, 0] = bins_in[n, 0]
         bins[dst, 1] = bins_in[n, 1]
         bins[dst, 2] = bins_in[n, 2]
-    return start, k_sorted, bins
+    return start, k_sorted, bins, ascending
 
 
 @dataclass(frozen=True)
@@ -184,7 +187,9 @@ class VoxelIndex:
 
     ``col_start`` (ni·nj + 1,) int32: voxels of column (i, j) are ``[col_start[c],
     col_start[c+1])`` of ``k_sorted``/``bins`` with ``c = (i − i0)·nj + (j − j0)``.
-    ``bins`` (V, 3) int32: histogram bin of each shape factor.
+    ``bins`` (V, 3) int32: histogram bin of each shape factor. ``k_ascending``: k never
+    decreases within a column (voxels given in grid order, as the preprocessor's are); the
+    kernels then stop a column's walk above the last layer a box counts.
     """
 
     voxel_size_m: NDArray[np.float64]
@@ -196,6 +201,7 @@ class VoxelIndex:
     k_sorted: NDArray[np.int32]
     bins: NDArray[np.int32]
     n_bins: int
+    k_ascending: bool = False
 
     @staticmethod
     def build(ijk: ArrayLike, shape_factors: ArrayLike, voxel_size_m: ArrayLike,
@@ -223,9 +229,9 @@ class VoxelIndex:
             raise ValueError(
                 f"voxel set spans {ni}×{nj} columns; too large to index (outliers?)"
             )
-        start, k_sorted, bins = _build_columns(ijk_a, np.ascontiguousarray(bins_in), i0, j0,
-                                               ni, nj)
-        return VoxelIndex(size, i0, j0, ni, nj, start, k_sorted, bins, n_bins)
+        start, k_sorted, bins, ascending = _build_columns(
+            ijk_a, np.ascontiguousarray(bins_in), i0, j0, ni, nj)
+        return VoxelIndex(size, i0, j0, ni, nj, start, k_sorted, bins, n_bins, bool(ascending))
 
     @staticmethod
     def from_frame(frame: VoxelFrame, spec: FeatureSpec | None = None,
@@ -275,12 +281,25 @@ def _layers(cz: float, hz: float, dz: float, shell_h: float
     return k0, k1, max(ka0, k1 + 1), ka1, kb0, min(kb1, k0 - 1)
 
 
+#: A layer no column reaches.
+_NO_STOP = 2**31 - 1
+
+
+@numba.njit(cache=True, inline="always")
+def _stops(k1: int, ka1: int, k_ascending: bool) -> tuple[int, int]:
+    """The last layer a footprint column and a ring column of a box count (its top layer, or
+    the top of the shell above it): a column's walk ends over it when k ascends."""
+    if not k_ascending:
+        return _NO_STOP, _NO_STOP
+    return max(k1, ka1), k1
+
+
 @numba.njit(cache=True, inline="always")
 def _walk_column(out: NDArray[np.float64], b: int, col_start: NDArray[np.int32],
                  k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int, col: int,
                  inside: bool, u: float, v: float, k0: int, k1: int, ka0: int, ka1: int,
                  kb0: int, kb1: int, dz: float, cz: float,
-                 counts: tuple[int, int, int, int], sums: _Sums,
+                 counts: tuple[int, int, int, int], sums: _Sums, k_stop: int,
                  ) -> tuple[bool, tuple[int, int, int, int], _Sums]:
     """Adds the voxels of column ``col`` at (u, v) in box ``b``'s frame.
 
@@ -288,12 +307,17 @@ def _walk_column(out: NDArray[np.float64], b: int, col_start: NDArray[np.int32],
     the box's layers, counts above and below; outside it (the ring): the side count.
     ``counts`` is (occ, side, above, below), ``sums`` (su, sv, sw, suu, svv, sww, suv, slin,
     spla); returns whether a voxel of the column is in the box, and both updated (scalars
-    rather than an array, so that the sums stay in registers once inlined).
+    rather than an array, so that the sums stay in registers once inlined). The walk ends at
+    a layer over ``k_stop`` (the column's k ascending: none after it counts).
     """
     occ, side, above, below = counts
     su, sv, sw, suu, svv, sww, suv, slin, spla = sums
     hit = False
-    for n in range(col_start[col], col_start[col + 1]):
+    m = col_start[col]
+    end = col_start[col + 1]
+    while m < end and k_sorted[m] <= k_stop:
+        n = m
+        m += 1
         k = k_sorted[n]
         if inside:
             if k0 <= k <= k1:
@@ -409,7 +433,8 @@ def _row_span(x: float, c: float, s: float, ex: float, ey: float, cy: float, dy:
 def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.float64], i0: int,
                          j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
                          k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int,
-                         margin: float, shell_h: float) -> NDArray[np.float64]:
+                         margin: float, shell_h: float,
+                         k_ascending: bool) -> NDArray[np.float64]:
     # The output is allocated here, not passed in: LLVM then knows it aliases no input and
     # keeps the column tables out of the inner loop's reloads (~25 % faster).
     nb = boxes.shape[0]
@@ -427,6 +452,7 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
         ja = int(math.ceil((cy - ry) / dy - 0.5))  # noqa: RUF046
         jb = int(math.floor((cy + ry) / dy - 0.5))  # noqa: RUF046
         k0, k1, ka0, ka1, kb0, kb1 = _layers(cz, hz, dz, shell_h)
+        stop_in, stop_ring = _stops(k1, ka1, k_ascending)
         nk = max(0, k1 - k0 + 1)
         nka = max(0, ka1 - ka0 + 1)
         nkb = max(0, kb1 - kb0 + 1)
@@ -458,7 +484,8 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                 col = ii * nj + jj
                 hit, counts, sums = _walk_column(
                     out, b, col_start, k_sorted, bins, n_bins, col, inside, u, v,
-                    k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums)
+                    k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums,
+                    stop_in if inside else stop_ring)
                 if hit:
                     ncol_hit += 1
         _write_features(out, b, n_bins, counts, sums, ncol_in, ncol_hit, ncol_shell, nk, nka,
@@ -471,7 +498,8 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                                  i0: int, j0: int, ni: int, nj: int,
                                  col_start: NDArray[np.int32], k_sorted: NDArray[np.int32],
                                  bins: NDArray[np.int32], n_bins: int, margin: float,
-                                 shell_h: float, step: float) -> NDArray[np.float64]:
+                                 shell_h: float, k_ascending: bool,
+                                 step: float) -> NDArray[np.float64]:
     """:func:`_box_features_kernel` on a sampled footprint (``FeatureSpec.sample_step_m``)."""
     nb = boxes.shape[0]
     out = np.zeros((nb, 3 * n_bins + _N_GEOMETRIC))
@@ -482,6 +510,7 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
         c, s = math.cos(boxes[b, 6]), math.sin(boxes[b, 6])
         ex, ey = hx + margin, hy + margin
         k0, k1, ka0, ka1, kb0, kb1 = _layers(cz, hz, dz, shell_h)
+        stop_in, stop_ring = _stops(k1, ka1, k_ascending)
         nk = max(0, k1 - k0 + 1)
         nka = max(0, ka1 - ka0 + 1)
         nkb = max(0, kb1 - kb0 + 1)
@@ -517,7 +546,8 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                     col = ii * nj + jj
                     hit, counts, sums = _walk_column(
                         out, b, col_start, k_sorted, bins, n_bins, col, inside, u, v,
-                        k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums)
+                        k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums,
+                    stop_in if inside else stop_ring)
                     if hit:
                         ncol_hit += 1
         _write_features(out, b, n_bins, counts, sums, ncol_in, ncol_hit, ncol_shell, nk, nka,
@@ -530,7 +560,8 @@ def _box_features_parallel(boxes: NDArray[np.float64], bounds: NDArray[np.int64]
                            out: NDArray[np.float64], voxel_size: NDArray[np.float64], i0: int,
                            j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
                            k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int,
-                           margin: float, shell_h: float, step: float) -> None:
+                           margin: float, shell_h: float, k_ascending: bool,
+                           step: float) -> None:
     """Either kernel over the chunks ``bounds[c]`` … ``bounds[c + 1]`` of the boxes, one
     numba thread a chunk (every row depends on its box alone: the result is the serial one)."""
     for c in numba.prange(bounds.shape[0] - 1):
@@ -538,11 +569,11 @@ def _box_features_parallel(boxes: NDArray[np.float64], bounds: NDArray[np.int64]
         if step > 0.0:
             out[lo:hi] = _box_features_sampled_kernel(boxes[lo:hi], voxel_size, i0, j0, ni, nj,
                                                       col_start, k_sorted, bins, n_bins,
-                                                      margin, shell_h, step)
+                                                      margin, shell_h, k_ascending, step)
         else:
             out[lo:hi] = _box_features_kernel(boxes[lo:hi], voxel_size, i0, j0, ni, nj,
                                               col_start, k_sorted, bins, n_bins, margin,
-                                              shell_h)
+                                              shell_h, k_ascending)
 
 
 #: Fewer boxes than this a thread are not worth a parallel launch.
@@ -568,7 +599,7 @@ def box_features(index: VoxelIndex, boxes: ArrayLike, spec: FeatureSpec | None =
     nb = b.shape[0]
     grid = (index.voxel_size_m, index.i0, index.j0, index.ni, index.nj, index.col_start,
             index.k_sorted, index.bins, spec.n_bins, float(spec.shell_margin_m),
-            float(spec.shell_height_m))
+            float(spec.shell_height_m), bool(index.k_ascending))
     step = float(spec.sample_step_m)
     chunks = min(int(threads), nb // _MIN_BOXES_A_THREAD)
     if chunks > 1:
