@@ -240,3 +240,37 @@ def test_a_walk_stopped_over_the_box_gives_the_bits_of_a_whole_walk(step):
     shuffled_index = VoxelIndex.from_frame(shuffled, spec)
     assert not shuffled_index.k_ascending
     np.testing.assert_allclose(box_features(shuffled_index, boxes, spec), stopped, atol=1e-12)
+
+
+@pytest.mark.parametrize("step", [0.0, 0.03])
+def test_a_ring_counted_from_layer_words_gives_the_bits_of_its_walk(step):
+    # Within 64 layers the index holds a word a column and the ring is counted from it;
+    # without the words (a frame over 64 layers high) the walk gives the same features.
+    rng = np.random.default_rng(13)
+    frame = _random_frame(rng, 6000)
+    spec = FeatureSpec(sample_step_m=step)
+    index = VoxelIndex.from_frame(frame, spec)
+    assert index.layer_masks.shape == (index.ni * index.nj,)
+    n = 200
+    boxes = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(0.1, 1.2, n),
+                             rng.uniform(0.03, 0.5, (n, 3)), rng.uniform(-1.5, 1.5, n)])
+    boxes[::3, 6] = 0.0
+    words = box_features(index, boxes, spec)
+    walked = box_features(dataclasses.replace(index, layer_masks=np.zeros(0, np.uint64)),
+                          boxes, spec)
+    np.testing.assert_array_equal(words, walked)
+    tall = VoxelFrame(1.0, SIZE, np.vstack([frame.ijk, [[0, 0, 70]]]).astype(np.int32),
+                      np.append(frame.counts, 3), np.vstack([frame.shape_factors,
+                                                             [[0.2, 0.5, 0.3]]]))
+    tall_index = VoxelIndex.from_frame(tall, spec)
+    assert tall_index.layer_masks.size == 0
+    np.testing.assert_array_equal(box_features(tall_index, boxes, spec), words)
+
+
+def test_layer_words_hold_the_layers_of_each_column():
+    ijk = np.array([[0, 0, 2], [0, 0, 5], [0, 1, 65], [1, 0, 3]], np.int32)
+    sf = np.full((4, 3), 1 / 3, np.float32)
+    index = VoxelIndex.from_frame(VoxelFrame(0.0, SIZE, ijk, np.ones(4, np.int32), sf))
+    assert index.k_base == 2
+    np.testing.assert_array_equal(index.layer_masks,
+                                  np.array([0b1001, 1 << 63, 0b10, 0], np.uint64))

@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numba
@@ -181,6 +181,25 @@ def _build_columns(ijk: NDArray[np.int32], bins_in: NDArray[np.int32], imin: int
     return start, k_sorted, bins, ascending
 
 
+@numba.njit(cache=True)
+def _layer_masks(col_start: NDArray[np.int32], k_sorted: NDArray[np.int32],
+                 k_base: int) -> NDArray[np.uint64]:
+    """Bit k − ``k_base`` of column c's word set when the column holds a voxel of layer k
+    (every layer within 64 of ``k_base``)."""
+    n_col = col_start.shape[0] - 1
+    masks = np.zeros(n_col, dtype=np.uint64)
+    for c in range(n_col):
+        m = np.uint64(0)
+        for n in range(col_start[c], col_start[c + 1]):
+            m |= np.uint64(1) << np.uint64(k_sorted[n] - k_base)
+        masks[c] = m
+    return masks
+
+
+#: Layers a column's word of :attr:`VoxelIndex.layer_masks` holds.
+_MASK_LAYERS = 64
+
+
 @dataclass(frozen=True)
 class VoxelIndex:
     """Per-frame lookup of a voxel set by (i, j) column, built once and shared by all boxes.
@@ -189,7 +208,9 @@ class VoxelIndex:
     col_start[c+1])`` of ``k_sorted``/``bins`` with ``c = (i − i0)·nj + (j − j0)``.
     ``bins`` (V, 3) int32: histogram bin of each shape factor. ``k_ascending``: k never
     decreases within a column (voxels given in grid order, as the preprocessor's are); the
-    kernels then stop a column's walk above the last layer a box counts.
+    kernels then stop a column's walk above the last layer a box counts. ``layer_masks``
+    (ni·nj,) uint64: bit k − ``k_base`` of a column set when it holds a voxel of layer k, when
+    the voxels span at most 64 layers (empty otherwise); a box's ring is counted from them.
     """
 
     voxel_size_m: NDArray[np.float64]
@@ -202,6 +223,9 @@ class VoxelIndex:
     bins: NDArray[np.int32]
     n_bins: int
     k_ascending: bool = False
+    layer_masks: NDArray[np.uint64] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.uint64))
+    k_base: int = 0
 
     @staticmethod
     def build(ijk: ArrayLike, shape_factors: ArrayLike, voxel_size_m: ArrayLike,
@@ -231,7 +255,12 @@ class VoxelIndex:
             )
         start, k_sorted, bins, ascending = _build_columns(
             ijk_a, np.ascontiguousarray(bins_in), i0, j0, ni, nj)
-        return VoxelIndex(size, i0, j0, ni, nj, start, k_sorted, bins, n_bins, bool(ascending))
+        k_base = int(ijk_a[:, 2].min()) if len(ijk_a) else 0
+        masks = np.zeros(0, dtype=np.uint64)
+        if len(ijk_a) and int(ijk_a[:, 2].max()) - k_base < _MASK_LAYERS:
+            masks = _layer_masks(start, k_sorted, k_base)
+        return VoxelIndex(size, i0, j0, ni, nj, start, k_sorted, bins, n_bins, bool(ascending),
+                          masks, k_base)
 
     @staticmethod
     def from_frame(frame: VoxelFrame, spec: FeatureSpec | None = None,
@@ -279,6 +308,28 @@ def _layers(cz: float, hz: float, dz: float, shell_h: float
     ka0, ka1 = _krange(cz + hz, cz + hz + shell_h, dz)
     kb0, kb1 = _krange(cz - hz - shell_h, cz - hz, dz)
     return k0, k1, max(ka0, k1 + 1), ka1, kb0, min(kb1, k0 - 1)
+
+
+@numba.njit(cache=True, inline="always")
+def _popcount(x: np.uint64) -> int:
+    """Set bits of a 64-bit word."""
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
+
+
+@numba.njit(cache=True, inline="always")
+def _layer_bits(k0: int, k1: int, k_base: int) -> np.uint64:
+    """The word of :attr:`VoxelIndex.layer_masks` with the bits of layers k0..k1."""
+    lo = max(k0 - k_base, 0)
+    hi = min(k1 - k_base, _MASK_LAYERS - 1)
+    if hi < lo:
+        return np.uint64(0)
+    width = hi - lo + 1
+    if width >= _MASK_LAYERS:
+        return ~np.uint64(0)
+    return ((np.uint64(1) << np.uint64(width)) - np.uint64(1)) << np.uint64(lo)
 
 
 #: A layer no column reaches.
@@ -433,13 +484,14 @@ def _row_span(x: float, c: float, s: float, ex: float, ey: float, cy: float, dy:
 def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.float64], i0: int,
                          j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
                          k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int,
-                         margin: float, shell_h: float,
-                         k_ascending: bool) -> NDArray[np.float64]:
+                         margin: float, shell_h: float, k_ascending: bool,
+                         masks: NDArray[np.uint64], k_base: int) -> NDArray[np.float64]:
     # The output is allocated here, not passed in: LLVM then knows it aliases no input and
     # keeps the column tables out of the inner loop's reloads (~25 % faster).
     nb = boxes.shape[0]
     out = np.zeros((nb, 3 * n_bins + _N_GEOMETRIC))
     dx, dy, dz = voxel_size[0], voxel_size[1], voxel_size[2]
+    use_masks = masks.shape[0] > 0
     for b in range(nb):
         cx, cy, cz = boxes[b, 0], boxes[b, 1], boxes[b, 2]
         hx, hy, hz = 0.5 * boxes[b, 3], 0.5 * boxes[b, 4], 0.5 * boxes[b, 5]
@@ -453,6 +505,9 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
         jb = int(math.floor((cy + ry) / dy - 0.5))  # noqa: RUF046
         k0, k1, ka0, ka1, kb0, kb1 = _layers(cz, hz, dz, shell_h)
         stop_in, stop_ring = _stops(k1, ka1, k_ascending)
+        box_bits = _layer_bits(k0, k1, k_base)
+        above_bits = _layer_bits(ka0, ka1, k_base)
+        below_bits = _layer_bits(kb0, kb1, k_base)
         nk = max(0, k1 - k0 + 1)
         nka = max(0, ka1 - ka0 + 1)
         nkb = max(0, kb1 - kb0 + 1)
@@ -482,10 +537,27 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                 if ii < 0 or ii >= ni or jj < 0 or jj >= nj:
                     continue
                 col = ii * nj + jj
-                hit, counts, sums = _walk_column(
-                    out, b, col_start, k_sorted, bins, n_bins, col, inside, u, v,
-                    k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums,
-                    stop_in if inside else stop_ring)
+                if use_masks:
+                    # The ring and the shells count their voxels from the column's word;
+                    # a footprint column is walked (up to the box's top layer) only when
+                    # it holds a voxel in the box's layers.
+                    word = masks[col]
+                    occ, side, above, below = counts
+                    if not inside:
+                        counts = (occ, side + _popcount(word & box_bits), above, below)
+                        continue
+                    counts = (occ, side, above + _popcount(word & above_bits),
+                              below + _popcount(word & below_bits))
+                    if (word & box_bits) == 0:
+                        continue
+                    hit, counts, sums = _walk_column(
+                        out, b, col_start, k_sorted, bins, n_bins, col, True, u, v,
+                        k0, k1, 1, 0, 1, 0, dz, cz, counts, sums, stop_ring)
+                else:
+                    hit, counts, sums = _walk_column(
+                        out, b, col_start, k_sorted, bins, n_bins, col, inside, u, v,
+                        k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums,
+                        stop_in if inside else stop_ring)
                 if hit:
                     ncol_hit += 1
         _write_features(out, b, n_bins, counts, sums, ncol_in, ncol_hit, ncol_shell, nk, nka,
@@ -499,11 +571,13 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                                  col_start: NDArray[np.int32], k_sorted: NDArray[np.int32],
                                  bins: NDArray[np.int32], n_bins: int, margin: float,
                                  shell_h: float, k_ascending: bool,
+                                 masks: NDArray[np.uint64], k_base: int,
                                  step: float) -> NDArray[np.float64]:
     """:func:`_box_features_kernel` on a sampled footprint (``FeatureSpec.sample_step_m``)."""
     nb = boxes.shape[0]
     out = np.zeros((nb, 3 * n_bins + _N_GEOMETRIC))
     dx, dy, dz = voxel_size[0], voxel_size[1], voxel_size[2]
+    use_masks = masks.shape[0] > 0
     for b in range(nb):
         cx, cy, cz = boxes[b, 0], boxes[b, 1], boxes[b, 2]
         hx, hy, hz = 0.5 * boxes[b, 3], 0.5 * boxes[b, 4], 0.5 * boxes[b, 5]
@@ -511,6 +585,9 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
         ex, ey = hx + margin, hy + margin
         k0, k1, ka0, ka1, kb0, kb1 = _layers(cz, hz, dz, shell_h)
         stop_in, stop_ring = _stops(k1, ka1, k_ascending)
+        box_bits = _layer_bits(k0, k1, k_base)
+        above_bits = _layer_bits(ka0, ka1, k_base)
+        below_bits = _layer_bits(kb0, kb1, k_base)
         nk = max(0, k1 - k0 + 1)
         nka = max(0, ka1 - ka0 + 1)
         nkb = max(0, kb1 - kb0 + 1)
@@ -544,10 +621,24 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                     if ii < 0 or ii >= ni or jj < 0 or jj >= nj:
                         continue
                     col = ii * nj + jj
-                    hit, counts, sums = _walk_column(
-                        out, b, col_start, k_sorted, bins, n_bins, col, inside, u, v,
-                        k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums,
-                    stop_in if inside else stop_ring)
+                    if use_masks:
+                        word = masks[col]
+                        occ, side, above, below = counts
+                        if not inside:
+                            counts = (occ, side + _popcount(word & box_bits), above, below)
+                            continue
+                        counts = (occ, side, above + _popcount(word & above_bits),
+                                  below + _popcount(word & below_bits))
+                        if (word & box_bits) == 0:
+                            continue
+                        hit, counts, sums = _walk_column(
+                            out, b, col_start, k_sorted, bins, n_bins, col, True, u, v,
+                            k0, k1, 1, 0, 1, 0, dz, cz, counts, sums, stop_ring)
+                    else:
+                        hit, counts, sums = _walk_column(
+                            out, b, col_start, k_sorted, bins, n_bins, col, inside, u, v,
+                            k0, k1, ka0, ka1, kb0, kb1, dz, cz, counts, sums,
+                            stop_in if inside else stop_ring)
                     if hit:
                         ncol_hit += 1
         _write_features(out, b, n_bins, counts, sums, ncol_in, ncol_hit, ncol_shell, nk, nka,
@@ -561,7 +652,7 @@ def _box_features_parallel(boxes: NDArray[np.float64], bounds: NDArray[np.int64]
                            j0: int, ni: int, nj: int, col_start: NDArray[np.int32],
                            k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int,
                            margin: float, shell_h: float, k_ascending: bool,
-                           step: float) -> None:
+                           masks: NDArray[np.uint64], k_base: int, step: float) -> None:
     """Either kernel over the chunks ``bounds[c]`` … ``bounds[c + 1]`` of the boxes, one
     numba thread a chunk (every row depends on its box alone: the result is the serial one)."""
     for c in numba.prange(bounds.shape[0] - 1):
@@ -569,11 +660,12 @@ def _box_features_parallel(boxes: NDArray[np.float64], bounds: NDArray[np.int64]
         if step > 0.0:
             out[lo:hi] = _box_features_sampled_kernel(boxes[lo:hi], voxel_size, i0, j0, ni, nj,
                                                       col_start, k_sorted, bins, n_bins,
-                                                      margin, shell_h, k_ascending, step)
+                                                      margin, shell_h, k_ascending, masks,
+                                                      k_base, step)
         else:
             out[lo:hi] = _box_features_kernel(boxes[lo:hi], voxel_size, i0, j0, ni, nj,
                                               col_start, k_sorted, bins, n_bins, margin,
-                                              shell_h, k_ascending)
+                                              shell_h, k_ascending, masks, k_base)
 
 
 #: Fewer boxes than this a thread are not worth a parallel launch.
@@ -599,7 +691,8 @@ def box_features(index: VoxelIndex, boxes: ArrayLike, spec: FeatureSpec | None =
     nb = b.shape[0]
     grid = (index.voxel_size_m, index.i0, index.j0, index.ni, index.nj, index.col_start,
             index.k_sorted, index.bins, spec.n_bins, float(spec.shell_margin_m),
-            float(spec.shell_height_m), bool(index.k_ascending))
+            float(spec.shell_height_m), bool(index.k_ascending), index.layer_masks,
+            int(index.k_base))
     step = float(spec.sample_step_m)
     chunks = min(int(threads), nb // _MIN_BOXES_A_THREAD)
     if chunks > 1:
