@@ -350,41 +350,52 @@ def test_centred_births_sit_on_the_board_and_follow_its_axis(yaw):
     np.testing.assert_array_equal(same_draws.boxes[:, 6], plain.boxes[:, 6])  # random yaw
 
 
-def test_centring_over_grid_rows_reads_only_near_runs_and_gives_the_same_bits():
-    from chair_perception.core.particle_filter import _centre_on_voxels, grid_rows
+def test_centring_reads_the_columns_near_a_box_and_gives_the_bits_of_a_full_pass():
+    from chair_perception.core.particle_filter import VoxelColumns, _centre_on_voxels
 
     rng = np.random.default_rng(4)
-    # Clusters and a scatter, with ties in x and y (voxel centres share grid columns).
+    size = np.array([0.015, 0.015, 0.07])
     pts = np.concatenate([rng.normal([1.0, 0.5, 0.8], 0.08, (400, 3)),
                           rng.normal([2.2, -0.3, 0.6], 0.05, (300, 3)),
                           rng.uniform([-1, -2, 0], [4, 2, 1.5], (800, 3))])
-    pts[:, :2] = np.round(pts[:, :2] / 0.015) * 0.015
-    pts = pts[np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))]  # as the grid index (i, j, k)
-    rows = grid_rows(pts)
-    assert rows[0] == 0 and rows[-1] == len(pts) and len(rows) > 100
-    assert np.all(np.diff(pts[rows[:-1], 0]) > 0)
+    ijk = np.unique(np.floor(pts / size).astype(np.int32), axis=0)
+    ijk = ijk[rng.permutation(len(ijk))]  # in any order: the columns group them
+    columns = VoxelColumns.of(ijk)
+    assert np.all(np.diff(columns.col_start) >= 0) and columns.col_start[-1] == len(ijk)
+    grouped = np.ascontiguousarray(((ijk + 0.5) * size)[columns.order])
     boxes = np.zeros((200, 7))
-    boxes[:, :3] = rng.uniform([-1, -2, 0.3], [4, 2, 1.2], (200, 3))
+    boxes[:, :3] = rng.uniform([-1.5, -2.5, 0.3], [4.5, 2.5, 1.2], (200, 3))  # some off it
     boxes[:50, :2] = rng.normal([1.0, 0.5], 0.1, (50, 2))
     boxes[:, 3:6] = [0.4, 0.05, 0.4]
+    # One column 1 km wide holding every voxel: the kernel reads them all, in order.
+    everything = VoxelColumns.of(np.zeros_like(ijk)).grid(np.array([1e3, 1e3, 1.0]))
     out = []
-    for r in (np.zeros(0, dtype=np.int64), rows):
+    for grid in (everything, columns.grid(size)):
         b, yaw, el = boxes.copy(), np.empty(200), np.empty(200)
-        _centre_on_voxels(b, pts, 0.2, 0.035, 4, yaw, el, r)
+        _centre_on_voxels(b, grouped, 0.2, 0.035, 4, yaw, el, *grid)
         out.append((b, yaw, el))
-    for full, by_rows in zip(out[0], out[1], strict=True):
-        np.testing.assert_array_equal(full, by_rows)
+    for full, by_columns in zip(out[0], out[1], strict=True):
+        np.testing.assert_array_equal(full, by_columns)
     assert np.mean(np.hypot(*(out[1][0][:50, :2] - [1.0, 0.5]).T)) < 0.05  # moved onto it
+    # One step by hand for the first box.
+    d = grouped - boxes[0, :3]
+    near = (d[:, 0] ** 2 + d[:, 1] ** 2 <= 0.04) & (np.abs(d[:, 2]) <= 0.2)
+    b = boxes[:1].copy()
+    _centre_on_voxels(b, grouped, 0.2, 0.035, 1, np.empty(1), np.empty(1), *columns.grid(size))
+    np.testing.assert_allclose(b[0, :3], boxes[0, :3] + d[near].mean(axis=0), atol=1e-12)
 
 
-def test_grid_rows_are_empty_unless_the_points_come_in_grid_order():
-    from chair_perception.core.particle_filter import grid_rows
+def test_voxel_columns_keep_the_grid_order_and_group_any_other():
+    from chair_perception.core.particle_filter import VoxelColumns
 
-    pts = np.array([[0.0, 0.0, 0.1], [0.0, 0.3, 0.1], [0.5, -1.0, 0.1], [0.5, 0.2, 0.1]])
-    np.testing.assert_array_equal(grid_rows(pts), [0, 2, 4])
-    assert grid_rows(pts[::-1]).size == 0            # x decreases
-    assert grid_rows(pts[[1, 0, 2, 3]]).size == 0    # y decreases within a row
-    assert grid_rows(np.zeros((0, 3))).size == 0
+    ijk = np.array([[0, 0, 1], [0, 2, 0], [0, 2, 3], [1, 0, 0]], dtype=np.int32)
+    columns = VoxelColumns.of(ijk)
+    np.testing.assert_array_equal(columns.order, [0, 1, 2, 3])
+    assert (columns.i0, columns.j0, columns.ni, columns.nj) == (0, 0, 2, 3)
+    np.testing.assert_array_equal(columns.col_start, [0, 1, 1, 3, 4, 4, 4])
+    shuffled = VoxelColumns.of(ijk[[3, 1, 0, 2]])
+    np.testing.assert_array_equal(shuffled.order, [2, 1, 3, 0])
+    assert VoxelColumns.of(np.zeros((0, 3), np.int32)).col_start.tolist() == [0, 0]
 
 
 @pytest.mark.parametrize("r", [2, 3, 4])

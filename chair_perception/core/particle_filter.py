@@ -497,12 +497,13 @@ def birth_candidates(frame: VoxelFrame, config: PartFilterConfig, rng: np.random
     boxes[:, 6] = (rng.random(c) - 0.5) * math.pi if model.has_yaw else 0.0
     if config.birth_centering_iterations > 0:
         typical = config.typical_size_m()
-        pts = np.ascontiguousarray(centers[band], dtype=np.float64)
+        columns = VoxelColumns.of(frame.ijk[band])
+        pts = np.ascontiguousarray(centers[band[columns.order]], dtype=np.float64)
         yaw = np.empty(c)
         elongation = np.empty(c)
         _centre_on_voxels(boxes, pts, 0.5 * float(max(typical[0], typical[1])),
                           0.5 * float(vs[2]), int(config.birth_centering_iterations), yaw,
-                          elongation, grid_rows(pts))
+                          elongation, *columns.grid(vs))
         if model.has_yaw and config.birth_yaw_from_voxels:
             turn = elongation > _ELONGATED
             boxes[turn, 6] = (yaw[turn] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
@@ -514,67 +515,82 @@ def birth_candidates(frame: VoxelFrame, config: PartFilterConfig, rng: np.random
 _ELONGATED = 0.3
 
 
-def grid_rows(points: NDArray[np.float64]) -> NDArray[np.int64]:
-    """Where the rows of ``points`` (V, 3) start, for :func:`_centre_on_voxels`: the indices
-    (R + 1,) at which x changes, with the end last, when x never decreases along the points
-    and y never decreases within a row of equal x — as voxel centres sorted by their grid
-    index (i, j, k) come. Empty otherwise (the kernel then reads every point)."""
-    x, y = points[:, 0], points[:, 1]
-    if len(x) == 0 or np.any(x[1:] < x[:-1]):
-        return np.zeros(0, dtype=np.int64)
-    new_row = x[1:] != x[:-1]
-    if np.any((y[1:] < y[:-1]) & ~new_row):
-        return np.zeros(0, dtype=np.int64)
-    return np.concatenate(([0], np.flatnonzero(new_row) + 1, [len(x)])).astype(np.int64)
+@dataclass(frozen=True)
+class VoxelColumns:
+    """Voxels grouped by their (i, j) column for :func:`_centre_on_voxels`: ``order`` (V,)
+    puts them column by column (stable: voxels in grid order (i, j, k) keep it), and the
+    voxels of column (i, j) are then ``col_start[c]`` … ``col_start[c + 1]`` for
+    c = (i − i0)·nj + (j − j0)."""
+
+    order: NDArray[np.int64]
+    col_start: NDArray[np.int64]
+    i0: int
+    j0: int
+    ni: int
+    nj: int
+
+    @staticmethod
+    def of(ijk: NDArray[np.int32]) -> VoxelColumns:
+        if len(ijk) == 0:
+            return VoxelColumns(np.zeros(0, np.int64), np.zeros(2, np.int64), 0, 0, 1, 1)
+        i, j = ijk[:, 0].astype(np.int64), ijk[:, 1].astype(np.int64)
+        i0, j0 = int(i.min()), int(j.min())
+        ni, nj = int(i.max()) - i0 + 1, int(j.max()) - j0 + 1
+        key = (i - i0) * nj + (j - j0)
+        col_start = np.zeros(ni * nj + 1, dtype=np.int64)
+        np.cumsum(np.bincount(key, minlength=ni * nj), out=col_start[1:])
+        return VoxelColumns(np.argsort(key, kind="stable"), col_start, i0, j0, ni, nj)
+
+    def grid(self, voxel_size_m: NDArray[np.float64]
+             ) -> tuple[NDArray[np.int64], int, int, int, int, float, float]:
+        """The kernel's arguments after the points."""
+        return (self.col_start, self.i0, self.j0, self.ni, self.nj, float(voxel_size_m[0]),
+                float(voxel_size_m[1]))
 
 
 @numba.njit(cache=True)
 def _centre_on_voxels(boxes: NDArray[np.float64], points: NDArray[np.float64], radius: float,
                       min_half_height: float, iterations: int, yaw: NDArray[np.float64],
-                      elongation: NDArray[np.float64], rows: NDArray[np.int64]) -> None:
+                      elongation: NDArray[np.float64], col_start: NDArray[np.int64], i0: int,
+                      j0: int, ni: int, nj: int, dx: float, dy: float) -> None:
     """Mean shift of each box centre (in place) to the centroid of ``points`` (V, 3) within
     ``radius`` horizontally and the box's half height (at least ``min_half_height``)
     vertically, ``iterations`` times (a box with no point near stays); ``yaw`` /
     ``elongation`` get the main horizontal axis of the last neighbourhood and
-    (λ1 − λ2)/(λ1 + λ2) of its covariance (0 with fewer than 3 points). With ``rows``
-    (:func:`grid_rows`, not empty) only the rows of x within the radius (and a hair) are
-    visited, and in each only the run of y within it, in the same order as a full pass: the
-    result is the same to the bit."""
+    (λ1 − λ2)/(λ1 + λ2) of its covariance (0 with fewer than 3 points).
+
+    ``points`` are voxel centres of a ``dx`` × ``dy`` grid column by column, as
+    :class:`VoxelColumns` gives them (``col_start`` … ``dy``: its :meth:`~VoxelColumns.grid`):
+    only the columns of the square about the centre are read, each row of it one run of
+    points, in the order of a pass over all of them (the same sums to the bit)."""
     r2 = radius * radius
     reach = radius * (1.0 + 1e-9) + 1e-12
-    n_rows = rows.shape[0] - 1
-    xs = np.ascontiguousarray(points[:, 0])
-    ys = np.ascontiguousarray(points[:, 1])
-    row_x = xs[rows[:-1]] if n_rows > 0 else xs[:0]
     for b in range(boxes.shape[0]):
         x, y, z = boxes[b, 0], boxes[b, 1], boxes[b, 2]
         half_height = max(0.5 * boxes[b, 5], min_half_height)
-        sx = sy = sz = 0.0
         sxx = syy = sxy = 0.0
         n = 0
         for _ in range(iterations):
             sx = sy = sz = 0.0
             sxx = syy = sxy = 0.0
             n = 0
-            r_first, r_last = 0, 1
-            if n_rows > 0:
-                r_first = np.searchsorted(row_x, x - reach)
-                r_last = np.searchsorted(row_x, x + reach, side="right")
-            for r in range(r_first, r_last):
-                first, last = 0, points.shape[0]
-                if n_rows > 0:
-                    s, e = rows[r], rows[r + 1]
-                    first = s + np.searchsorted(ys[s:e], y - reach)
-                    last = s + np.searchsorted(ys[s:e], y + reach, side="right")
-                for v in range(first, last):
-                    dx, dy = xs[v] - x, ys[v] - y
-                    if dx * dx + dy * dy <= r2 and abs(points[v, 2] - z) <= half_height:
-                        sx += dx
-                        sy += dy
+            # Every column whose centre can lie within the radius (a column wider each way:
+            # the exact test decides).
+            ia = max(int(math.floor((x - reach) / dx - 0.5)), i0)  # noqa: RUF046
+            ib = min(int(math.ceil((x + reach) / dx - 0.5)), i0 + ni - 1)  # noqa: RUF046
+            ja = max(int(math.floor((y - reach) / dy - 0.5)), j0)  # noqa: RUF046
+            jb = min(int(math.ceil((y + reach) / dy - 0.5)), j0 + nj - 1)  # noqa: RUF046
+            for i in range(ia, ib + 1 if ja <= jb else ia):
+                row = (i - i0) * nj - j0
+                for v in range(col_start[row + ja], col_start[row + jb + 1]):
+                    dx_v, dy_v = points[v, 0] - x, points[v, 1] - y
+                    if dx_v * dx_v + dy_v * dy_v <= r2 and abs(points[v, 2] - z) <= half_height:
+                        sx += dx_v
+                        sy += dy_v
                         sz += points[v, 2] - z
-                        sxx += dx * dx
-                        syy += dy * dy
-                        sxy += dx * dy
+                        sxx += dx_v * dx_v
+                        syy += dy_v * dy_v
+                        sxy += dx_v * dy_v
                         n += 1
             if n == 0:
                 break
@@ -1032,6 +1048,6 @@ def warmup(threads: int = 1) -> None:
     state = predict_parts(ParticleState.empty(4, 2), cfg.transition(), proposal, cfg,
                           np.random.default_rng(0))
     predict_parts(state, cfg.transition(), None, cfg, np.random.default_rng(0))
-    points = np.zeros((3, 3))
-    _centre_on_voxels(np.zeros((1, 7)), points, 0.2, 0.035, 2, np.zeros(1), np.zeros(1),
-                      grid_rows(points))
+    columns = VoxelColumns.of(np.array([[0, 0, 0], [0, 1, 2], [3, 0, 1]], dtype=np.int32))
+    _centre_on_voxels(np.zeros((1, 7)), np.zeros((3, 3)), 0.2, 0.035, 2, np.zeros(1),
+                      np.zeros(1), *columns.grid(np.array([0.015, 0.015, 0.07])))
