@@ -398,6 +398,30 @@ def test_voxel_columns_keep_the_grid_order_and_group_any_other():
     assert VoxelColumns.of(np.zeros((0, 3), np.int32)).col_start.tolist() == [0, 0]
 
 
+def test_centring_over_voxels_spread_too_far_for_an_index_reads_them_all():
+    from chair_perception.core.particle_filter import VoxelColumns, _centre_on_voxels
+
+    rng = np.random.default_rng(5)
+    size = np.array([0.015, 0.015, 0.07])
+    ijk = np.unique(np.floor(rng.normal([1.0, 0.5, 0.8], 0.08, (300, 3)) / size), axis=0)
+    ijk = np.vstack([ijk, [[200_000, -200_000, 5]]]).astype(np.int32)  # an outlier 3 km off
+    columns = VoxelColumns.of(ijk)
+    assert columns.whole and columns.col_start.tolist() == [0, len(ijk)]
+    near = VoxelColumns.of(ijk[:-1])
+    assert not near.whole
+    points = (ijk + 0.5) * size
+    boxes = np.tile([1.0, 0.5, 0.8, 0.4, 0.05, 0.4, 0.0], (5, 1))
+    boxes[:, :2] += rng.normal(0.0, 0.05, (5, 2))
+    out = []
+    for grid, pts in ((columns.grid(size), points[columns.order]),
+                      (near.grid(size), points[:-1][near.order])):
+        b = boxes.copy()
+        _centre_on_voxels(b, np.ascontiguousarray(pts), 0.2, 0.035, 3, np.empty(5),
+                          np.empty(5), *grid)
+        out.append(b)
+    np.testing.assert_array_equal(out[0], out[1])
+
+
 @pytest.mark.parametrize("r", [2, 3, 4])
 def test_matching_takes_the_permutation_of_least_cost(r):
     """match_to_reference against every permutation tried by hand (z counting a quarter)."""

@@ -520,7 +520,8 @@ class VoxelColumns:
     """Voxels grouped by their (i, j) column for :func:`_centre_on_voxels`: ``order`` (V,)
     puts them column by column (stable: voxels in grid order (i, j, k) keep it), and the
     voxels of column (i, j) are then ``col_start[c]`` … ``col_start[c + 1]`` for
-    c = (i − i0)·nj + (j − j0)."""
+    c = (i − i0)·nj + (j − j0). Voxels spread over more than ``MAX_COLUMNS`` columns (far
+    outliers) make one column of them all, read whole (``whole``)."""
 
     order: NDArray[np.int64]
     col_start: NDArray[np.int64]
@@ -528,14 +529,22 @@ class VoxelColumns:
     j0: int
     ni: int
     nj: int
+    whole: bool = False
+
+    #: The most columns an index holds (8 bytes each).
+    MAX_COLUMNS = 4_000_000
 
     @staticmethod
     def of(ijk: NDArray[np.int32]) -> VoxelColumns:
-        if len(ijk) == 0:
+        n = len(ijk)
+        if n == 0:
             return VoxelColumns(np.zeros(0, np.int64), np.zeros(2, np.int64), 0, 0, 1, 1)
         i, j = ijk[:, 0].astype(np.int64), ijk[:, 1].astype(np.int64)
         i0, j0 = int(i.min()), int(j.min())
         ni, nj = int(i.max()) - i0 + 1, int(j.max()) - j0 + 1
+        if ni * nj > VoxelColumns.MAX_COLUMNS:
+            return VoxelColumns(np.arange(n, dtype=np.int64), np.array([0, n], np.int64), 0, 0,
+                                1, 1, whole=True)
         key = (i - i0) * nj + (j - j0)
         col_start = np.zeros(ni * nj + 1, dtype=np.int64)
         np.cumsum(np.bincount(key, minlength=ni * nj), out=col_start[1:])
@@ -543,7 +552,10 @@ class VoxelColumns:
 
     def grid(self, voxel_size_m: NDArray[np.float64]
              ) -> tuple[NDArray[np.int64], int, int, int, int, float, float]:
-        """The kernel's arguments after the points."""
+        """The kernel's arguments after the points (one infinitely wide column when
+        ``whole``)."""
+        if self.whole:
+            return (self.col_start, 0, 0, 1, 1, math.inf, math.inf)
         return (self.col_start, self.i0, self.j0, self.ni, self.nj, float(voxel_size_m[0]),
                 float(voxel_size_m[1]))
 
