@@ -198,6 +198,8 @@ def _layer_masks(col_start: NDArray[np.int32], k_sorted: NDArray[np.int32],
 
 #: Layers a column's word of :attr:`VoxelIndex.layer_masks` holds.
 _MASK_LAYERS = 64
+#: The most columns given words (8 bytes each); a wider index walks its columns.
+_MAX_MASK_COLUMNS = 8_000_000
 
 
 @dataclass(frozen=True)
@@ -210,7 +212,8 @@ class VoxelIndex:
     decreases within a column (voxels given in grid order, as the preprocessor's are); the
     kernels then stop a column's walk above the last layer a box counts. ``layer_masks``
     (ni·nj,) uint64: bit k − ``k_base`` of a column set when it holds a voxel of layer k, when
-    the voxels span at most 64 layers (empty otherwise); a box's ring is counted from them.
+    the voxels span at most 64 layers and 8M columns (empty otherwise); a box's ring is counted
+    from them.
     """
 
     voxel_size_m: NDArray[np.float64]
@@ -257,7 +260,8 @@ class VoxelIndex:
             ijk_a, np.ascontiguousarray(bins_in), i0, j0, ni, nj)
         k_base = int(ijk_a[:, 2].min()) if len(ijk_a) else 0
         masks = np.zeros(0, dtype=np.uint64)
-        if len(ijk_a) and int(ijk_a[:, 2].max()) - k_base < _MASK_LAYERS:
+        if (len(ijk_a) and int(ijk_a[:, 2].max()) - k_base < _MASK_LAYERS
+                and ni * nj <= _MAX_MASK_COLUMNS):
             masks = _layer_masks(start, k_sorted, k_base)
         return VoxelIndex(size, i0, j0, ni, nj, start, k_sorted, bins, n_bins, bool(ascending),
                           masks, k_base)
