@@ -544,7 +544,8 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                 if use_masks:
                     # The ring and the shells count their voxels from the column's word;
                     # a footprint column is walked (up to the box's top layer) only when
-                    # it holds a voxel in the box's layers.
+                    # it holds a voxel in the box's layers. (Written out here and in the
+                    # sampled kernel: an inlined helper returning the counts cost 10-15 %.)
                     word = masks[col]
                     occ, side, above, below = counts
                     if not inside:
@@ -625,7 +626,7 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                     if ii < 0 or ii >= ni or jj < 0 or jj >= nj:
                         continue
                     col = ii * nj + jj
-                    if use_masks:
+                    if use_masks:  # as in _box_features_kernel
                         word = masks[col]
                         occ, side, above, below = counts
                         if not inside:
