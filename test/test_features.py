@@ -198,17 +198,27 @@ def test_sampled_footprint_approaches_exact_features():
         np.testing.assert_allclose(coarse[:, j], exact[:, j], atol=0.08, err_msg=name)
 
 
+def _indexed_frame(seed, step):
+    """(rng, frame, spec, index) of a random frame of 6000 voxels for a sampling step."""
+    rng = np.random.default_rng(seed)
+    frame = _random_frame(rng, 6000)
+    spec = FeatureSpec(sample_step_m=step)
+    return rng, frame, spec, VoxelIndex.from_frame(frame, spec)
+
+
+def _random_boxes(rng, n):
+    """n boxes (n, 7) over the random frames, turned any way."""
+    return np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(0.1, 1.2, n),
+                            rng.uniform(0.03, 0.5, (n, 3)), rng.uniform(-1.5, 1.5, n)])
+
+
 @pytest.mark.parametrize("step", [0.0, 0.03])
 def test_threads_give_the_serial_features(step):
     # Every row depends on its own box: chunks on numba threads change nothing, also with
     # fewer boxes than a thread's minimum and with more threads than chunks.
-    rng = np.random.default_rng(11)
-    frame = _random_frame(rng, 6000)
-    spec = FeatureSpec(sample_step_m=step)
-    index = VoxelIndex.from_frame(frame, spec)
+    rng, _, spec, index = _indexed_frame(11, step)
     n = 301
-    boxes = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(0.1, 1.2, n),
-                             rng.uniform(0.03, 0.5, (n, 3)), rng.uniform(-1.5, 1.5, n)])
+    boxes = _random_boxes(rng, n)
     serial = box_features(index, boxes, spec)
     for threads in (2, 3, 64):
         np.testing.assert_array_equal(box_features(index, boxes, spec, threads=threads),
@@ -223,14 +233,9 @@ def test_a_walk_stopped_over_the_box_gives_the_bits_of_a_whole_walk(step):
     # Voxels in grid order: each column's walk ends above the last layer a box counts, with
     # the features of walking every voxel; in any other order the index says so and the
     # walk reads them all.
-    rng = np.random.default_rng(12)
-    frame = _random_frame(rng, 6000)
-    spec = FeatureSpec(sample_step_m=step)
-    index = VoxelIndex.from_frame(frame, spec)
+    rng, frame, spec, index = _indexed_frame(12, step)
     assert index.k_ascending
-    n = 200
-    boxes = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(0.1, 1.2, n),
-                             rng.uniform(0.03, 0.5, (n, 3)), rng.uniform(-1.5, 1.5, n)])
+    boxes = _random_boxes(rng, 200)
     stopped = box_features(index, boxes, spec)
     whole = box_features(dataclasses.replace(index, k_ascending=False), boxes, spec)
     np.testing.assert_array_equal(stopped, whole)
@@ -246,14 +251,9 @@ def test_a_walk_stopped_over_the_box_gives_the_bits_of_a_whole_walk(step):
 def test_a_ring_counted_from_layer_words_gives_the_bits_of_its_walk(step):
     # Within 64 layers the index holds a word a column and the ring is counted from it;
     # without the words (a frame over 64 layers high) the walk gives the same features.
-    rng = np.random.default_rng(13)
-    frame = _random_frame(rng, 6000)
-    spec = FeatureSpec(sample_step_m=step)
-    index = VoxelIndex.from_frame(frame, spec)
+    rng, frame, spec, index = _indexed_frame(13, step)
     assert index.layer_masks.shape == (index.ni * index.nj,)
-    n = 200
-    boxes = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(0.1, 1.2, n),
-                             rng.uniform(0.03, 0.5, (n, 3)), rng.uniform(-1.5, 1.5, n)])
+    boxes = _random_boxes(rng, 200)
     boxes[::3, 6] = 0.0
     words = box_features(index, boxes, spec)
     walked = box_features(dataclasses.replace(index, layer_masks=np.zeros(0, np.uint64)),
