@@ -37,7 +37,11 @@ Speed: :class:`VoxelIndex` sorts the voxels once per frame into a dense (i, j) c
 (int32 start offsets over the occupied bounding box, a counting sort), and a numba kernel visits,
 for each box, the rows of the axis-aligned cover of its footprint (plus the shell) and in each
 row only the span of columns that can fall in the turned box, tests each column centre against
-the oriented footprint, and walks the few voxels of that column. A part filter indexes only the
+the oriented footprint, and walks the few voxels of that column. Where the index holds a
+64-bit word of occupied layers a column (:attr:`VoxelIndex.layer_masks`), a ring column's
+count and a footprint column's counts above and below the box are the set bits of its word
+in those layers, and a footprint column is walked only when it holds a voxel in the box's
+layers (the ring is most of a thin box's columns). A part filter indexes only the
 voxels its boxes can count (its type's height band, see
 :func:`chair_perception.core.particle_filter.feature_band_m`): same features, shorter walks.
 Empty cells are counted analytically (columns inside × cells per column), so the cost of a box
