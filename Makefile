@@ -16,6 +16,10 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet -r requirements-dev.txt
 	$(PY) -m pip install --quiet --no-deps -e .
+	# Compile the numba kernels once into their cache (about 45 s): the nodes of a first
+	# run then load them in a second instead of compiling them all at once.
+	$(PY) -c "import chair_perception.tools.frames as f, chair_perception.core.camera as c; \
+		f.warmup(2); c.warmup()"
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -144,15 +144,38 @@ def test_plays_recorded_stamps_in_order_with_clock(sample_bag: Path, listener: L
 
 def test_waits_for_the_named_nodes_to_subscribe(sample_bag: Path, listener: Listener) -> None:
     """Every topic has a subscriber (the listener) at once; the player still waits for the
-    node it is told to wait for (a node warming up), and plays once that node subscribes."""
+    node it is told to wait for (a node warming up), and plays once that node subscribes to
+    a topic of its own (its /clock subscription does not count)."""
     proc = start("bag_player", f"bag:={sample_bag}", "wait_for_subscribers_s:=30.0",
                  "wait_for_nodes:=[late_node]")
     try:
         listener.spin_until(lambda: False, 4.0)
         assert listener.odom == [] and proc.poll() is None
         late = Node("late_node", context=listener.context)
-        late.create_subscription(Clock, "/unrelated", lambda _m: None, 1)
+        # What rclpy subscribes a node with use_sim_time to when it is made, before any
+        # warm-up: not yet the node's own.
+        late.create_subscription(Clock, "/clock", lambda _m: None, 1)
         listener.executor.add_node(late)
+        listener.spin_until(lambda: False, 3.0)
+        assert listener.odom == [] and proc.poll() is None
+        late.create_subscription(Clock, "/unrelated", lambda _m: None, 1)
+        assert listener.spin_until(lambda: len(listener.odom) > 5, 20.0)
+    finally:
+        listener.spin_while(proc, 20.0)
+        code, err = stop(proc)
+    assert code == 0, err
+
+
+def test_waits_for_the_named_topics_to_have_a_subscriber(sample_bag: Path,
+                                                        listener: Listener) -> None:
+    """Every played topic has a subscriber (the listener) at once; the player still waits for
+    a graph output it is told to wait for (a recorder's subscription to /chairs)."""
+    proc = start("bag_player", f"bag:={sample_bag}", "wait_for_subscribers_s:=30.0",
+                 "wait_for_topics:=[/chairs_test]")
+    try:
+        listener.spin_until(lambda: False, 4.0)
+        assert listener.odom == [] and proc.poll() is None
+        listener.node.create_subscription(Clock, "/chairs_test", lambda _m: None, 1)
         assert listener.spin_until(lambda: len(listener.odom) > 5, 20.0)
     finally:
         listener.spin_while(proc, 20.0)

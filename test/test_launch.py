@@ -42,6 +42,16 @@ def test_bag_replaces_the_simulator_and_turns_on_sim_time(tmp_path):
         assert "use_sim_time:=true" in s.command()
 
 
+def test_a_recorded_bag_plays_once_the_recorder_takes_the_chairs(tmp_path):
+    bag = tmp_path / "rec"
+    bag.mkdir()
+    player = launch.plan(_args(bag=str(bag), record=str(tmp_path / "out")))[0]
+    assert "wait_for_topics:=[/chairs]" in player.command()
+    assert "recorder" in next(a for a in player.command() if a.startswith("wait_for_nodes"))
+    unrecorded = launch.plan(_args(bag=str(bag)))[0]
+    assert not any(a.startswith("wait_for_topics") for a in unrecorded.command())
+
+
 def test_scene_and_record(tmp_path):
     specs = launch.plan(_args(scene="cafeteria", record=str(tmp_path / "out")))
     sim = next(s for s in specs if s.source)

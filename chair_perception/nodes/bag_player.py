@@ -48,6 +48,8 @@ SENSOR_TYPES = frozenset({"sensor_msgs/msg/PointCloud2", "nav_msgs/msg/Odometry"
 
 #: Longest a single tick may spend publishing before it lets the executor run.
 _MAX_TICK_WORK_S = 0.05
+#: Subscriptions rclpy makes for a node itself (sim time, parameters).
+_NOT_THE_NODES_OWN = frozenset({"/clock", "/parameter_events"})
 #: Time given to reliable subscribers to receive the last messages before the process exits.
 _LINGER_S = 0.5
 
@@ -76,8 +78,13 @@ class BagPlayerConfig:
     )
     wait_for_nodes: tuple[str, ...] = param(
         (), "with wait_for_subscribers_s: also wait until each of these nodes (names, as "
-        "'voxel_preprocessor' or '/ns/name') subscribes to something (nodes subscribe once "
-        "warmed up); empty = none", read_only=True,
+        "'voxel_preprocessor' or '/ns/name') subscribes to a topic besides /clock (nodes "
+        "subscribe once warmed up); empty = none", read_only=True,
+    )
+    wait_for_topics: tuple[str, ...] = param(
+        (), "with wait_for_subscribers_s: also wait until each of these topics (the graph's "
+        "outputs, e.g. '/chairs' for a recorder) has a subscriber; empty = none",
+        read_only=True,
     )
     exit_on_end: bool = param(True, "exit (code 0) when the recording ends and loop is off")
 
@@ -215,15 +222,20 @@ class BagPlayer(Node):
         pubs = list(self._topic_pubs.values())
         if not all(p.get_subscription_count() > 0 for p in pubs):
             return False
+        if not all(self.count_subscribers(t) > 0 for t in self.config.wait_for_topics):
+            return False
         return all(self._node_subscribes(n) for n in self.config.wait_for_nodes)
 
     def _node_subscribes(self, name: str) -> bool:
-        """True once node ``name`` (``name`` or ``/ns/name``) has any subscription."""
+        """True once node ``name`` (``name`` or ``/ns/name``) has a subscription of its own:
+        one other than the ``/clock`` and ``/parameter_events`` rclpy makes for every node
+        with ``use_sim_time`` when it is created, before it has warmed up."""
         ns, _, base = name.rpartition("/")
         try:
-            return bool(self.get_subscriber_names_and_types_by_node(base, ns or "/"))
+            topics = self.get_subscriber_names_and_types_by_node(base, ns or "/")
         except NodeNameNonExistentError:  # not discovered yet
             return False
+        return any(topic not in _NOT_THE_NODES_OWN for topic, _ in topics)
 
     def _tick(self) -> None:
         now = time.monotonic()

@@ -43,7 +43,7 @@ from chair_perception.errors import ConfigError
 PACKAGE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 _STOP_GRACE_S = 10.0
 #: With --bag: the longest the player waits for the nodes to subscribe before it plays.
-BAG_WAIT_S = 20.0
+BAG_WAIT_S = 120.0
 _DRAIN_S = 3.0
 
 
@@ -141,6 +141,10 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         nodes = [s.name for s in specs]  # the player waits for these, and the recorder
         if args.record:
             nodes.append("recorder")
+            # ... until it records the chairs: it subscribes to a topic once it has seen
+            # the topic's publisher, a poll or two after the verifier is up.
+            if any(s.executable == "structure_verifier" for s in specs):
+                extra += ["-p", "wait_for_topics:=[/chairs]"]
         extra += ["-p", f"wait_for_nodes:=[{','.join(nodes)}]"]
         specs.insert(0, NodeSpec("bag_player", "bag_player", player_params, {}, True, extra))
     else:
