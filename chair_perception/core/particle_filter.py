@@ -592,7 +592,9 @@ def _centre_on_voxels(boxes: NDArray[np.float64], points: NDArray[np.float64], r
             ib = min(int(math.ceil((x + reach) / dx - 0.5)), i0 + ni - 1)  # noqa: RUF046
             ja = max(int(math.floor((y - reach) / dy - 0.5)), j0)  # noqa: RUF046
             jb = min(int(math.ceil((y + reach) / dy - 0.5)), j0 + nj - 1)  # noqa: RUF046
-            for i in range(ia, ib + 1 if ja <= jb else ia):
+            if ja > jb:
+                ib = ia - 1  # no column of the grid in reach: no row to read
+            for i in range(ia, ib + 1):
                 row = (i - i0) * nj - j0
                 for v in range(col_start[row + ja], col_start[row + jb + 1]):
                     dx_v, dy_v = points[v, 0] - x, points[v, 1] - y
