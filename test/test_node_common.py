@@ -169,3 +169,79 @@ def test_the_threaded_executor_runs_one_group_while_another_is_busy_without_spin
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown(context=ctx)
+
+
+BEHIND = textwrap.dedent("""
+    import sys, threading, time
+    import rclpy
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from chair_perception.nodes.common import node_executor
+
+    rclpy.init()
+    node = Node("behind")
+    taken = {"frames": 0, "odom": 0}
+
+    def on_frame(_):  # a part filter's step, slower than the frames come
+        taken["frames"] += 1
+        time.sleep(0.06)
+
+    node.create_subscription(String, "frames", on_frame, 2)
+    node.create_subscription(String, "odom", lambda _: taken.__setitem__(
+        "odom", taken["odom"] + 1), 50)
+    executor = node_executor(node)
+    executor.add_node(node)
+    print(type(executor).__name__, flush=True)
+    source = rclpy.create_node("source")
+    frames = source.create_publisher(String, "frames", 2)
+    odom = source.create_publisher(String, "odom", 50)
+    done = threading.Event()
+
+    def send():  # 30 Hz frames, 60 Hz odometry, for 2 s
+        while frames.get_subscription_count() == 0 or odom.get_subscription_count() == 0:
+            time.sleep(0.01)
+        time.sleep(0.2)
+        for k in range(120):
+            odom.publish(String(data="o"))
+            if k % 2 == 0:
+                frames.publish(String(data="f"))
+            time.sleep(1 / 60)
+        done.set()
+
+    threading.Thread(target=send, daemon=True).start()
+    while not done.is_set():
+        executor.spin_once(timeout_sec=0.1)
+    during = (taken["odom"], taken["frames"])
+    end = time.monotonic() + 3.0  # the frames stop: the queues drain
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.1)
+    print(*during, taken["odom"], flush=True)
+    executor.shutdown(timeout_sec=1.0)
+    rclpy.try_shutdown()
+""")
+
+
+@pytest.mark.parametrize("executor", ["events", "wait_set"])
+def test_a_node_behind_its_frames_keeps_taking_its_odometry(executor):
+    """A one-thread node (the preprocessor, a part filter) whose frames take longer than they
+    come: rclpy's events executor (the default) takes each message in the order it arrived,
+    about two odometry messages a frame here and none lost; its wait-set executor
+    (CHAIR_PERCEPTION_EXECUTOR=wait_set) took one message a subscription each time it
+    waited, one odometry message a frame, and its 50-deep odometry queue overflowed."""
+    import os
+
+    env = dict(os.environ, CHAIR_PERCEPTION_EXECUTOR=executor)
+    out = subprocess.run([sys.executable, "-c", BEHIND], capture_output=True, text=True,
+                         timeout=60, env=env)
+    assert out.returncode == 0, out.stderr
+    kind, counts = out.stdout.split("\n")[:2]
+    odom_during, frames, odom_in_all = map(int, counts.split())
+    assert 20 <= frames <= 45, out.stdout  # 60 sent, 60 ms each: behind all along
+    if executor == "events":
+        assert kind == "EventsExecutor"
+        assert odom_during >= 1.6 * frames, out.stdout
+        assert odom_in_all >= 115, out.stdout  # of 120 sent
+    else:
+        assert kind == "SingleThreadedExecutor"
+        assert odom_during <= frames + 5, out.stdout
+        assert odom_in_all < 110, out.stdout

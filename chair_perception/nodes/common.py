@@ -8,6 +8,7 @@ runs a node the Jazzy way (``rclpy.init(args=args)``, spin, clean shutdown).
 from __future__ import annotations
 
 import dataclasses
+import os
 import signal
 import sys
 import threading
@@ -46,6 +47,11 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 from rclpy.signals import SignalHandlerOptions
+
+try:
+    from rclpy.experimental import EventsExecutor
+except ImportError:  # an rclpy without it: the wait-set executor
+    EventsExecutor = None
 
 from chair_perception.core.config import from_mapping, param_spec
 from chair_perception.core.odometry import OdometryBuffer
@@ -431,16 +437,24 @@ def undeclared_parameters(node: Node) -> list[str]:
 def node_executor(node: Node) -> Executor:
     """The executor a node runs on: one thread, or ``node.executor_threads`` of them.
 
+    On one thread, rclpy's events executor (``rclpy.experimental.EventsExecutor``): it takes
+    each message in the order it arrived, where the wait-set executor takes one message a
+    subscription each time it waits — behind frames slower than they come, a node took one
+    odometry message a frame and its queue overflowed (``test/test_node_common.py``) — and
+    it costs less CPU a message. ``CHAIR_PERCEPTION_EXECUTOR=wait_set`` in the environment,
+    or an rclpy without it, gives rclpy's ``SingleThreadedExecutor``.
+
     A node whose callbacks take long (the structure verifier) puts a small, frequent input
     (odometry) in a callback group of its own and asks for two threads, so that input is
-    taken while a long callback runs instead of waiting in its queue — rclpy takes one message
-    a subscription each time it waits, so behind a slow callback a 30 Hz topic falls behind
-    and its queue overflows. Callbacks of one group never run at once. The threads are a
-    :class:`ThreadedExecutor`'s, not rclpy's ``MultiThreadedExecutor`` (see there).
+    taken while a long callback runs instead of waiting in its queue. Callbacks of one group
+    never run at once. The threads are a :class:`ThreadedExecutor`'s, not rclpy's
+    ``MultiThreadedExecutor`` (see there).
     """
     threads = int(getattr(node, "executor_threads", 1))
     if threads > 1:
         return ThreadedExecutor(num_threads=threads, context=node.context)
+    if EventsExecutor is not None and os.environ.get("CHAIR_PERCEPTION_EXECUTOR") != "wait_set":
+        return EventsExecutor(context=node.context)
     return SingleThreadedExecutor(context=node.context)
 
 
