@@ -111,3 +111,18 @@ def test_occupied_cells_count_many_segments_at_once() -> None:
     assert list(many) == [cells.crossed(start, e, 0.2) for e in ends]
     assert list(many) == [_crossed_by_hand(points, 0.05, 0.0, start, e, 0.2) for e in ends]
     assert not g.OccupiedCells(np.zeros((0, 3)), 0.05).crossed_many(start, ends, 0.2).any()
+
+
+def test_finite_rows_and_in_square_are_numpys_row_reductions(rng):
+    pts = rng.normal(0.0, 1.0, (500, 3))
+    pts[rng.integers(0, 500, 40), rng.integers(0, 3, 40)] = np.nan
+    pts[rng.integers(0, 500, 10), rng.integers(0, 3, 10)] = np.inf
+    pts[rng.integers(0, 500, 10), rng.integers(0, 3, 10)] = -np.inf
+    np.testing.assert_array_equal(g.finite_rows(pts), np.isfinite(pts).all(axis=1))
+    assert g.finite_rows(np.zeros((0, 3))).shape == (0,)
+    centre = np.array([0.2, -0.3, 5.0])  # z is not read
+    for half in (0.0, 0.5, 1.0, 3.0):
+        ref = np.abs(pts[:, 0:2] - centre[None, 0:2]).max(axis=1) < half  # NaN: False
+        np.testing.assert_array_equal(g.in_square(pts, centre, half), ref)
+    edge = np.array([[0.75, -0.25], [0.25, 0.25], [0.74, 0.24]])  # on the edge: outside
+    np.testing.assert_array_equal(g.in_square(edge, (0.25, -0.25), 0.5), [False, False, True])

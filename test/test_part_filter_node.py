@@ -126,3 +126,31 @@ def test_node_refuses_to_start_without_model(ros_domain, tmp_path):
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert "model_path" in out
+
+
+def test_a_voxels_message_with_non_finite_values_loses_those_voxels_alone() -> None:
+    """cloud_to_frame: a voxel with a NaN or Inf in any field is dropped, the others are the
+    frame the preprocessor published (the float32 round trip of /voxels)."""
+    from chair_perception.core.voxels import VoxelFrame
+    from chair_perception.nodes.part_filter import VOXEL_FIELDS, cloud_to_frame
+
+    size = (0.015, 0.015, 0.015)
+    ijk = np.array([[0, 0, 0], [3, -2, 10], [40, 41, 42], [-7, 8, 9], [5, 5, 5]], np.int32)
+    frame = VoxelFrame(12.5, size, ijk, np.array([3, 4, 5, 6, 7]),
+                       np.tile(np.float32([0.2, 0.3, 0.5]), (5, 1)))
+    c, sf = frame.centers_m, frame.shape_factors
+    cols = {"x": c[:, 0], "y": c[:, 1], "z": c[:, 2], "count": frame.counts.astype(float),
+            "linear": sf[:, 0], "planar": sf[:, 1], "spherical": sf[:, 2]}
+    assert tuple(cols) == VOXEL_FIELDS
+    header = make_header("odom", 12.5)
+    whole = cloud_to_frame(make_cloud(cols, header), size)
+    np.testing.assert_array_equal(whole.ijk, ijk)
+    np.testing.assert_array_equal(whole.counts, frame.counts)
+    assert whole.stamp_s == pytest.approx(12.5)
+    bad = {k: v.astype(float).copy() for k, v in cols.items()}
+    bad["y"][1] = np.nan
+    bad["spherical"][3] = np.inf
+    some = cloud_to_frame(make_cloud(bad, header), size)
+    np.testing.assert_array_equal(some.ijk, ijk[[0, 2, 4]])
+    np.testing.assert_array_equal(some.counts, [3, 5, 7])
+    np.testing.assert_array_equal(some.shape_factors, sf[[0, 2, 4]])

@@ -275,3 +275,12 @@ def test_sr3000_cloud_reads_correctly(rng: np.random.Generator) -> None:
     p[rng.random((144, 176)) < 0.2] = np.nan
     msg = make_cloud({"x": p[..., 0], "y": p[..., 1], "z": p[..., 2]}, organised_shape=(144, 176))
     np.testing.assert_array_equal(read_xyz(msg), p)
+
+
+def test_finite_table_rows_drops_a_row_with_any_non_finite_value() -> None:
+    from chair_perception.io.pointcloud import finite_table_rows
+
+    cols = {"x": np.array([0.0, np.nan, 1.0, 2.0]), "y": np.array([0.0, 1.0, np.inf, 2.0]),
+            "count": np.array([1.0, 2.0, 3.0, -np.inf])}
+    np.testing.assert_array_equal(finite_table_rows(cols), [True, False, False, False])
+    assert finite_table_rows({}).shape == (0,)

@@ -26,6 +26,27 @@ R_BODY_OPTICAL: NDArray[np.float64] = np.array(
 _UNIT_TOLERANCE = 1e-3
 
 
+def finite_rows(points: NDArray[np.floating]) -> NDArray[np.bool_]:
+    """Whether each row of ``points`` (N, D) is finite in every column.
+
+    Column by column: ``np.isfinite(points).all(axis=1)`` reduces along the short axis and
+    took 1.7 ms for 43k voxels against 0.1 ms so, a part of every frame of the graph's nodes.
+    """
+    points = np.asarray(points)
+    ok = np.ones(points.shape[0], dtype=bool)
+    for j in range(points.shape[1]):
+        ok &= np.isfinite(points[:, j])
+    return ok
+
+
+def in_square(xy: NDArray[np.floating], centre: ArrayLike, half_m: float) -> NDArray[np.bool_]:
+    """Whether each point of ``xy`` (N, >= 2; x and y are read) lies strictly within
+    ``half_m`` of ``centre`` in x and in y (``max(|dx|, |dy|) < half_m``; NaN never does),
+    column by column for the same reason as :func:`finite_rows`."""
+    c = np.asarray(centre, dtype=np.float64).reshape(-1)
+    return (np.abs(xy[:, 0] - c[0]) < half_m) & (np.abs(xy[:, 1] - c[1]) < half_m)
+
+
 def normalize_quaternion(q: ArrayLike) -> NDArray[np.float64]:
     """Return ``q`` (shape (4,) or (N, 4), x y z w) scaled to unit norm.
 

@@ -72,7 +72,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from chair_perception.core.config import param, validate
-from chair_perception.core.geometry import OccupiedCells
+from chair_perception.core.geometry import OccupiedCells, finite_rows, in_square
 from chair_perception.core.shape_model import PartModel, ShapeModel
 from chair_perception.errors import ConfigError, ModelError
 
@@ -593,7 +593,9 @@ class StructureVerifier:
         occ = None
         if occupied is not None and self._config.uses_voxels:
             occ = np.asarray(occupied, dtype=np.float64).reshape(-1, 3)
-            occ = occ[np.isfinite(occ).all(axis=1)]
+            finite = finite_rows(occ)
+            if not finite.all():
+                occ = occ[finite]
         # The line of sight only with the weight on and a camera position that is one.
         sight = None
         cfg = self._config
@@ -1100,8 +1102,7 @@ class StructureVerifier:
         cfg = self._config
         # Every check looks at the seat's square or under a matched back: crop once.
         reach = max(self._reach_m + 0.5, cfg.seat_support_half_m)
-        near = np.abs(occupied[:, 0:2] - centre[None, 0:2]).max(axis=1) < reach
-        occupied = occupied[near]
+        occupied = occupied[in_square(occupied, centre, reach)]
         legs = members[votes.of_type("leg")[members]]
         backs = members[votes.of_type("back")[members]]
         clearance = room_to_sit_share(centre, votes.centers[legs], occupied, cfg)
@@ -1271,7 +1272,7 @@ def find_voxel_back(
     reach = float(radii.max()) + half_depth + 0.5 * width
     d = occupied[:, 0:2] - seat_center[None, 0:2]
     z = occupied[:, 2]
-    near = (np.abs(d).max(axis=1) < reach) & (z >= z_lo) & (z < z_lo + nz * cell_z)
+    near = in_square(d, (0.0, 0.0), reach) & (z >= z_lo) & (z < z_lo + nz * cell_z)
     d, z = d[near], z[near]
     if len(d) == 0:
         return None

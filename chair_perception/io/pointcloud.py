@@ -222,6 +222,16 @@ def read_table(msg: PointCloud2, names: Sequence[str]) -> dict[str, NDArray[np.f
     return {n: view[n].astype(np.float64).ravel() for n in names}
 
 
+def finite_table_rows(table: Mapping[str, NDArray[np.floating]]) -> NDArray[np.bool_]:
+    """Rows of a table (:func:`read_table`'s columns) whose values are all finite, column by
+    column (see :func:`chair_perception.core.geometry.finite_rows`)."""
+    columns = list(table.values())
+    ok = np.ones(len(columns[0]) if columns else 0, dtype=bool)
+    for values in columns:
+        ok &= np.isfinite(values)
+    return ok
+
+
 def make_cloud(
     fields: Mapping[str, ArrayLike],
     header: Header | None = None,

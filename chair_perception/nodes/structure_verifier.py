@@ -83,7 +83,7 @@ from chair_perception.io.messages import (
     pose_array,
     text_marker,
 )
-from chair_perception.io.pointcloud import read_table
+from chair_perception.io.pointcloud import finite_table_rows, read_table
 from chair_perception.nodes.common import (
     ODOM_QOS,
     OUTPUT_QOS,
@@ -263,8 +263,10 @@ class StructureVerifierNode(Node):
             self._diag.warn(f"malformed voxels dropped: {exc}", key="bad_voxels")
             return
         key = stamp_to_ns(msg.header.stamp)
-        xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
-        self._voxels.add(key, xyz[np.isfinite(xyz).all(axis=1)])
+        ok = finite_table_rows(cols)
+        if not ok.all():
+            cols = {name: values[ok] for name, values in cols.items()}
+        self._voxels.add(key, np.stack([cols["x"], cols["y"], cols["z"]], axis=1))
 
     def _on_parts(self, part_type: str, msg: PointCloud2) -> None:
         self._diag.tick(f"parts/{part_type}")
