@@ -154,3 +154,14 @@ def test_rising_camera_trajectory() -> None:
     assert np.isfinite(f.points_optical).all(axis=-1).sum() > 1000
     # Driving runs keep base_link on the floor.
     assert SimConfig().base_height_m(3.0) == 0.0
+
+
+def test_bench_voxels_times_the_voxels_message(capsys: pytest.CaptureFixture[str]) -> None:
+    from chair_perception.tools.cli import main
+
+    assert main(["bench-voxels", "--frames", "2", "--scene", "room"]) == 0
+    out = capsys.readouterr().out
+    for step in ("build + serialize (preprocessor)", "deserialize (each subscriber)",
+                 "to a VoxelFrame (part filter)", "to voxel centres (verifier)"):
+        line = next(x for x in out.splitlines() if x.startswith(step))
+        assert float(line.split()[-2]) > 0.0  # median ms

@@ -154,3 +154,29 @@ def test_a_voxels_message_with_non_finite_values_loses_those_voxels_alone() -> N
     np.testing.assert_array_equal(some.ijk, ijk[[0, 2, 4]])
     np.testing.assert_array_equal(some.counts, [3, 5, 7])
     np.testing.assert_array_equal(some.shape_factors, sf[[0, 2, 4]])
+
+
+def test_the_voxels_message_carries_the_frame_to_every_subscriber(rng) -> None:
+    """/voxels as the preprocessor serializes it and a part filter and the verifier read it
+    back: the frame's float32 round trip, and its voxel centres."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from chair_perception.core.voxels import VoxelFrame
+    from chair_perception.nodes.part_filter import cloud_to_frame
+    from chair_perception.nodes.structure_verifier import read_voxel_centres
+    from chair_perception.nodes.voxel_preprocessor import frame_to_cloud
+
+    size = (0.015, 0.015, 0.07)
+    ijk = np.unique(rng.integers(-400, 400, (3000, 3)), axis=0).astype(np.int32)
+    sf = rng.dirichlet(np.ones(3), len(ijk)).astype(np.float32)
+    frame = VoxelFrame(7.25, size, ijk, rng.integers(3, 40, len(ijk)), sf)
+    msg = deserialize_message(serialize_message(frame_to_cloud(frame, make_header("odom", 7.25))),
+                              PointCloud2)
+    back = cloud_to_frame(msg, size)
+    want = frame.to_float32_roundtrip()
+    np.testing.assert_array_equal(back.ijk, frame.ijk)
+    np.testing.assert_array_equal(back.counts, frame.counts)
+    np.testing.assert_array_equal(back.shape_factors, want.shape_factors)
+    assert back.stamp_s == pytest.approx(7.25)
+    np.testing.assert_array_equal(read_voxel_centres(msg),
+                                  frame.centers_m.astype(np.float32).astype(np.float64))

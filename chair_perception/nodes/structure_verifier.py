@@ -59,6 +59,7 @@ import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
+from numpy.typing import NDArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -167,6 +168,16 @@ def parts_from_table(part_type: str, stamp_s: float, columns: dict[str, Any]) ->
     )
 
 
+def read_voxel_centres(msg: PointCloud2) -> NDArray[np.float64]:
+    """The occupied voxel centres (V, 3) of a ``/voxels`` message; a voxel with a non-finite
+    coordinate is dropped. Raises ``CloudFormatError`` for a malformed message."""
+    cols = read_table(msg, ("x", "y", "z"))
+    ok = finite_table_rows(cols)
+    if not ok.all():
+        cols = {name: values[ok] for name, values in cols.items()}
+    return np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
+
+
 class StructureVerifierNode(Node):
     """Thin wrapper around :class:`StructureVerifier` + :class:`ChairMap` (module docstring)."""
 
@@ -257,16 +268,12 @@ class StructureVerifierNode(Node):
     def _on_voxels(self, msg: PointCloud2) -> None:
         self._diag.tick("voxels")
         try:
-            cols = read_table(msg, ("x", "y", "z"))
+            centres = read_voxel_centres(msg)
         except (CloudFormatError, ValueError) as exc:
             self._diag.count("bad_voxels")
             self._diag.warn(f"malformed voxels dropped: {exc}", key="bad_voxels")
             return
-        key = stamp_to_ns(msg.header.stamp)
-        ok = finite_table_rows(cols)
-        if not ok.all():
-            cols = {name: values[ok] for name, values in cols.items()}
-        self._voxels.add(key, np.stack([cols["x"], cols["y"], cols["z"]], axis=1))
+        self._voxels.add(stamp_to_ns(msg.header.stamp), centres)
 
     def _on_parts(self, part_type: str, msg: PointCloud2) -> None:
         self._diag.tick(f"parts/{part_type}")

@@ -23,6 +23,7 @@ from nav_msgs.msg import Odometry
 from numpy.typing import NDArray
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
 from chair_perception.core.odometry import OdometryBuffer
@@ -226,21 +227,26 @@ class VoxelPreprocessorNode(Node):
 
     def _publish(self, frame: VoxelFrame, stamp: TimeMsg) -> None:
         cfg = self._config
-        header = make_header(cfg.odom_frame, stamp)
-        centres = frame.centers_m
-        sf = frame.shape_factors
-        self._voxel_pub.publish(make_cloud({
-            "x": centres[:, 0], "y": centres[:, 1], "z": centres[:, 2],
-            "count": frame.counts,
-            "linear": sf[:, 0], "planar": sf[:, 1], "spherical": sf[:, 2],
-        }, header))
+        self._voxel_pub.publish(frame_to_cloud(frame, make_header(cfg.odom_frame, stamp)))
         if cfg.publish_markers and self._marker_pub.get_subscription_count() > 0:
             # Serialized from numpy: tens of thousands of voxels as Point objects would cost
             # the node a quarter of a second a frame whenever rviz or a recorder listens.
             empty = cube_list_marker("voxels", 0, np.zeros((0, 3)), frame.voxel_size_m,
                                      np.zeros((0, 4)), cfg.odom_frame, stamp)
             self._marker_pub.publish(serialize_with_points(
-                marker_array([empty], delete_all=True), centres, sf))
+                marker_array([empty], delete_all=True), frame.centers_m, frame.shape_factors))
+
+
+def frame_to_cloud(frame: VoxelFrame, header: Header) -> PointCloud2:
+    """The ``/voxels`` message of a frame: one point a voxel, float32 x y z (centre, odom),
+    count, linear, planar, spherical (see ``part_filter.cloud_to_frame`` for the way back)."""
+    centres = frame.centers_m
+    sf = frame.shape_factors
+    return make_cloud({
+        "x": centres[:, 0], "y": centres[:, 1], "z": centres[:, 2],
+        "count": frame.counts,
+        "linear": sf[:, 0], "planar": sf[:, 1], "spherical": sf[:, 2],
+    }, header)
 
 
 def main(args: Sequence[str] | None = None) -> int:

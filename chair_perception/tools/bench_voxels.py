@@ -169,6 +169,39 @@ def _pgeof_times(centres: NDArray[np.float32]) -> dict[str, float]:
             "pgeof radius 0.16 m (max 100)": _time_ms(radius, 5)}
 
 
+def _message_times(frames: Sequence[tuple[NDArray[np.float32], NDArray[np.float64], float]],
+                   cfg: PreprocessorConfig) -> dict[str, list[float]]:
+    """Milliseconds a frame for the ``/voxels`` message: the preprocessor builds and
+    serializes it, each part filter and the verifier deserialize and read it."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    from chair_perception.io.messages import make_header
+    from chair_perception.nodes.part_filter import cloud_to_frame
+    from chair_perception.nodes.structure_verifier import read_voxel_centres
+    from chair_perception.nodes.voxel_preprocessor import frame_to_cloud
+
+    pre = Preprocessor(cfg)
+    times: dict[str, list[float]] = {"build + serialize (preprocessor)": [],
+                                     "deserialize (each subscriber)": [],
+                                     "to a VoxelFrame (part filter)": [],
+                                     "to voxel centres (verifier)": []}
+    for cloud, pose, stamp in frames:
+        frame = pre.process(cloud, pose, stamp)
+        t0 = time.perf_counter()
+        data = serialize_message(frame_to_cloud(frame, make_header("odom", stamp)))
+        t1 = time.perf_counter()
+        msg = deserialize_message(data, PointCloud2)
+        t2 = time.perf_counter()
+        cloud_to_frame(msg, cfg.voxel_size_m)
+        t3 = time.perf_counter()
+        read_voxel_centres(msg)
+        t4 = time.perf_counter()
+        for key, a, b in zip(times, (t0, t1, t2, t3), (t1, t2, t3, t4), strict=True):
+            times[key].append(1e3 * (b - a))
+    return times
+
+
 def run(args: argparse.Namespace) -> int:
     if args.frames < 1:
         print("bench-voxels: --frames must be >= 1", file=sys.stderr)
@@ -197,6 +230,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"voxels a frame: median {np.median(voxels):.0f}, max {np.max(voxels)}")
     print(f"{'stage':<34}{'median ms':>10}{'p95 ms':>10}")
     for key, values in stages.items():
+        med, p95 = _stats(values)
+        print(f"{key:<34}{med:>10.2f}{p95:>10.2f}")
+    print("\nthe /voxels message of each frame (what the graph's nodes do with it):")
+    print(f"{'step':<34}{'median ms':>10}{'p95 ms':>10}")
+    for key, values in _message_times(frames[cfg.accumulate_clouds:], cfg).items():
         med, p95 = _stats(values)
         print(f"{key:<34}{med:>10.2f}{p95:>10.2f}")
     ours = _stats(stages["shape_factors"])[0]
