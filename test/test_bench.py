@@ -165,3 +165,30 @@ def test_bench_voxels_times_the_voxels_message(capsys: pytest.CaptureFixture[str
                  "to a VoxelFrame (part filter)", "to voxel centres (verifier)"):
         line = next(x for x in out.splitlines() if x.startswith(step))
         assert float(line.split()[-2]) > 0.0  # median ms
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+def test_graph_bench_reads_the_cpu_of_the_node_processes_it_started() -> None:
+    import subprocess
+    import sys
+    import time
+
+    from chair_perception.tools.bench_graph import node_cpu_s
+
+    spin = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.6: pass\n" \
+           "time.sleep(30)"
+    child = subprocess.Popen([sys.executable, "-c", spin, "--ros-args", "-r", "__node:=spinner"])
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        deadline = time.monotonic() + 20.0
+        while node_cpu_s().get("spinner", 0.0) < 0.6 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        cpu = node_cpu_s()
+        assert 0.6 <= cpu["spinner"] < 5.0, cpu
+        assert "" not in cpu and None not in cpu  # a child without a node name is none
+        assert node_cpu_s(parent=child.pid) == {}
+    finally:
+        child.kill()
+        other.kill()
+        child.wait()
+        other.wait()

@@ -137,6 +137,32 @@ class _Listener:
         self.node.destroy_node()
 
 
+def node_cpu_s(parent: int | None = None) -> dict[str, float]:
+    """CPU seconds (user + system) so far of each node process started by ``parent`` (this
+    process by default), by its node name (``__node:=NAME``); read from ``/proc``, so empty
+    where there is none (not Linux)."""
+    parent = os.getpid() if parent is None else parent
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out: dict[str, float] = {}
+    proc = Path("/proc")
+    for d in proc.iterdir() if proc.is_dir() else ():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            fields = stat[stat.rindex(")") + 2:].split()  # from the state on (a name has spaces)
+            if int(fields[1]) != parent:
+                continue
+            args = (d / "cmdline").read_bytes().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue  # ended meanwhile, or not ours to read
+        name = next((a[len(b"__node:="):].decode() for a in args if a.startswith(b"__node:=")),
+                    None)
+        if name:
+            out[name] = (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+    return out
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -255,6 +281,11 @@ def report(fig: dict[str, Any], rate_hz: float) -> str:
         pm = values.get("processing_ms_median"), values.get("processing_ms_p95")
         proc = f" processing median/p95 {pm[0]}/{pm[1]} ms" if pm[0] else ""
         rows.append(f"  {node}: {' '.join(kv + rates) or '-'}{proc}")
+    cores = fig.get("node_cpu_cores")
+    if cores:
+        rows += ["", f"CPU of each node over the measured window, cores (of {os.cpu_count()}):",
+                 "  " + "  ".join(f"{n} {c:.3f}" for n, c in cores.items())
+                 + f"  total {sum(cores.values()):.2f}"]
     lost_total = sum(fig["lost_by_stage"].values())
     ok_rate = fig["frames_sent"] > 0 and lost_total == 0 and (
         not sim or fig["camera_rate_hz"] >= 0.95 * rate_hz)
@@ -305,6 +336,8 @@ def run_graph_bench(args: argparse.Namespace) -> int:
           f"in {log.name}", file=sys.stderr, flush=True)
     window: dict[str, float] = {}
 
+    cpu: list[tuple[float, dict[str, float]]] = []  # (monotonic s, node -> CPU s)
+
     def watch() -> None:
         t_start = time.monotonic()
         while time.monotonic() - t_start < STARTUP_BUDGET_S + SETTLE_S + args.duration + 5:
@@ -312,7 +345,12 @@ def run_graph_bench(args: argparse.Namespace) -> int:
             if first is not None and "from" not in window:
                 window["from"] = first + SETTLE_S
                 window["to"] = window["from"] + args.duration
-            if "to" in window and time.monotonic() > window["to"] + 1.0:
+            now = time.monotonic()
+            if "from" in window and len(cpu) == 0 and now >= window["from"]:
+                cpu.append((now, node_cpu_s()))
+            if "to" in window and len(cpu) == 1 and now >= window["to"]:
+                cpu.append((now, node_cpu_s()))
+            if "to" in window and now > window["to"] + 1.0:
                 os.kill(os.getpid(), signal.SIGINT)  # run_graph stops every node on it
                 return
             time.sleep(0.2)
@@ -334,6 +372,9 @@ def run_graph_bench(args: argparse.Namespace) -> int:
         return 1
     fig = analyse(listener, window["from"], window["to"], args.rate,
                   "bag" if bag else "sim")
+    if len(cpu) == 2:
+        (t0, a), (t1, b) = cpu
+        fig["node_cpu_cores"] = {n: (b[n] - a[n]) / (t1 - t0) for n in sorted(b) if n in a}
     fig["domain_id"] = domain
     fig["loadavg"] = " ".join(f"{v:.2f}" for v in os.getloadavg())
     fig["launch_exit_code"] = code
