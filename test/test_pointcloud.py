@@ -277,10 +277,13 @@ def test_sr3000_cloud_reads_correctly(rng: np.random.Generator) -> None:
     np.testing.assert_array_equal(read_xyz(msg), p)
 
 
-def test_finite_table_rows_drops_a_row_with_any_non_finite_value() -> None:
-    from chair_perception.io.pointcloud import finite_table_rows
+def test_a_finite_table_drops_a_row_with_any_non_finite_value() -> None:
+    from chair_perception.core.geometry import finite_rows
+    from chair_perception.io.pointcloud import read_finite_table
 
     cols = {"x": np.array([0.0, np.nan, 1.0, 2.0]), "y": np.array([0.0, 1.0, np.inf, 2.0]),
             "count": np.array([1.0, 2.0, 3.0, -np.inf])}
-    np.testing.assert_array_equal(finite_table_rows(cols), [True, False, False, False])
-    assert finite_table_rows({}).shape == (0,)
+    np.testing.assert_array_equal(finite_rows(list(cols.values())), [True, False, False, False])
+    assert finite_rows([]).shape == (0,)
+    table = read_finite_table(make_cloud(cols), tuple(cols))
+    assert {k: v.tolist() for k, v in table.items()} == {"x": [0.0], "y": [0.0], "count": [1.0]}

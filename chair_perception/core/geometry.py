@@ -26,16 +26,18 @@ R_BODY_OPTICAL: NDArray[np.float64] = np.array(
 _UNIT_TOLERANCE = 1e-3
 
 
-def finite_rows(points: NDArray[np.floating]) -> NDArray[np.bool_]:
-    """Whether each row of ``points`` (N, D) is finite in every column.
+def finite_rows(points: NDArray[np.floating] | Sequence[NDArray[np.floating]]
+                ) -> NDArray[np.bool_]:
+    """Whether each row of ``points`` is finite in every column: an (N, D) array, or its D
+    columns of N values each (a table's columns, as ``io.pointcloud.read_table`` gives them).
 
     Column by column: ``np.isfinite(points).all(axis=1)`` reduces along the short axis and
     took 1.7 ms for 43k voxels against 0.1 ms so, a part of every frame of the graph's nodes.
     """
-    points = np.asarray(points)
-    ok = np.ones(points.shape[0], dtype=bool)
-    for j in range(points.shape[1]):
-        ok &= np.isfinite(points[:, j])
+    columns = list(points.T) if isinstance(points, np.ndarray) else list(points)
+    ok = np.ones(len(columns[0]) if columns else 0, dtype=bool)
+    for values in columns:
+        ok &= np.isfinite(values)
     return ok
 
 

@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
+from chair_perception.core.geometry import finite_rows
 from chair_perception.errors import CloudFormatError
 
 #: PointField datatype code -> numpy scalar type (sensor_msgs/PointField constants).
@@ -222,14 +223,14 @@ def read_table(msg: PointCloud2, names: Sequence[str]) -> dict[str, NDArray[np.f
     return {n: view[n].astype(np.float64).ravel() for n in names}
 
 
-def finite_table_rows(table: Mapping[str, NDArray[np.floating]]) -> NDArray[np.bool_]:
-    """Rows of a table (:func:`read_table`'s columns) whose values are all finite, column by
-    column (see :func:`chair_perception.core.geometry.finite_rows`)."""
-    columns = list(table.values())
-    ok = np.ones(len(columns[0]) if columns else 0, dtype=bool)
-    for values in columns:
-        ok &= np.isfinite(values)
-    return ok
+def read_finite_table(msg: PointCloud2, names: Sequence[str]) -> dict[str, NDArray[np.float64]]:
+    """:func:`read_table` without the rows that hold a non-finite value (NaN or Inf) in any
+    of the named fields."""
+    table = read_table(msg, names)
+    ok = finite_rows(list(table.values()))
+    if ok.all():
+        return table
+    return {name: values[ok] for name, values in table.items()}
 
 
 def make_cloud(

@@ -40,7 +40,7 @@ from chair_perception.io.messages import (
     serialize_with_points,
     sphere_list_marker,
 )
-from chair_perception.io.pointcloud import finite_table_rows, make_cloud, read_table
+from chair_perception.io.pointcloud import make_cloud, read_finite_table
 from chair_perception.nodes.common import (
     OUTPUT_QOS,
     Diagnostics,
@@ -111,10 +111,7 @@ def estimates_to_cloud(est: PartEstimates, frame_id: str, stamp: TimeMsg) -> Poi
 
 def cloud_to_frame(msg: PointCloud2, voxel_size_m: Sequence[float]) -> VoxelFrame:
     """The VoxelFrame a ``/voxels`` message carries (centres -> ijk, see from_centers)."""
-    t = read_table(msg, VOXEL_FIELDS)
-    ok = finite_table_rows(t)
-    if not ok.all():  # a voxel with a non-finite value is dropped
-        t = {name: values[ok] for name, values in t.items()}
+    t = read_finite_table(msg, VOXEL_FIELDS)  # a voxel with a non-finite value is dropped
     centres = np.stack([t["x"], t["y"], t["z"]], axis=1)
     sf = np.stack([t["linear"], t["planar"], t["spherical"]], axis=1)
     return VoxelFrame.from_centers(stamp_to_seconds(msg.header.stamp), voxel_size_m,

@@ -84,7 +84,7 @@ from chair_perception.io.messages import (
     pose_array,
     text_marker,
 )
-from chair_perception.io.pointcloud import finite_table_rows, read_table
+from chair_perception.io.pointcloud import read_finite_table, read_table
 from chair_perception.nodes.common import (
     ODOM_QOS,
     OUTPUT_QOS,
@@ -171,10 +171,7 @@ def parts_from_table(part_type: str, stamp_s: float, columns: dict[str, Any]) ->
 def read_voxel_centres(msg: PointCloud2) -> NDArray[np.float64]:
     """The occupied voxel centres (V, 3) of a ``/voxels`` message; a voxel with a non-finite
     coordinate is dropped. Raises ``CloudFormatError`` for a malformed message."""
-    cols = read_table(msg, ("x", "y", "z"))
-    ok = finite_table_rows(cols)
-    if not ok.all():
-        cols = {name: values[ok] for name, values in cols.items()}
+    cols = read_finite_table(msg, ("x", "y", "z"))
     return np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
 
 

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from chair_perception.core.geometry import camera_mount_transform, pose_to_transform, yaw_to_quat
 from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig
 from chair_perception.core.shape_factors import shape_factors, shape_factors_reference, warmup
+from chair_perception.core.voxels import VoxelFrame
 
 SCENES = ("room", "cafeteria", "empty")
 WIDTH, HEIGHT = 176, 144
@@ -169,10 +170,11 @@ def _pgeof_times(centres: NDArray[np.float32]) -> dict[str, float]:
             "pgeof radius 0.16 m (max 100)": _time_ms(radius, 5)}
 
 
-def _message_times(frames: Sequence[tuple[NDArray[np.float32], NDArray[np.float64], float]],
-                   cfg: PreprocessorConfig) -> dict[str, list[float]]:
-    """Milliseconds a frame for the ``/voxels`` message: the preprocessor builds and
-    serializes it, each part filter and the verifier deserialize and read it."""
+def _message_times(frames: Sequence[VoxelFrame],
+                   voxel_size_m: Sequence[float]) -> dict[str, list[float]]:
+    """Milliseconds a frame for the ``/voxels`` message of each of ``frames``: the
+    preprocessor builds and serializes it, each part filter and the verifier deserialize and
+    read it."""
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import PointCloud2
 
@@ -181,19 +183,17 @@ def _message_times(frames: Sequence[tuple[NDArray[np.float32], NDArray[np.float6
     from chair_perception.nodes.structure_verifier import read_voxel_centres
     from chair_perception.nodes.voxel_preprocessor import frame_to_cloud
 
-    pre = Preprocessor(cfg)
     times: dict[str, list[float]] = {"build + serialize (preprocessor)": [],
                                      "deserialize (each subscriber)": [],
                                      "to a VoxelFrame (part filter)": [],
                                      "to voxel centres (verifier)": []}
-    for cloud, pose, stamp in frames:
-        frame = pre.process(cloud, pose, stamp)
+    for frame in frames:
         t0 = time.perf_counter()
-        data = serialize_message(frame_to_cloud(frame, make_header("odom", stamp)))
+        data = serialize_message(frame_to_cloud(frame, make_header("odom", frame.stamp_s)))
         t1 = time.perf_counter()
         msg = deserialize_message(data, PointCloud2)
         t2 = time.perf_counter()
-        cloud_to_frame(msg, cfg.voxel_size_m)
+        cloud_to_frame(msg, voxel_size_m)
         t3 = time.perf_counter()
         read_voxel_centres(msg)
         t4 = time.perf_counter()
@@ -212,14 +212,14 @@ def run(args: argparse.Namespace) -> int:
     pre = Preprocessor(cfg)
     stages: dict[str, list[float]] = {"registration": [], "voxels": [], "shape_factors": [],
                                       "total": []}
-    voxels = []
+    timed: list[VoxelFrame] = []
     frame = None
     for n, (cloud, pose, stamp) in enumerate(frames):
         frame = pre.process(cloud, pose, stamp)
         if n >= cfg.accumulate_clouds:
             for key in stages:
                 stages[key].append(pre.last_timings_ms[key])
-            voxels.append(len(frame))
+            timed.append(frame)
     if frame is None:
         return 2
     points = sum(int(np.isfinite(c[..., 2]).sum()) for c, _, _ in frames[-cfg.accumulate_clouds:])
@@ -227,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
           f"clouds of {WIDTH}x{HEIGHT} px ({points} valid points in the last K), "
           f"voxel {cfg.voxel_size_m} m, window {cfg.window_voxels}, "
           f"n>={cfg.min_points_per_voxel}, threads {cfg.shape_factor_threads}")
+    voxels = [len(f) for f in timed]
     print(f"voxels a frame: median {np.median(voxels):.0f}, max {np.max(voxels)}")
     print(f"{'stage':<34}{'median ms':>10}{'p95 ms':>10}")
     for key, values in stages.items():
@@ -234,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{key:<34}{med:>10.2f}{p95:>10.2f}")
     print("\nthe /voxels message of each frame (what the graph's nodes do with it):")
     print(f"{'step':<34}{'median ms':>10}{'p95 ms':>10}")
-    for key, values in _message_times(frames[cfg.accumulate_clouds:], cfg).items():
+    for key, values in _message_times(timed, cfg.voxel_size_m).items():
         med, p95 = _stats(values)
         print(f"{key:<34}{med:>10.2f}{p95:>10.2f}")
     ours = _stats(stages["shape_factors"])[0]
