@@ -903,3 +903,27 @@ def test_a_chair_mirrored_through_its_back_is_refused_when_its_seat_is_seen() ->
     own = chair_parts(0.0, 0.0, 0.0)
     own["seat"] = []
     assert len(verifier(**on).verify(as_estimates([own]), behind, np.array([-2.5, 0.0, 1.1]))) == 1
+
+
+def test_the_trace_names_what_stopped_each_hypothesis() -> None:
+    """With ``trace`` a list, every examined hypothesis notes its outcome: a chair
+    "verified"; the same parts without a back "no back within reach"; over voxels with
+    nothing to sit on, the voxel check that failed. Off (None) by default: nothing noted."""
+    v = verifier(**CHECKS)
+    assert v.trace is None
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    v.trace = []
+    (chair,) = v.verify(parts, _chair_voxels())
+    outcomes = [o for _, o in v.trace]
+    assert "verified" in outcomes
+    centre = next(c for c, o in v.trace if o == "verified")
+    np.testing.assert_allclose(centre, chair.position_m)
+    v.trace = []
+    assert v.verify(as_estimates([chair_parts(0.0, 0.0, 0.0, back=False)]),
+                    _chair_voxels()) == []
+    assert "no back within reach" in [o for _, o in v.trace]
+    assert "verified" not in [o for _, o in v.trace]
+    no_seat = _chair_voxels()[np.abs(_chair_voxels()[:, 2] - SEAT_H) > 0.1]
+    v.trace = []
+    assert v.verify(parts, no_seat) == []
+    assert "support" in [o for _, o in v.trace]

@@ -548,7 +548,11 @@ class StructureVerifier:
     """Votes, finds maxima, checks the structure: ``verify(parts) -> list[Chair]``.
 
     Stateless between calls (the chair map keeps the memory); the configuration may be
-    replaced between calls with :meth:`set_config`.
+    replaced between calls with :meth:`set_config`. ``trace``: None, or a list to which
+    every examined hypothesis appends ``(centre (3,), outcome)``, the outcome ``"verified"``
+    or the first check it failed (``"score"``, ``"no back within reach"``, ``"support"``,
+    ...; ``"suppressed"`` for a maximum near one examined before): why a chair was not
+    found (``scripts/missed_chairs.py``).
     """
 
     def __init__(self, config: VerifierConfig, model: ShapeModel) -> None:
@@ -559,6 +563,12 @@ class StructureVerifier:
         self._reach_m = 2.0 * max(
             (m.radial_mean_m + 4.0 * max(m.radial_std_m, config.min_vote_std_m)
              for m in model.parts.values()), default=1.0) + 0.5
+        self.trace: list[tuple[NDArray[np.float64], str]] | None = None
+
+    def _note(self, centre: NDArray[np.float64], outcome: str) -> None:
+        """When tracing, note ``outcome`` for the hypothesis at ``centre``."""
+        if self.trace is not None:
+            self.trace.append((np.array(centre, dtype=np.float64), outcome))
 
     @property
     def config(self) -> VerifierConfig:
@@ -623,9 +633,11 @@ class StructureVerifier:
         for value, centre in self._hypotheses(votes):
             if retry <= 0.0:
                 if near(centre, examined):
+                    self._note(centre, "suppressed")
                     continue
             elif near(centre, [c.position_m for c in chairs]) or (
                     value < retry and near(centre, failed)):
+                self._note(centre, "suppressed")
                 continue
             examined.append(centre)
             chair, members = self._verify_hypothesis(votes, centre, taken, occ, sight)
@@ -1092,13 +1104,14 @@ class StructureVerifier:
                 return False
         return True
 
-    def _free_space_ok(self, votes: _Votes, members: NDArray[np.int64],
-                       centre: NDArray[np.float64], occupied: NDArray[np.float64],
-                       sight: LineOfSight | None = None) -> bool:
+    def _free_space_refusal(self, votes: _Votes, members: NDArray[np.int64],
+                            centre: NDArray[np.float64], occupied: NDArray[np.float64],
+                            sight: LineOfSight | None = None) -> str:
         """The voxel checks of a hypothesis: something to sit on at the seat centre
         (:func:`seat_support_share`; with ``sight``, the cells the camera cannot see count
         ``seat_hidden_weight``), room above it (:func:`seat_clearance_share`), open space
-        under its back (:func:`below_back_share`)."""
+        under its back (:func:`below_back_share`) and over it. The name of the first check
+        that fails, "" when all pass."""
         cfg = self._config
         # Every check looks at the seat's square or under a matched back: crop once.
         reach = max(self._reach_m + 0.5, cfg.seat_support_half_m)
@@ -1110,7 +1123,7 @@ class StructureVerifier:
         if backs.size and votes.found[backs].all():  # its back came from the voxels
             max_clearance = min(max_clearance, cfg.voxel_back_max_clearance_share)
         if clearance > max_clearance:
-            return False
+            return "clearance"
         seated = self._has_seat(votes, members)
         min_support = cfg.seat_support_min_share
         if cfg.seat_support_min_share_with_seat >= 0.0 and seated:
@@ -1131,9 +1144,9 @@ class StructureVerifier:
                 if any(seat_support_share(mirrored_through_back(centre, votes.centers[i]),
                                           occupied, cfg) >= seen + cell - 1e-9
                        for i in backs):
-                    return False
+                    return "mirrored seat"
         if support < needed:
-            return False
+            return "support"
 
         def below(i: int) -> float:
             return below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
@@ -1144,11 +1157,12 @@ class StructureVerifier:
                                     occupied, cfg)
 
         # The best-placed back decides each check (one back of the chair is enough).
-        for limit, share in ((cfg.open_below_back_max_occupancy, below),
-                             (cfg.open_above_back_max_occupancy, above)):
+        checks = (("open below back", cfg.open_below_back_max_occupancy, below),
+                  ("open above back", cfg.open_above_back_max_occupancy, above))
+        for name, limit, share in checks:
             if backs.size and limit < 1.0 and min(share(int(i)) for i in backs) > limit:
-                return False
-        return True
+                return name
+        return ""
 
     def _verify_hypothesis(
         self, votes: _Votes, centre: NDArray[np.float64], taken: NDArray[np.bool_],
@@ -1158,12 +1172,14 @@ class StructureVerifier:
         free = ~taken
         members, rows = self._match(votes, centre, free)
         if members.size == 0:
+            self._note(centre, "no part matches")
             return None, members
         for t in cfg.required_part_types:
             # No free part of a required type within reach: no fit can make this a chair.
             own = free & votes.of_type(t)
             if not np.any(np.hypot(*(votes.centers[own, 0:2] - centre[None, 0:2]).T)
                           < self._reach_m):
+                self._note(centre, f"no {t} within reach")
                 return None, members
         if cfg.refine_position:
             refined = self._refine(votes, rows, centre)
@@ -1195,25 +1211,34 @@ class StructureVerifier:
         score = float(v[members].sum())
         types = {votes.types[int(i)] for i in members}
         if score < cfg.vote_threshold:
+            self._note(centre, "score")
             return None
         if any(t not in types for t in cfg.required_part_types):
+            self._note(centre, "required type unmatched")
             return None
         if cfg.required_min_vote_fraction > 0.0:
             for t in cfg.required_part_types:
                 share = max(float(v[int(i)] / max(float(votes.weight[int(i)]), 1e-12))
                             for i in members if votes.types[int(i)] == t)
                 if share < cfg.required_min_vote_fraction:
+                    self._note(centre, "required vote fraction")
                     return None
         if len(types) < cfg.min_matched_types or members.size < cfg.min_matched_parts:
+            self._note(centre, "part counts")
             return None
         if cfg.seatless_required_min_width_m > 0.0 and not self._seatless_parts_wide(
                 votes, members):
+            self._note(centre, "seatless too narrow")
             return None
         if self._opposed(votes, centre, members):
+            self._note(centre, "opposed")
             return None
-        if occupied is not None and len(occupied) and not self._free_space_ok(
-                votes, members, centre, occupied, sight):
-            return None
+        if occupied is not None and len(occupied):
+            refusal = self._free_space_refusal(votes, members, centre, occupied, sight)
+            if refusal:
+                self._note(centre, refusal)
+                return None
+        self._note(centre, "verified")
         yaw = self._yaw(votes, members, centre, v)
         parts = tuple(
             ChairPart(
