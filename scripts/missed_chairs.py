@@ -1,19 +1,20 @@
 """Why a chair was not found: every missed in-view chair-frame of a recording with ground
 truth, by what stopped it.
 
-Runs the offline pipeline (``detect``'s, as ``compare_options.py`` configures it: S = 0 keeps
-the files' filter seeds) over each recording with the verifier's ``trace`` on. For every
-frame in which a true chair has been in view for ``--min-view-frames`` frames (as
-``evaluate`` counts it) and the chair map holds no chair within 0.3 m of its seat centre,
-the chair-frame is put down to the outcome of the hypothesis examined nearest its seat
-(within 0.3 m): the first verifier check it failed (``score``, ``no back within reach``,
-``support``, ...), ``verified`` (the map reports a chair after its second verification), or
-``no hypothesis`` when the votes made none there. Printed: the counts by outcome for each
-chair and in all; ``--json`` writes a row a chair-frame, with the part estimates within
-0.5 m of the seat by type.
+Runs the offline pipeline (``detect``'s, as ``compare_options.py`` configures it: S = 0
+keeps the files' filter seeds) over each recording with the verifier's ``trace`` on. For
+every frame in which a true chair has been in view for ``--min-view-frames`` processed
+clouds (``evaluate`` counts the ground truth's frames: the same when no cloud is dropped)
+and the chair map holds no chair within 0.3 m of its seat centre, the chair-frame is put
+down to the outcome of the hypothesis examined nearest its seat (within 0.3 m): the first
+verifier check it failed (``score``, ``no back within reach``, ``support``, ...),
+``verified`` (the map reports a chair after its second verification), or ``no hypothesis``
+when the votes made none there. Printed: the counts by outcome for each chair and in all;
+``--json`` writes a row a chair-frame, with the part estimates within 0.5 m of the seat by
+type.
 
     .venv/bin/python scripts/missed_chairs.py data/suite/*/ --jobs 2
-    .venv/bin/python scripts/missed_chairs.py REC... --params my.yaml --seed-sets 100
+    .venv/bin/python scripts/missed_chairs.py REC... --params my.yaml --seed-set 100
 """
 
 from __future__ import annotations
@@ -76,12 +77,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("recordings", nargs="+", help="recordings with ground_truth.json")
     ap.add_argument("--params", action="append", default=[], help="parameter YAML on top")
-    ap.add_argument("--seed-sets", type=int, default=0, help="filter seeds (0: the files')")
+    ap.add_argument("--seed-set", type=int, default=0,
+                    help="the filters' seed set, as compare_options.py's (0: the files')")
     ap.add_argument("--min-view-frames", type=int, default=8)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", type=Path, help="write the rows here")
     args = ap.parse_args(argv)
-    jobs = [(b, args.params, args.seed_sets, args.min_view_frames) for b in args.recordings]
+    jobs = [(b, args.params, args.seed_set, args.min_view_frames) for b in args.recordings]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         rows = [r for part in pool.map(missed, jobs) for r in part]
     by_chair: dict[tuple[str, int, str], collections.Counter[str]] = collections.defaultdict(
