@@ -16,6 +16,7 @@ from chair_perception.core.verification import (
     StructureVerifier,
     VerifierConfig,
     above_back_share,
+    back_seen_layers,
     find_voxel_back,
     load_shape_model,
     seat_clearance_share,
@@ -396,6 +397,33 @@ def test_a_back_that_goes_on_above_is_a_wall() -> None:
     cfg = VerifierConfig(**on)
     assert above_back_share(back, size, yaw, chair, cfg) == 0.0
     assert above_back_share(back, size, yaw, wall, cfg) > 0.9
+
+
+def test_a_back_the_camera_does_not_see_now_makes_no_chair() -> None:
+    """A back estimate its filter keeps from earlier frames, with no voxel of this frame in
+    its box, or a table's edge one layer thick where a back would be: no chair (the map
+    keeps the chairs it has)."""
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    chair = _chair_voxels()
+    on = {**CHECKS, "back_seen_min_layers": 2}
+    assert len(verifier(**on).verify(parts, chair)) == 1
+    unseen = chair[~((chair[:, 0] < -0.19) & (chair[:, 2] > 0.5))]
+    v = verifier(**on)
+    v.trace = []
+    assert v.verify(parts, unseen) == []
+    assert "back unseen" in [o for _, o in v.trace]
+    assert len(verifier(**CHECKS).verify(parts, unseen)) == 1  # the check off (the default)
+    edge = np.concatenate([unseen, _grid((-0.22, -0.20), (-0.2, 0.2), (0.72, 0.74))])
+    assert verifier(**on).verify(parts, edge) == []
+    [back] = parts["back"].centers_m
+    size, yaw = parts["back"].sizes_m[0], float(parts["back"].yaws_rad[0])
+    cfg = VerifierConfig(**on)
+    assert back_seen_layers(back, size, yaw, chair, cfg) >= 4
+    assert back_seen_layers(back, size, yaw, edge, cfg) == 1
+    assert back_seen_layers(back, size, yaw, unseen, cfg) == 0
+    # The back's voxels a hand's width behind its plane are not the back's.
+    behind = np.concatenate([unseen, _grid((-0.45, -0.41), (-0.2, 0.2), (0.55, 0.95))])
+    assert back_seen_layers(back, size, yaw, behind, cfg) == 0
 
 
 def test_room_to_sit_is_also_checked_over_the_legs() -> None:

@@ -278,6 +278,14 @@ class VerifierConfig:
         "shadow a chair casts on a wall behind it looks like legs and a back); 1 = no check",
         low=0.0, high=1.0,
     )
+    back_seen_min_layers: int = param(
+        0, "a matched back is seen now: its box, within half its depth + open_below_depth_m "
+        "of its plane, holds occupied voxels of this frame in at least this many voxel "
+        "layers (distinct voxel-centre heights). A back estimate the camera does "
+        "not see (kept by its filter from earlier frames) or a table's edge a layer thick "
+        "makes no chair; a chair already in the map stays there. 0 = no check. Needs the "
+        "occupied voxels", low=0, high=100,
+    )
     open_above_gap_m: float = param(
         0.05, "bottom of the region checked above the back, over the back's top (m)",
         low=0.0, high=2.0,
@@ -434,6 +442,7 @@ class VerifierConfig:
                 or self.seatless_over_clearance_min > -1.0
                 or self.open_below_back_max_occupancy < 1.0
                 or self.open_above_back_max_occupancy < 1.0
+                or self.back_seen_min_layers > 0
                 or self.voxel_back_min_share > 0.0)
 
     def __post_init__(self) -> None:
@@ -1157,6 +1166,10 @@ class StructureVerifier:
                                     occupied, cfg)
 
         # The best-placed back decides each check (one back of the chair is enough).
+        if backs.size and cfg.back_seen_min_layers > 0 and max(
+                back_seen_layers(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
+                                 occupied, cfg) for i in backs) < cfg.back_seen_min_layers:
+            return "back unseen"
         checks = (("open below back", cfg.open_below_back_max_occupancy, below),
                   ("open above back", cfg.open_above_back_max_occupancy, above))
         for name, limit, share in checks:
@@ -1341,6 +1354,28 @@ def below_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.flo
     z_lo = cfg.open_below_floor_m
     return _back_plane_share(back_center, back_size, back_yaw, occupied, cfg, z_lo,
                              float(centre[2]) - cfg.open_below_seat_gap_m)
+
+
+def back_seen_layers(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
+                     back_yaw: float, occupied: NDArray[np.float64],
+                     cfg: VerifierConfig) -> int:
+    """Voxel layers holding an occupied voxel inside the back's box (the distinct heights of
+    those voxels' centres): over its width and height, within half its depth +
+    ``open_below_depth_m`` of its plane (the region of :func:`below_back_share`)."""
+    width, depth = float(max(back_size[0], back_size[1])), float(min(back_size[0],
+                                                                    back_size[1]))
+    axis = back_yaw + (0.5 * math.pi if back_size[1] > back_size[0] else 0.0)
+    cu, su = math.cos(axis), math.sin(axis)
+    d = occupied[:, 0:2] - back_center[None, 0:2]
+    u = d[:, 0] * cu + d[:, 1] * su
+    v = -d[:, 0] * su + d[:, 1] * cu
+    z = occupied[:, 2] - float(back_center[2])
+    inside = (np.abs(u) < 0.5 * width) & (np.abs(v) <= 0.5 * depth + cfg.open_below_depth_m) \
+        & (np.abs(z) <= 0.5 * float(back_size[2]))
+    if not inside.any():
+        return 0
+    # Voxel centres of one layer share their height (to the millimetre after /voxels).
+    return int(np.unique(np.round(occupied[inside, 2], 3)).size)
 
 
 def above_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
