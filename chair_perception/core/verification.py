@@ -1362,16 +1362,9 @@ def back_seen_layers(back_center: NDArray[np.float64], back_size: NDArray[np.flo
     """Voxel layers holding an occupied voxel inside the back's box (the distinct heights of
     those voxels' centres): over its width and height, within half its depth +
     ``open_below_depth_m`` of its plane (the region of :func:`below_back_share`)."""
-    width, depth = float(max(back_size[0], back_size[1])), float(min(back_size[0],
-                                                                    back_size[1]))
-    axis = back_yaw + (0.5 * math.pi if back_size[1] > back_size[0] else 0.0)
-    cu, su = math.cos(axis), math.sin(axis)
-    d = occupied[:, 0:2] - back_center[None, 0:2]
-    u = d[:, 0] * cu + d[:, 1] * su
-    v = -d[:, 0] * su + d[:, 1] * cu
-    z = occupied[:, 2] - float(back_center[2])
-    inside = (np.abs(u) < 0.5 * width) & (np.abs(v) <= 0.5 * depth + cfg.open_below_depth_m) \
-        & (np.abs(z) <= 0.5 * float(back_size[2]))
+    _, _, in_plane = _back_plane(back_center, back_size, back_yaw, occupied, cfg)
+    inside = in_plane & (np.abs(occupied[:, 2] - float(back_center[2]))
+                         <= 0.5 * float(back_size[2]))
     if not inside.any():
         return 0
     # Voxel centres of one layer share their height (to the millimetre after /voxels).
@@ -1389,12 +1382,12 @@ def above_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.flo
                              top + cfg.open_above_height_m)
 
 
-def _back_plane_share(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
-                      back_yaw: float, occupied: NDArray[np.float64], cfg: VerifierConfig,
-                      z_lo: float, z_hi: float) -> float:
-    """Share of the (u, z) cells (``open_below_cell_m``) holding a voxel between heights
-    z_lo and z_hi: u along the back's longer horizontal side over its width, within half
-    its depth + ``open_below_depth_m`` of its plane."""
+def _back_plane(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
+                back_yaw: float, occupied: NDArray[np.float64], cfg: VerifierConfig
+                ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
+    """(u, width, in_plane) of the occupied voxels against a back: u along its longer
+    horizontal side from its centre, its width, and whether each voxel lies over that width
+    within half its depth + ``open_below_depth_m`` of its plane (at any height)."""
     width, depth = float(max(back_size[0], back_size[1])), float(min(back_size[0],
                                                                     back_size[1]))
     axis = back_yaw + (0.5 * math.pi if back_size[1] > back_size[0] else 0.0)
@@ -1402,14 +1395,24 @@ def _back_plane_share(back_center: NDArray[np.float64], back_size: NDArray[np.fl
     d = occupied[:, 0:2] - back_center[None, 0:2]
     u = d[:, 0] * cu + d[:, 1] * su
     v = -d[:, 0] * su + d[:, 1] * cu
+    in_plane = (np.abs(u) < 0.5 * width) & (np.abs(v) <= 0.5 * depth + cfg.open_below_depth_m)
+    return u, width, in_plane
+
+
+def _back_plane_share(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
+                      back_yaw: float, occupied: NDArray[np.float64], cfg: VerifierConfig,
+                      z_lo: float, z_hi: float) -> float:
+    """Share of the (u, z) cells (``open_below_cell_m``) holding a voxel between heights
+    z_lo and z_hi: u along the back's longer horizontal side over its width, within half
+    its depth + ``open_below_depth_m`` of its plane."""
     cell_u, cell_z = cfg.open_below_cell_m
-    nu = max(1, math.ceil(width / cell_u))
     nz = math.floor((z_hi - z_lo) / cell_z)
     if nz < 1:
         return 0.0
+    u, width, in_plane = _back_plane(back_center, back_size, back_yaw, occupied, cfg)
+    nu = max(1, math.ceil(width / cell_u))
     z = occupied[:, 2]
-    inside = (np.abs(u) < 0.5 * width) & (np.abs(v) <= 0.5 * depth + cfg.open_below_depth_m) \
-        & (z >= z_lo) & (z < z_lo + nz * cell_z)
+    inside = in_plane & (z >= z_lo) & (z < z_lo + nz * cell_z)
     if not inside.any():
         return 0.0
     iu = np.minimum(((u[inside] + 0.5 * width) / cell_u).astype(np.int64), nu - 1)
