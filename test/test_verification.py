@@ -413,8 +413,14 @@ def test_a_back_the_camera_does_not_see_now_makes_no_chair() -> None:
     assert v.verify(parts, unseen) == []
     assert "back unseen" in [o for _, o in v.trace]
     assert len(verifier(**CHECKS).verify(parts, unseen)) == 1  # the check off (the default)
+    # The check alone is a voxel check: the verifier asks for the voxels for it.
+    assert VerifierConfig(back_seen_min_layers=2).uses_voxels
+    assert verifier(back_seen_min_layers=2).verify(parts, unseen) == []
     edge = np.concatenate([unseen, _grid((-0.22, -0.20), (-0.2, 0.2), (0.72, 0.74))])
-    assert verifier(**on).verify(parts, edge) == []
+    v.trace = []
+    assert v.verify(parts, edge) == []
+    assert "back unseen" in [o for _, o in v.trace]
+    assert len(verifier(**CHECKS).verify(parts, edge)) == 1
     [back] = parts["back"].centers_m
     size, yaw = parts["back"].sizes_m[0], float(parts["back"].yaws_rad[0])
     cfg = VerifierConfig(**on)

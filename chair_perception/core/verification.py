@@ -280,11 +280,11 @@ class VerifierConfig:
     )
     back_seen_min_layers: int = param(
         0, "a matched back is seen now: its box, within half its depth + open_below_depth_m "
-        "of its plane, holds occupied voxels of this frame in at least this many voxel "
-        "layers (distinct voxel-centre heights). A back estimate the camera does "
-        "not see (kept by its filter from earlier frames) or a table's edge a layer thick "
-        "makes no chair; a chair already in the map stays there. 0 = no check. Needs the "
-        "occupied voxels", low=0, high=100,
+        "of its plane, holds the frame's occupied voxels in at least this many voxel "
+        "layers (distinct voxel-centre heights). A back estimate the camera does not see "
+        "now (kept by its filter from earlier clouds) or a table's edge a layer thick "
+        "makes no chair in this frame. 0 = no check. Needs the occupied voxels",
+        low=0, high=100,
     )
     open_above_gap_m: float = param(
         0.05, "bottom of the region checked above the back, over the back's top (m)",
