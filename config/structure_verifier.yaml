@@ -103,9 +103,10 @@
     open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)
     open_below_cell_m: [0.03, 0.07]
     open_below_depth_m: 0.06
-    back_seen_min_layers: 2             # a matched back is seen now: voxels of this frame in
-                                        #   two layers of its box (a back its filter keeps
-                                        #   from earlier frames, a table's edge a layer thick)
+    back_seen_min_layers: 2             # a matched back is seen now: the frame's voxels in
+                                        #   at least two layers of its box (not a back its
+                                        #   filter keeps from earlier clouds, nor a table's
+                                        #   edge a layer thick)
     open_above_back_max_occupancy: 0.5  # the back ends: 5-35 cm over its top, in its plane, at
     open_above_gap_m: 0.05              #   most half the cells occupied (a wall goes on: the
     open_above_height_m: 0.3            #   shadow of a chair on a wall behind it has "legs"

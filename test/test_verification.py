@@ -400,9 +400,9 @@ def test_a_back_that_goes_on_above_is_a_wall() -> None:
 
 
 def test_a_back_the_camera_does_not_see_now_makes_no_chair() -> None:
-    """A back estimate its filter keeps from earlier frames, with no voxel of this frame in
-    its box, or a table's edge one layer thick where a back would be: no chair (the map
-    keeps the chairs it has)."""
+    """A back estimate its filter keeps from earlier clouds, with none of the frame's voxels
+    in its box, or a table's edge one layer thick where a back would be: no chair verified
+    in this frame."""
     parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
     chair = _chair_voxels()
     on = {**CHECKS, "back_seen_min_layers": 2}

@@ -1157,23 +1157,25 @@ class StructureVerifier:
         if support < needed:
             return "support"
 
-        def below(i: int) -> float:
+        def unseen(i: int) -> bool:
+            return back_seen_layers(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
+                                    occupied, cfg) < cfg.back_seen_min_layers
+
+        def open_below(i: int) -> bool:
             return below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
-                                    centre, occupied, cfg)
+                                    centre, occupied, cfg) > cfg.open_below_back_max_occupancy
 
-        def above(i: int) -> float:
+        def open_above(i: int) -> bool:
             return above_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
-                                    occupied, cfg)
+                                    occupied, cfg) > cfg.open_above_back_max_occupancy
 
-        # The best-placed back decides each check (one back of the chair is enough).
-        if backs.size and cfg.back_seen_min_layers > 0 and max(
-                back_seen_layers(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
-                                 occupied, cfg) for i in backs) < cfg.back_seen_min_layers:
-            return "back unseen"
-        checks = (("open below back", cfg.open_below_back_max_occupancy, below),
-                  ("open above back", cfg.open_above_back_max_occupancy, above))
-        for name, limit, share in checks:
-            if backs.size and limit < 1.0 and min(share(int(i)) for i in backs) > limit:
+        # The best-placed back decides each check: it fails when every back fails it (one
+        # back of the chair is enough).
+        checks = (("back unseen", cfg.back_seen_min_layers > 0, unseen),
+                  ("open below back", cfg.open_below_back_max_occupancy < 1.0, open_below),
+                  ("open above back", cfg.open_above_back_max_occupancy < 1.0, open_above))
+        for name, on, fails in checks:
+            if backs.size and on and all(fails(int(i)) for i in backs):
                 return name
         return ""
 
