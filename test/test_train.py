@@ -11,6 +11,7 @@ from chair_perception.core.features import FeatureSpec, feature_names
 from chair_perception.tools.train import (
     ModelChoice,
     _config_dir,
+    as_filter_box,
     load_filter_config,
     train_type,
 )
@@ -144,3 +145,23 @@ def test_train_makes_its_voxels_with_the_parameter_files_and_params(tmp_path, mo
     bad = tmp_path / "bad.yaml"
     bad.write_text("voxel_preprocessor:\n  ros__parameters:\n    min_points_per_voxel: -4\n")
     assert train.main(["--quick", "--out", str(tmp_path / "m"), "--params", str(bad)]) == 2
+
+
+def test_a_tilted_back_is_labelled_as_a_box_of_its_width_not_of_its_depth():
+    """A back tilted so far that its true box is deeper (17 cm) than the filter's bounds
+    allow (10 cm) is still the 41 cm wide box across the chair, clipped in depth: the longer
+    side is chosen on the true extents, before the bounds."""
+    cfg = load_filter_config("back", _config_dir())
+    assert cfg.size_max_m[1] < 0.17
+    yaw = 0.4
+    tilted = np.array([[2.0, 1.0, 0.7, 0.17, 0.41, 0.5, yaw]])  # x: the chair's depth
+    box = as_filter_box(tilted, cfg)[0]
+    assert box[3] == pytest.approx(0.41)
+    assert box[4] == pytest.approx(cfg.size_max_m[1])
+    assert math.cos(box[6] - (yaw + 0.5 * math.pi)) ** 2 == pytest.approx(1.0)
+    # An upright back (4 cm deep) the same way, and a leg keeps its axes and no yaw.
+    upright = as_filter_box(np.array([[2.0, 1.0, 0.7, 0.04, 0.41, 0.5, yaw]]), cfg)[0]
+    np.testing.assert_allclose(upright[3:], [0.41, 0.04, 0.5, box[6]])
+    leg = as_filter_box(np.array([[1.0, 0.0, 0.2, 0.05, 0.03, 0.4, 0.3]]),
+                        load_filter_config("leg", _config_dir()))[0]
+    np.testing.assert_allclose(leg[3:], [0.05, 0.03, 0.4, 0.0])

@@ -196,17 +196,18 @@ def true_part_boxes(objects: Any, part_type: str) -> tuple[NDArray[np.float64],
 def as_filter_box(parts: NDArray[np.float64], cfg: PartFilterConfig) -> NDArray[np.float64]:
     """True parts expressed as the filter can hold them (extents, height band, yaw rule)."""
     b = parts.copy()
-    b[:, 3:6] = np.clip(b[:, 3:6], cfg.size_min_m, cfg.size_max_m)
-    b[:, 2] = np.clip(b[:, 2], cfg.height_min_m, cfg.height_max_m)
     if cfg.has_yaw:
-        # The longer horizontal side along the box's own x (backs: width x, depth y).
-        swap = b[:, 4] > b[:, 3]
+        # The longer horizontal side along the box's own x (backs: width x, depth y), chosen
+        # on the true extents: a tilted back 17 cm deep and 41 cm wide is a 41 cm box
+        # clipped to the bounds' depth, not a 17 cm one across it.
+        swap = parts[:, 4] > parts[:, 3]
         b[swap, 3], b[swap, 4] = parts[swap, 4], parts[swap, 3]
         b[swap, 6] += 0.5 * math.pi
-        b[:, 3:6] = np.clip(b[:, 3:6], cfg.size_min_m, cfg.size_max_m)
         b[:, 6] = (b[:, 6] + 0.5 * math.pi) % math.pi - 0.5 * math.pi
     else:
         b[:, 6] = 0.0
+    b[:, 3:6] = np.clip(b[:, 3:6], cfg.size_min_m, cfg.size_max_m)
+    b[:, 2] = np.clip(b[:, 2], cfg.height_min_m, cfg.height_max_m)
     return b
 
 
