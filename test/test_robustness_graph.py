@@ -119,8 +119,11 @@ def test_part_filter_second_pass_equals_first_despite_bad_voxels(nodes) -> None:
     assert first == second
     assert any(len(p) > 0 or max(c) < 0.999 for _, p, c in first), first
     # (KEEP_LAST 2 on /voxels: a bad message may also be overwritten before it is taken.)
-    values = probe.wait_diag("part_filter_leg",
-                             lambda v: v.get("bad_voxels") == str(2 * FRAMES), 4.0)
+    # The diagnostics come about once a second and the second pass takes less: wait for
+    # one made after its reset, not the last one of the first pass.
+    values = probe.wait_diag(
+        "part_filter_leg",
+        lambda v: v.get("resets") == "1" and v.get("bad_voxels") == str(2 * FRAMES), 4.0)
     assert values.get("resets") == "1" and 1 <= int(values.get("bad_voxels", 0)) <= 2 * FRAMES
     assert "old_stamp" not in values
 
@@ -162,7 +165,8 @@ def test_verifier_second_pass_equals_first_despite_bad_parts(nodes) -> None:
     assert math.hypot(x - verifier_data.SEAT[0], y - verifier_data.SEAT[1]) < 0.1
     yaw_error = math.remainder(2 * math.atan2(qz, qw) - verifier_data.YAW, 2 * math.pi)
     assert abs(yaw_error) < 0.3
-    values = probe.wait_diag("structure_verifier",
-                             lambda v: v.get("bad_parts") == str(3 * FRAMES), 5.0)
+    values = probe.wait_diag(  # one made after the second pass's reset (as above)
+        "structure_verifier",
+        lambda v: v.get("bad_parts") == str(3 * FRAMES) and int(v.get("resets", "0")) >= 1, 5.0)
     assert values.get("bad_parts") == str(3 * FRAMES)
     assert int(values.get("resets", "0")) >= 1
