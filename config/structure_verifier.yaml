@@ -58,6 +58,8 @@
     seat_support_half_m: 0.15           #   30 cm square at the seat centre hold a voxel
     seat_support_dz_m: 0.08             #   within 8 cm of the seat's height
     seat_support_cell_m: 0.06
+    seat_support_min_share_with_seat: -1.0  # -1: as seat_support_min_share, with a seat
+                                        #   estimate among the parts or not
     seat_hidden_weight: 0.25            # a square cell the camera cannot see (its line of sight
     seat_hidden_min_distance_m: 0.35    #   passes voxels 35 cm or more before it: a table's top
     seat_hidden_cell_m: 0.05            #   in front of a chair behind it, a high back seen from
@@ -98,6 +100,8 @@
                                         #   A post or a strip of a far wall's noise beside a
                                         #   "leg" is no chair; the true seatless chairs of the
                                         #   training recordings: 0.29 m or more (see README)
+    voxel_back_min_share: 0.0           # off; > 0: a seat with legs and no back estimate gets
+                                        #   a back found in the voxels (see README)
     open_below_back_max_occupancy: 0.35 # under the back, floor to 10 cm under the seat: at most
     open_below_floor_m: 0.08            #   35 % of the (3 cm x 7 cm) cells occupied (a wall or
     open_below_seat_gap_m: 0.1          #   a cabinet front is solid, a chair stands on posts)
