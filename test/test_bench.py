@@ -43,6 +43,16 @@ def test_paper_parameters() -> None:
     assert len(cfg.part_filters) == 3
 
 
+def test_the_paper_parameter_file_is_what_bench_times() -> None:
+    """``--params config/paper.yaml`` (for ``launch``, ``bench --graph``, ``detect``) sets the
+    same parameters as the offline ``bench``'s paper configuration, and nothing else."""
+    from chair_perception.tools.detect import load_pipeline_config
+
+    paper_file = Path(__file__).resolve().parents[1] / "config" / "paper.yaml"
+    assert load_pipeline_config([paper_file]) == bench.paper_parameters(load_pipeline_config())
+    assert load_pipeline_config([paper_file]) != load_pipeline_config()
+
+
 def test_bench_on_a_few_frames(tmp_path: Path) -> None:
     from chair_perception.tools.detect import load_pipeline_config
 

@@ -95,6 +95,12 @@ def test_the_realtime_file_bounds_the_support_and_nothing_else():
     assert fast.part_filters == shipped.part_filters and fast.verifier == shipped.verifier
 
 
+def test_the_paper_file_is_taken_by_every_node_of_the_graph():
+    paper = launch.config_dir() / "paper.yaml"
+    specs = launch.plan(_args(params=[str(paper)]))  # its names are checked against the graph's
+    assert all(s.params[-1] == paper for s in specs)
+
+
 @pytest.mark.parametrize(
     ("text", "match"),
     [
