@@ -10,4 +10,6 @@
     clock_topic: /clock          # publish the recorded time here; "" = no clock
     clock_rate_hz: 100.0         # /clock messages a second (wall clock)
     wait_for_subscribers_s: 0.0  # wait up to this long for subscribers before playing
+    wait_for_every_topic: true   # ... on every played topic (launch --bag: only the graph's
+                                 #   inputs and nodes, so unused recorded topics do not count)
     exit_on_end: true            # exit with code 0 when the recording ends (loop off)

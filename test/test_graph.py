@@ -9,6 +9,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from collections import Counter
+from pathlib import Path
 
 import pytest
 
@@ -56,3 +57,35 @@ def test_launch_runs_the_graph_and_stops_cleanly(tmp_path, ros_domain):
     parts = {s for s in stamps["/parts/leg"] if s >= first}
     assert parts
     assert len(parts & stamps["/voxels"]) >= 0.9 * len(parts)
+
+
+def test_launch_replays_a_recording_of_other_topics(tmp_path, ros_domain):
+    """A recording of another robot: its clouds on /depth/points and a topic no node takes.
+    `launch --bag --cloud-topic` plays the clouds as /camera/points, the player starts once
+    the graph is up (not after waiting for a subscriber on every recorded topic), and the
+    graph's output is recorded."""
+    from std_msgs.msg import String
+
+    from chair_perception.io.bags import BagWriter
+
+    sample = Path(__file__).resolve().parents[1] / "bags" / "single_chair_short"
+    rec = tmp_path / "other_robot"
+    with BagReader(sample) as reader, BagWriter(rec) as writer:
+        for m in reader.messages():
+            topic = "/depth/points" if m.topic == "/camera/points" else m.topic
+            writer.write_raw(topic, m.type_name, m.data, m.stamp_ns)
+            if m.topic == "/odom":
+                writer.write("/notes", String(data="nobody listens"), m.stamp_ns)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "chair_perception.tools.cli", "launch", "--bag", str(rec),
+           "--cloud-topic", "/depth/points", "--domain-id", str(ros_domain),
+           "--record", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=150)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-3000:]
+    assert "starting after" in log and "not every subscriber is there yet" not in log, log[-3000:]
+    with BagReader(out) as reader:
+        counts = Counter(m.topic for m in reader.messages())
+    assert counts["/camera/points"] > 0 and counts["/voxels"] > 0, dict(counts)
+    assert counts["/chairs"] > 0, dict(counts)
+    assert counts["/depth/points"] == 0, dict(counts)

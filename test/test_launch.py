@@ -46,10 +46,10 @@ def test_a_recorded_bag_plays_once_the_recorder_takes_the_chairs(tmp_path):
     bag = tmp_path / "rec"
     bag.mkdir()
     player = launch.plan(_args(bag=str(bag), record=str(tmp_path / "out")))[0]
-    assert "wait_for_topics:=[/chairs]" in player.command()
+    assert "wait_for_topics:=[/camera/points,/odom,/chairs]" in player.command()
     assert "recorder" in next(a for a in player.command() if a.startswith("wait_for_nodes"))
     unrecorded = launch.plan(_args(bag=str(bag)))[0]
-    assert not any(a.startswith("wait_for_topics") for a in unrecorded.command())
+    assert "wait_for_topics:=[/camera/points,/odom]" in unrecorded.command()
 
 
 def test_scene_and_record(tmp_path):
@@ -93,6 +93,42 @@ def test_the_realtime_file_bounds_the_support_and_nothing_else():
     assert shipped.preprocessor.support_max_weight == 0.0
     assert fast.preprocessor.support_max_weight == pytest.approx(2.78)
     assert fast.part_filters == shipped.part_filters and fast.verifier == shipped.verifier
+
+
+def test_a_recordings_own_topics_are_played_as_the_graphs_inputs(tmp_path):
+    """--cloud-topic / --odom-topic: the player remaps them onto /camera/points and /odom,
+    moves a recorded topic of the input's name aside, and waits for the graph's inputs and
+    nodes, not for a subscriber on every recorded topic."""
+    from chair_perception.io.bags import BagReader, BagWriter
+
+    sample = Path(__file__).resolve().parents[1] / "bags" / "single_chair_short"
+    rec = tmp_path / "rec"
+    with BagReader(sample) as reader, BagWriter(rec) as writer:
+        for m in reader.messages():
+            writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+            if m.topic in ("/camera/points", "/odom"):
+                writer.write_raw({"/camera/points": "/depth/points"}.get(m.topic, "/base/odom"),
+                                 m.type_name, m.data, m.stamp_ns)
+
+    def player(**kw) -> list[str]:
+        specs = launch.plan(_args(bag=str(rec), camera_mount="parameters", **kw))
+        assert specs[0].name == "bag_player"
+        return specs[0].command()
+
+    plain = player()
+    assert not any(a.startswith("remap:=") for a in plain)
+    assert "wait_for_every_topic:=false" in plain
+    assert "wait_for_topics:=[/camera/points,/odom]" in plain
+    cmd = player(cloud_topic="/depth/points", odom_topic="base/odom")
+    assert ("remap:=['/depth/points:=/camera/points','/camera/points:=/recorded/camera/points',"
+            "'/base/odom:=/odom','/odom:=/recorded/odom']") in cmd
+    with pytest.raises(ConfigError, match="no /scan topic"):
+        player(cloud_topic="/scan")
+    with pytest.raises(ConfigError, match="/odom holds nav_msgs/msg/Odometry, not "
+                                          "sensor_msgs/msg/PointCloud2"):
+        player(cloud_topic="/odom")
+    with pytest.raises(ConfigError, match="is for a recording"):
+        launch.plan(_args(cloud_topic="/depth/points"))
 
 
 def test_the_paper_file_is_taken_by_every_node_of_the_graph():

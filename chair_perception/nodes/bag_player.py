@@ -73,7 +73,8 @@ class BagPlayerConfig:
     clock_rate_hz: float = param(100.0, "rate of /clock messages (wall clock)", low=1.0,
                                  high=1000.0, read_only=True)
     wait_for_subscribers_s: float = param(
-        0.0, "wait up to this long for a subscriber on every topic before playing; 0 = no wait",
+        0.0, "wait up to this long for subscribers before playing (see wait_for_every_topic, "
+        "_nodes, _topics); 0 = no wait",
         low=0.0, high=3600.0, read_only=True,
     )
     wait_for_nodes: tuple[str, ...] = param(
@@ -85,6 +86,11 @@ class BagPlayerConfig:
         (), "with wait_for_subscribers_s: also wait until each of these topics (the graph's "
         "outputs, e.g. '/chairs' for a recorder) has a subscriber; empty = none",
         read_only=True,
+    )
+    wait_for_every_topic: bool = param(
+        True, "with wait_for_subscribers_s: wait for a subscriber on every played topic "
+        "(false: only on wait_for_topics and for wait_for_nodes, so that a recording's topics "
+        "nobody takes do not hold it back)", read_only=True,
     )
     exit_on_end: bool = param(True, "exit (code 0) when the recording ends and loop is off")
 
@@ -220,7 +226,8 @@ class BagPlayer(Node):
 
     def _subscribers_ready(self) -> bool:
         pubs = list(self._topic_pubs.values())
-        if not all(p.get_subscription_count() > 0 for p in pubs):
+        if self.config.wait_for_every_topic and not all(
+                p.get_subscription_count() > 0 for p in pubs):
             return False
         if not all(self.count_subscribers(t) > 0 for t in self.config.wait_for_topics):
             return False

@@ -38,7 +38,7 @@ from typing import Any, TextIO
 
 import yaml
 
-from chair_perception.errors import ConfigError
+from chair_perception.errors import ChairPerceptionError, ConfigError
 
 PACKAGE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 _STOP_GRACE_S = 10.0
@@ -132,22 +132,36 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         specs = [s for s in specs if not s.source]
         player_params = [p for p in [graph.parent / "bag_player.yaml"] if p.is_file()]
         # The nodes load their compiled kernels before they subscribe; the player starts
-        # once every node of the graph subscribes to something and every recorded topic has
+        # once every node of the graph subscribes to something and the graph's inputs have
         # a subscriber (at most BAG_WAIT_S), not into the warm-up.
         extra = ["-p", f"bag:={bag.resolve()}", "-p", f"rate:={float(args.rate)}",
                  "-p", f"wait_for_subscribers_s:={BAG_WAIT_S}"]
         if args.loop:
             extra += ["-p", "loop:=true"]
+        remap = _input_remaps(bag, _topic(args, "cloud_topic", CLOUD_TOPIC),
+                              _topic(args, "odom_topic", ODOM_TOPIC))
+        if remap:
+            extra += ["-p", f"remap:=[{','.join(repr(r) for r in remap)}]"]
         nodes = [s.name for s in specs]  # the player waits for these, and the recorder
+        # ... and for a subscriber on the graph's inputs, not on every recorded topic (a
+        # recording of another robot has topics no node takes, and on a full ROS install
+        # the player replays /tf and /tf_static, which no node of the graph takes either).
+        topics = [CLOUD_TOPIC, ODOM_TOPIC]
         if args.record:
             nodes.append("recorder")
             # ... until it records the chairs: it subscribes to a topic once it has seen
             # the topic's publisher, a poll or two after the verifier is up.
             if any(s.executable == "structure_verifier" for s in specs):
-                extra += ["-p", "wait_for_topics:=[/chairs]"]
-        extra += ["-p", f"wait_for_nodes:=[{','.join(nodes)}]"]
+                topics.append("/chairs")
+        extra += ["-p", f"wait_for_nodes:=[{','.join(nodes)}]",
+                  "-p", f"wait_for_topics:=[{','.join(topics)}]",
+                  "-p", "wait_for_every_topic:=false"]
         specs.insert(0, NodeSpec("bag_player", "bag_player", player_params, {}, True, extra))
     else:
+        for name in ("cloud_topic", "odom_topic"):
+            if getattr(args, name, None):
+                raise ConfigError(f"--{name.replace('_', '-')} is for a recording (--bag); "
+                                  "the simulator publishes the graph's own topics")
         for s in specs:
             if s.source:
                 if args.scene:
@@ -174,8 +188,49 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
     for s in specs:
         s.params += overrides  # after the node's own files: later files win
     if args.bag and getattr(args, "camera_mount", "recording") == "recording":
-        _use_recorded_mount(Path(args.bag), specs)
+        _use_recorded_mount(Path(args.bag), specs, _topic(args, "cloud_topic", CLOUD_TOPIC),
+                            _topic(args, "odom_topic", ODOM_TOPIC))
     return specs
+
+
+#: The graph's inputs (DESIGN.md's topic contract), as the bag player publishes them.
+CLOUD_TOPIC = "/camera/points"
+ODOM_TOPIC = "/odom"
+
+
+def _topic(args: argparse.Namespace, name: str, default: str) -> str:
+    value = getattr(args, name, None) or default
+    return "/" + value.lstrip("/")
+
+
+def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
+    """The player's ``remap`` entries that play a recording's clouds and odometry on the
+    graph's input topics: ``cloud_topic:=/camera/points`` and ``odom_topic:=/odom`` where
+    they differ, and a recorded topic of the graph's input name that is not the input moves
+    aside to ``/recorded/<name>`` (two streams never share a topic). Raises ``ConfigError``
+    when the recording lacks either topic or holds it with another type."""
+    from chair_perception.io.bags import BagReader
+
+    wanted = ((cloud_topic, CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2"),
+              (odom_topic, ODOM_TOPIC, "nav_msgs/msg/Odometry"))
+    if all(src == dst for src, dst, _ in wanted):
+        return []
+    try:
+        with BagReader(bag) as reader:
+            recorded = dict(reader.topics)
+    except ChairPerceptionError as exc:
+        raise ConfigError(f"cannot read the topics of {bag}: {exc}") from exc
+    remap = []
+    for src, dst, type_name in wanted:
+        if src not in recorded:
+            raise ConfigError(f"{bag}: no {src} topic (has {', '.join(sorted(recorded))})")
+        if recorded[src] != type_name:
+            raise ConfigError(f"{bag}: {src} holds {recorded[src]}, not {type_name}")
+        if src != dst:
+            remap.append(f"{src}:={dst}")
+            if dst in recorded:
+                remap.append(f"{dst}:=/recorded{dst}")
+    return remap
 
 
 def _check_override_names(overrides: list[Path], specs: list[NodeSpec]) -> None:
@@ -215,9 +270,11 @@ def _frame_parameter(spec: NodeSpec, name: str, default: str) -> str:
     return value
 
 
-def _use_recorded_mount(bag: Path, specs: list[NodeSpec]) -> None:
-    """Give the mount nodes the recording's camera mount (its ``/tf_static``), if it has one;
-    the parameter files' mount otherwise. Prints which."""
+def _use_recorded_mount(bag: Path, specs: list[NodeSpec], cloud_topic: str = CLOUD_TOPIC,
+                        odom_topic: str = ODOM_TOPIC) -> None:
+    """Give the mount nodes the recording's camera mount (its ``/tf_static``, to the frame
+    of the clouds on ``cloud_topic``), if it has one; the parameter files' mount otherwise.
+    Prints which."""
     from chair_perception.io.tf_static import mount_from_recording
 
     pre = next((s for s in specs if s.executable == "voxel_preprocessor"), None)
@@ -225,7 +282,8 @@ def _use_recorded_mount(bag: Path, specs: list[NodeSpec]) -> None:
         return
     mount, notes = mount_from_recording(
         bag, _frame_parameter(pre, "base_frame", "base_link"),
-        _frame_parameter(pre, "camera_frame", "camera_optical_frame"))
+        _frame_parameter(pre, "camera_frame", "camera_optical_frame"),
+        cloud_topic=cloud_topic, odom_topic=odom_topic)
     for note in notes:
         print(f"launch: {note}", file=sys.stderr)
     if mount is None:
@@ -380,6 +438,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default="recording",
                         help="with --bag: the recording's /tf_static mount (default, when it "
                              "has base_link -> the clouds' frame) or the parameter files'")
+    parser.add_argument("--cloud-topic", metavar="TOPIC", default=None,
+                        help="with --bag: the recording's PointCloud2 topic, played as "
+                             f"{CLOUD_TOPIC} (default {CLOUD_TOPIC})")
+    parser.add_argument("--odom-topic", metavar="TOPIC", default=None,
+                        help=f"with --bag: the recording's Odometry topic, played as "
+                             f"{ODOM_TOPIC} (default {ODOM_TOPIC})")
 
 
 def run(args: argparse.Namespace) -> int:
