@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -122,7 +123,11 @@ def test_verifier_node_publishes_chairs_with_input_stamp() -> None:
             proc.kill()
             out, _ = proc.communicate()
     assert proc.returncode == 0, out
-    assert "chair 1 verified at" in out
+    report = re.search(r"chair 1 verified at \(.*\) yaw=-?\d+deg vote=(\d+\.\d+) "
+                       r"evidence=(\d+\.\d+) parts=(\d+)", out)
+    assert report, out
+    assert float(report[1]) >= 2.9  # above the vote threshold of the shipped file
+    assert float(report[2]) > 0 and int(report[3]) >= 3
 
 
 def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
