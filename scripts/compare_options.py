@@ -31,6 +31,7 @@ SHIPPED = "shipped"
 FIGURES = (("in_view_recall", "recall", ".3f"), ("precision", "prec", ".3f"),
            ("false_chairs_per_frame", "FP/fr", ".3f"),
            ("seat_centre_error_m_median", "err m", ".3f"),
+           ("seat_centre_error_xy_m_median", "xy m", ".3f"),
            ("yaw_error_deg_median", "yaw °", ".1f"), ("chairs_known_at_end", "end", ".2f"))
 
 

@@ -68,6 +68,16 @@ def test_scores() -> None:
     assert s["chairs_known_at_end"] == 1.0
     assert s["parts"]["leg"]["precision"] == 1.0 and s["parts"]["leg"]["recall"] == 1.0
     assert s["parts"]["seat"]["recall"] == 0.0
+
+
+def test_the_seat_centre_error_is_told_apart_horizontally_and_in_height() -> None:
+    gt = truth()  # the chair's seat centre in odom: (2.1, 0.0, 0.45)
+    lines = [line(1.0 + 0.1 * k, [{"position": [2.13, 0.04, 0.40], "yaw": 0.5, "score": 5,
+                                   "parts": []}]) for k in range(20)]
+    s = evaluate_scene("s", lines, gt).summary()
+    assert s["seat_centre_error_m_median"] == pytest.approx(math.sqrt(0.05**2 + 0.05**2))
+    assert s["seat_centre_error_xy_m_median"] == pytest.approx(0.05)
+    assert s["seat_centre_error_z_m_median"] == pytest.approx(-0.05)
     json.dumps(s)
 
 

@@ -18,7 +18,8 @@ chairs and true chairs are paired (Hungarian, seat-centre distance at most
   ``--min-view-frames`` frames (8) and are paired with a reported chair;
 - precision: paired reported chairs / reported chairs (all map chairs, in view or not);
 - false chairs a frame: unpaired reported chairs / frames (and near which kind of object);
-- seat-centre error (median, mean; metres) and yaw error (median, degrees) of the pairs;
+- seat-centre error (median, mean; metres; 3D) and yaw error (median, degrees) of the pairs,
+  and the seat-centre error's horizontal part (median) and height offset (median, signed);
 - frames to first detection: from the frame a chair comes into view to its first pairing;
 - chairs still known at the end: of the chairs that were in view long enough, the share paired
   in the last line;
@@ -64,6 +65,8 @@ class SceneScore:
     true_positive: int = 0
     false_positive: int = 0
     centre_errors_m: list[float] = field(default_factory=list)
+    centre_errors_xy_m: list[float] = field(default_factory=list)
+    centre_errors_z_m: list[float] = field(default_factory=list)
     yaw_errors_deg: list[float] = field(default_factory=list)
     frames_to_first: list[int] = field(default_factory=list)
     never_detected: int = 0
@@ -84,7 +87,8 @@ class SceneScore:
                      "false_positive", "never_detected", "seen_chairs", "known_at_end",
                      "unmatched_lines", "missed_after_first"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
-        for name in ("centre_errors_m", "yaw_errors_deg", "frames_to_first"):
+        for name in ("centre_errors_m", "centre_errors_xy_m", "centre_errors_z_m",
+                     "yaw_errors_deg", "frames_to_first"):
             getattr(self, name).extend(getattr(other, name))
         for name in ("false_near", "parts_reported", "parts_matched", "parts_true",
                      "parts_found", "range_expected", "range_recalled"):
@@ -122,6 +126,8 @@ class SceneScore:
             "seat_centre_error_m_median": med(self.centre_errors_m),
             "seat_centre_error_m_mean": float(np.mean(self.centre_errors_m))
             if self.centre_errors_m else None,
+            "seat_centre_error_xy_m_median": med(self.centre_errors_xy_m),
+            "seat_centre_error_z_m_median": med(self.centre_errors_z_m),
             "yaw_error_deg_median": med(self.yaw_errors_deg),
             "frames_to_first_detection_median": med(self.frames_to_first),
             "chairs_never_detected": self.never_detected,
@@ -297,6 +303,8 @@ def evaluate_scene(
                 score.range_recalled[label] = score.range_recalled.get(label, 0) + hit
         for r, c, dist in pairs:
             score.centre_errors_m.append(dist)
+            score.centre_errors_xy_m.append(float(np.linalg.norm(det[r, :2] - true_pos[c, :2])))
+            score.centre_errors_z_m.append(float(det[r, 2] - true_pos[c, 2]))
             yaw = float(reported[r].get("yaw", 0.0))
             score.yaw_errors_deg.append(
                 abs(math.degrees(math.remainder(yaw - true_yaw[c], 2 * math.pi)))
@@ -408,6 +416,10 @@ def run(args: argparse.Namespace) -> int:
     print("in-view recall by range: " + ", ".join(
         f"{label} {_fmt(v['recall'], '.3f')} ({v['expected']} chair-frames)"
         for label, v in by_range.items()))
+    xy, z = overall["seat_centre_error_xy_m_median"], overall["seat_centre_error_z_m_median"]
+    if xy is not None and z is not None:
+        print(f"seat-centre error (the err column, 3D) horizontally {100 * xy:.1f} cm median, "
+              f"in height {100 * z:+.1f} cm median (reported minus true)")
     missed = overall["missed_chair_frames"]
     print(f"missed in-view chair-frames: {missed['before_first_detection']} before the chair "
           f"was first found, {missed['after_first_detection']} after")
