@@ -23,8 +23,8 @@ Outputs, with the input stamp, in ``frame_id`` (odom):
   per map chair (namespace ``chair_<id>``): legs red, seat green, back blue boxes, other
   parts grey, and a text with the id and the score (faded when the chair is out of view).
 
-Each chair is printed when the map first reports it, with the vote of the verification at
-it in that stamp and the map's evidence. ``/odom`` gives the camera pose for the
+Each chair is printed when the map first reports it, with the vote of its latest
+verification and the map's evidence. ``/odom`` gives the camera pose for the
 map's in-view test (mount and field of view are parameters) and the verifier's seat cells the
 camera cannot see (``seat_hidden_weight``); ``/voxels`` (the preprocessor's
 voxel centres, same stamps as the part tables) the occupied space for the verifier's voxel
@@ -174,10 +174,6 @@ def read_voxel_centres(msg: PointCloud2) -> NDArray[np.float64]:
     coordinate is dropped. Raises ``CloudFormatError`` for a malformed message."""
     cols = read_finite_table(msg, ("x", "y", "z"))
     return np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
-
-
-#: A verification this near a map chair (m, horizontally) is the one its report names.
-_VOTE_NEAR_M = 0.5
 
 
 class StructureVerifierNode(Node):
@@ -340,17 +336,14 @@ class StructureVerifierNode(Node):
         self._diag.set("chairs_in_view", sum(1 for c in chairs if c.in_view))
         self._diag.set("chairs_verified", len(verified))
         self._diag.set("max_vote", f"{max((c.score for c in verified), default=0.0):.2f}")
-        for c in chairs:
-            if c.track_id not in self._reported:
+        new = [c for c in chairs if c.track_id not in self._reported]
+        if new:
+            votes = {t.track_id: t.vote_score for t in self._map.tracks}  # latest verification
+            for c in new:
                 self._reported.add(c.track_id)
                 x, y, z = (float(v) for v in c.position_m)
-                # The vote of this stamp's verification at the chair (the map reports a
-                # chair once verified again or strongly enough), and the map's evidence.
-                near = [v.score for v in verified
-                        if math.dist(v.position_m[:2], c.position_m[:2]) < _VOTE_NEAR_M]
-                vote = f"{max(near):.2f}" if near else "-"
                 print(f"chair {c.track_id} verified at ({x:.2f}, {y:.2f}, {z:.2f}) "
-                      f"yaw={math.degrees(c.yaw_rad):.0f}deg vote={vote} "
+                      f"yaw={math.degrees(c.yaw_rad):.0f}deg vote={votes[c.track_id]:.2f} "
                       f"evidence={c.score:.2f} parts={len(c.parts)}", flush=True)
         self._reported &= {c.track_id for c in chairs}
 
