@@ -43,3 +43,5 @@
     odom_frame: odom
     base_frame: base_link
     camera_frame: camera_optical_frame
+    cloud_axes: auto                      # optical, or read from the clouds' rays (a cloud in
+                                          # a camera body frame, x forward, turned to optical)

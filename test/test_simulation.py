@@ -237,6 +237,37 @@ def test_simulated_mount_reaches_tf_static_and_the_cloud(tmp_path) -> None:
     assert gt.mount_xyz == (0.0, 0.05, 0.8)
 
 
+def test_simulate_writes_clouds_in_the_camera_link_frame_as_gazebo_does(tmp_path) -> None:
+    """--cloud-axes x-forward: the same rays in camera_link (x forward, y left, z up), whose
+    /tf_static pose gives back the optical mount once the clouds' axes are read."""
+    pytest.importorskip("rclpy")
+    from chair_perception.core.cloud_axes import X_FORWARD
+    from chair_perception.io.bags import BagReader
+    from chair_perception.io.pointcloud import read_xyz
+    from chair_perception.io.tf_static import mount_from_recording, static_transforms
+    from chair_perception.tools.cli import main
+
+    clouds = {}
+    for axes in ("optical", "x-forward"):
+        out = tmp_path / axes
+        assert main(["simulate", "--scene", "single_chair", "--seed", "4", "--frames", "2",
+                     "--width", "88", "--height", "72", "--cloud-axes", axes,
+                     "--output", str(out), "--quiet"]) == 0
+        with BagReader(out, topics=["/camera/points"]) as reader:
+            clouds[axes] = [reader.deserialize(m) for m in reader.messages()]
+    assert clouds["x-forward"][0].header.frame_id == "camera_link"
+    for a, b in zip(clouds["optical"], clouds["x-forward"], strict=True):
+        np.testing.assert_array_equal(X_FORWARD.to_optical(read_xyz(b)), read_xyz(a))
+    edges, _ = static_transforms(tmp_path / "x-forward")
+    assert [(p, c) for p, c, _ in edges] == [("base_link", "camera_link")]
+    mount, _ = mount_from_recording(tmp_path / "x-forward", "base_link",
+                                    "camera_optical_frame")
+    assert mount is not None and mount.axes == X_FORWARD
+    assert mount.xyz == (0.0, 0.0, 1.1) and mount.rpy == (0.0, 0.2618, 0.0)
+    assert (load_ground_truth(tmp_path / "x-forward").to_json()
+            == load_ground_truth(tmp_path / "optical").to_json())
+
+
 def test_simulate_takes_the_cameras_field_of_view(tmp_path) -> None:
     pytest.importorskip("rclpy")
     import math

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
+from chair_perception.core.cloud_axes import X_FORWARD, CloudAxes
 from chair_perception.core.geometry import (
     camera_mount_from_transform,
     camera_mount_transform,
@@ -21,6 +22,7 @@ from chair_perception.core.geometry import (
     rpy_to_matrix,
 )
 from chair_perception.io.bags import BagReader, BagWriter, _typestore
+from chair_perception.io.pointcloud import make_cloud, read_xyz
 from chair_perception.io.tf_static import STATIC_TF_TOPIC, mount_from_recording
 from chair_perception.tools import cli, launch
 
@@ -70,9 +72,12 @@ def _tf_message(transforms):
 
 
 def _copy_with_tf(out: Path, transforms, max_clouds: int = 12, *, odom_child: str = "",
-                  cloud_topic: str = "/camera/points") -> Path:
+                  cloud_topic: str = "/camera/points", cloud_axes: CloudAxes | None = None,
+                  cloud_frame: str = "camera_link") -> Path:
     """The sample recording's first clouds and their odometry, plus a /tf_static message;
-    ``odom_child`` renames the odometry's child frame, ``cloud_topic`` the clouds' topic."""
+    ``odom_child`` renames the odometry's child frame, ``cloud_topic`` the clouds' topic;
+    with ``cloud_axes`` each cloud's points are written in a frame of those axes, named
+    ``cloud_frame``."""
     clouds = 0
     with BagReader(BAG) as reader, BagWriter(out) as writer:
         first = True
@@ -85,7 +90,15 @@ def _copy_with_tf(out: Path, transforms, max_clouds: int = 12, *, odom_child: st
                 clouds += 1
                 if clouds > max_clouds:
                     break
-                writer.write_raw(cloud_topic, m.type_name, m.data, m.stamp_ns)
+                if cloud_axes is None:
+                    writer.write_raw(cloud_topic, m.type_name, m.data, m.stamp_ns)
+                    continue
+                msg = reader.deserialize(m)
+                pts = read_xyz(msg) @ cloud_axes.R_cloud_optical.T.astype(np.float32)
+                msg.header.frame_id = cloud_frame
+                writer.write(cloud_topic, make_cloud(
+                    {"x": pts[..., 0], "y": pts[..., 1], "z": pts[..., 2]}, msg.header,
+                    organised_shape=pts.shape[:2]), m.stamp_ns)
             elif m.topic == "/odom" and odom_child:
                 odom = reader.deserialize(m)
                 odom.child_frame_id = odom_child
@@ -187,3 +200,58 @@ def test_detect_reads_clouds_from_another_topic(tmp_path, capsys):
     assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1",
                      "--cloud-topic", "/depth/points"]) == 0
     assert len(out.read_text().splitlines()) > 0
+
+
+def test_clouds_in_the_camera_link_frame_give_the_optical_frames_mount(tmp_path, capsys):
+    """Clouds in camera_link itself (x forward, y left, z up: Gazebo's depth camera) with
+    /tf_static base_link -> camera_link only: the mount is the optical frame's, and detect
+    finds the very chairs of the same recording in camera_optical_frame."""
+    body = matrix_to_quat(rpy_to_matrix(0.0, 0.2618, 0.0))
+    link = [("base_link", "camera_link", (0.0, 0.0, 1.1), tuple(body))]
+    bag = _copy_with_tf(tmp_path / "link", link, 10, cloud_axes=X_FORWARD)
+    mount, notes = mount_from_recording(bag, "base_link", "camera_optical_frame")
+    assert notes == [] and mount is not None
+    assert mount.camera_frame == "camera_link" and mount.axes == X_FORWARD
+    np.testing.assert_allclose(mount.xyz, (0.0, 0.0, 1.1), atol=1e-9)
+    np.testing.assert_allclose(mount.rpy, (0.0, 0.2618, 0.0), atol=1e-9)
+    assert "x forward, y left, z up" in mount.describe()
+    # The recorder's /tf_static names camera_link with camera_link's own pose.
+    frame = mount.frame_parameters()
+    np.testing.assert_allclose(
+        camera_mount_transform(frame["camera_mount_xyz"], frame["camera_mount_rpy"]),
+        make_transform(rpy_to_matrix(0.0, 0.2618, 0.0), (0.0, 0.0, 1.1)), atol=1e-9)
+    # Taken as optical (cloud_axes: optical), the chain's pose is camera_link's as it is.
+    trusted, _ = mount_from_recording(bag, "base_link", "camera_optical_frame", axes="optical")
+    assert trusted is not None and trusted.axes.is_optical
+    assert trusted.parameters() == frame
+
+    optical = _copy_with_tf(tmp_path / "optical", _mount_edges((0.0, 0.0, 1.1), 0.2618), 10)
+    lines = {}
+    for name, rec in (("link", bag), ("optical", optical)):
+        out = tmp_path / f"{name}.jsonl"
+        assert cli.main(["detect", str(rec), "-o", str(out), "--threads", "1"]) == 0
+        lines[name] = out.read_text().splitlines()
+    assert "the clouds' frame has axes x forward, y left, z up" in capsys.readouterr().err
+    assert len(lines["link"]) == 10
+    assert lines["link"] == lines["optical"]
+    assert any(json.loads(line)["chairs"] for line in lines["link"])  # the sample's chair
+
+
+def test_launch_gives_the_recorder_the_clouds_own_frame(tmp_path, capsys):
+    body = matrix_to_quat(rpy_to_matrix(0.0, 0.20, 0.0))
+    bag = _copy_with_tf(tmp_path / "rec", [("base_link", "camera_link", (0.0, 0.1, 0.9),
+                                            tuple(body))], 2, cloud_axes=X_FORWARD)
+    parser = argparse.ArgumentParser()
+    launch.add_arguments(parser)
+    specs = launch.plan(parser.parse_args(["--bag", str(bag), "--record",
+                                           str(tmp_path / "out")]))
+    by_kind = {s.executable: s for s in specs}
+    for kind in ("voxel_preprocessor", "structure_verifier"):
+        cmd = " ".join(by_kind[kind].command())
+        assert "camera_mount_rpy:=[0.000000000, 0.200000000, 0.000000000]" in cmd
+    assert "camera_frame:=camera_link" in by_kind["voxel_preprocessor"].command()
+    recorder = " ".join(by_kind["recorder"].command())
+    assert "camera_frame:=camera_link" in recorder
+    assert recorder.count("camera_mount_rpy:=") == 1
+    assert "camera_mount_rpy:=[0.000000000, 0.200000000, 0.000000000]" not in recorder
+    assert "turned to optical" in capsys.readouterr().err

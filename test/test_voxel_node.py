@@ -19,6 +19,7 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import PointCloud2, PointField  # noqa: E402
 
+from chair_perception.core.cloud_axes import X_FORWARD  # noqa: E402
 from chair_perception.io.messages import make_header, pose_to_odometry  # noqa: E402
 from chair_perception.io.pointcloud import make_cloud, read_table  # noqa: E402
 from chair_perception.nodes.common import ODOM_QOS, OUTPUT_QOS, SENSOR_QOS  # noqa: E402
@@ -78,19 +79,21 @@ def test_node_publishes_voxels_survives_bad_cloud_and_exits_cleanly(ros_domain):
         time.sleep(0.5)
         cloud = synthetic_cloud()
 
-        def send(stamp_s, msg=None):
-            """Odometry around the stamp, then the cloud; the first /voxels with it."""
+        def send(stamp_s, msg=None, points=None, frame="camera_optical_frame"):
+            """Odometry around the stamp, then the cloud (``points``, the synthetic one by
+            default, in ``frame``); the first /voxels with it."""
+            pts = cloud if points is None else points
             for attempt in range(20):
                 for dt in (-0.1, -0.05, 0.0, 0.05):
                     odom_pub.publish(pose_to_odometry(
                         stamp_s + dt + attempt * 1e-4, [1.0, 2.0, 0.0], [0.0, 0.0, 0.0, 1.0],
                         frame_id="odom", child_frame_id="base_link"))
                 wait_for(executor, lambda: False, 0.02)
-                header = make_header("camera_optical_frame", stamp_s)
+                header = make_header(frame, stamp_s)
                 if msg is None:
-                    out = make_cloud({"x": cloud[..., 0], "y": cloud[..., 1],
-                                      "z": cloud[..., 2]}, header,
-                                     organised_shape=cloud.shape[:2])
+                    out = make_cloud({"x": pts[..., 0], "y": pts[..., 1],
+                                      "z": pts[..., 2]}, header,
+                                     organised_shape=pts.shape[:2])
                 else:
                     out = msg
                     out.header = header
@@ -132,6 +135,12 @@ def test_node_publishes_voxels_survives_bad_cloud_and_exits_cleanly(ros_domain):
         # time jumps back (a looping bag): state cleared, processing goes on
         third = send(50.0)
         np.testing.assert_array_equal(read_table(third, FIELDS)["x"], table["x"])
+        # the same rays in a camera body frame (x forward, y left, z up, as Gazebo's depth
+        # camera gives them): read from the rays and turned, the same voxels
+        body = (cloud @ X_FORWARD.R_cloud_optical.T).astype(np.float32)
+        fourth = send(51.0, points=body, frame="camera_link")
+        for name in FIELDS:
+            np.testing.assert_array_equal(read_table(fourth, FIELDS)[name], table[name])
     finally:
         rclpy.try_shutdown(context=context)
         if proc.poll() is None:
@@ -144,3 +153,4 @@ def test_node_publishes_voxels_survives_bad_cloud_and_exits_cleanly(ros_domain):
     assert proc.returncode == 0, out
     assert "malformed cloud" in out
     assert "jumped back" in out
+    assert "clouds in a frame of axes x forward, y left, z up" in out

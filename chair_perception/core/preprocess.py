@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from chair_perception.core import shape_factors as _sf
+from chair_perception.core.cloud_axes import OPTICAL, CloudAxes, cloud_axes
 from chair_perception.core.config import param, validate
 from chair_perception.core.geometry import camera_mount_transform
 from chair_perception.core.voxels import VoxelAccumulator, VoxelFrame
@@ -146,6 +147,15 @@ class PreprocessorConfig:
     odom_frame: str = param("odom", "fixed frame of the output and of /odom")
     base_frame: str = param("base_link", "robot frame, child frame of /odom")
     camera_frame: str = param("camera_optical_frame", "frame of /camera/points")
+    cloud_axes: str = param(
+        "auto",
+        "axes of the clouds' frame: optical (z forward, x right, y down, the topic contract) "
+        "or auto: read from the first cloud that tells (an organised cloud's rays; an "
+        "unorganised one's +x forward taken as x forward, y left, z up), a cloud in a camera "
+        "body frame as Gazebo's depth camera gives it turned into the optical convention; the "
+        "camera mount is the optical frame's either way",
+        choices=("auto", "optical"),
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -424,6 +434,9 @@ class Preprocessor:
         self._support_range: dict[tuple[int, ...], float] = {}
         # pixel_stride 0: the stride a cloud shape (H, W), once its focal length is known
         self._strides: dict[tuple[int, ...], int] = {}
+        # cloud_axes auto: the axes of each cloud frame, once a cloud of it has told them
+        self._axes: dict[str, CloudAxes] = {}
+        self._last_axes: CloudAxes | None = None
 
     def reset(self) -> None:
         """Forget the accumulated clouds."""
@@ -432,6 +445,27 @@ class Preprocessor:
     @property
     def clouds_held(self) -> int:
         return len(self._accumulator)
+
+    @property
+    def axes(self) -> CloudAxes | None:
+        """The axes of the last cloud's frame (optical, or read from the clouds with
+        ``cloud_axes: auto``); None while no cloud of that frame has told them (it is taken
+        as optical until one does)."""
+        return self._last_axes
+
+    def to_optical(self, points: ArrayLike, frame_id: str = "") -> Any:
+        """A cloud of frame ``frame_id`` in the optical convention (see
+        :mod:`chair_perception.core.cloud_axes`); a frame's axes are read once."""
+        if self.config.cloud_axes != "auto":
+            self._last_axes = OPTICAL
+            return points
+        axes = self._axes.get(frame_id)
+        if axes is None:
+            axes = cloud_axes(points)
+            if axes is not None:
+                self._axes[frame_id] = axes
+        self._last_axes = axes
+        return points if axes is None else axes.to_optical(points)
 
     def pixel_stride(self, points_optical: ArrayLike) -> int:
         """The stride this cloud is decimated by (:func:`pixel_stride_for`, read once a cloud
@@ -443,19 +477,23 @@ class Preprocessor:
         points_optical: ArrayLike,
         T_odom_base: ArrayLike,
         stamp_s: float,
+        frame_id: str = "",
     ) -> VoxelFrame:
         """Register one cloud, add it to the last K, return the voxel set with shape factors.
 
         Args:
-            points_optical: (H, W, 3) or (P, 3) float points, optical frame, metres, NaN invalid.
+            points_optical: (H, W, 3) or (P, 3) float points, optical frame, metres, NaN
+                invalid (another frame's axes are turned with ``cloud_axes: auto``).
             T_odom_base: (4, 4) robot pose at ``stamp_s`` (interpolated odometry).
             stamp_s: the cloud's stamp, seconds; the frame's stamp.
+            frame_id: the cloud's frame, whose axes are read once (``cloud_axes: auto``).
 
         Raises ``CloudFormatError``/``ValueError`` for a bad cloud or pose; the accumulated
         state is unchanged then.
         """
         cfg = self.config
         t0 = time.perf_counter()
+        points_optical = self.to_optical(points_optical, frame_id)
         points_optical = decimate(points_optical, self.pixel_stride(points_optical))
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
@@ -492,6 +530,9 @@ def preprocess_clouds(
     recent = list(clouds)[-cfg.accumulate_clouds:]
     acc = VoxelAccumulator(cfg.accumulate_clouds, cfg.voxel_size_m)
     for p, t, _ in recent:
+        if cfg.cloud_axes == "auto":
+            axes = cloud_axes(p)
+            p = p if axes is None else axes.to_optical(p)
         p = decimate(p, pixel_stride_for(cfg, p))
         pts, range_m = register_cloud(p, t, cfg)
         acc.add_points(pts, cloud_point_support(cfg, p, range_m))

@@ -6,8 +6,11 @@ Without tf2 in the environment, the nodes take the mount as parameters (``camera
 ``camera_mount_rpy``); :func:`mount_from_recording` reads the recording's static transforms
 (decoded by rosbags' typestore), chains them from the base frame to the frame of the first
 cloud and returns the mount parameters that give that pose, so that ``detect`` and the
-launcher replaying a bag use the recording's own mount. The cloud's frame must be an optical
-frame (z forward, x right, y down: the topic contract), as the parameters assume.
+launcher replaying a bag use the recording's own mount. The parameters are the optical frame's
+pose (z forward, x right, y down: the topic contract); a cloud frame of other axes (Gazebo's
+depth camera gives its points in the camera link's frame, x forward) is read from the clouds'
+rays (:mod:`chair_perception.core.cloud_axes`) and the chained pose turned to its optical
+frame, as the preprocessor turns the points.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from chair_perception.core.cloud_axes import OPTICAL, CloudAxes, cloud_axes
 from chair_perception.core.geometry import (
     camera_mount_from_transform,
     chain_transform,
@@ -27,7 +31,7 @@ from chair_perception.core.geometry import (
     matrix_to_quat,
     pose_to_transform,
 )
-from chair_perception.errors import BagError
+from chair_perception.errors import BagError, CloudFormatError
 
 STATIC_TF_TOPIC = "/tf_static"
 TF_TOPIC = "/tf"
@@ -47,17 +51,33 @@ class RecordedMount:
     rpy: tuple[float, float, float]
     base_frame: str
     camera_frame: str
+    #: The axes of the clouds' frame; the mount above is its optical frame's either way.
+    axes: CloudAxes = OPTICAL
+    #: The mount parameters of ``camera_frame`` itself (the chained pose as it is): what a
+    #: ``/tf_static`` naming that frame must say. The same as ``xyz``/``rpy`` when optical.
+    frame_xyz: tuple[float, float, float] | None = None
+    frame_rpy: tuple[float, float, float] | None = None
 
     def describe(self) -> str:
         deg = ", ".join(f"{math.degrees(a):.1f}" for a in self.rpy)
         xyz = ", ".join(f"{v:.3f}" for v in self.xyz)
+        axes = "" if self.axes.is_optical else (
+            f"; the clouds' frame has axes {self.axes.describe()}, turned to optical")
         return (f"camera mount from {STATIC_TF_TOPIC} ({self.base_frame} -> "
-                f"{self.camera_frame}): xyz [{xyz}] m, rpy [{deg}] deg")
+                f"{self.camera_frame}): xyz [{xyz}] m, rpy [{deg}] deg{axes}")
 
     def parameters(self) -> dict[str, list[float]]:
         """As the voxel_preprocessor's and structure_verifier's parameters."""
         return {"camera_mount_xyz": [float(v) for v in self.xyz],
                 "camera_mount_rpy": [float(v) for v in self.rpy]}
+
+    def frame_parameters(self) -> dict[str, list[float]]:
+        """The recorder's mount parameters: its ``/tf_static`` (base -> ``camera_frame``)
+        then places the recorded clouds as the recording's own did."""
+        xyz = self.xyz if self.frame_xyz is None else self.frame_xyz
+        rpy = self.rpy if self.frame_rpy is None else self.frame_rpy
+        return {"camera_mount_xyz": [float(v) for v in xyz],
+                "camera_mount_rpy": [float(v) for v in rpy]}
 
 
 def tf_message_cdr(transforms: list[tuple[str, str, NDArray[np.float64]]],
@@ -166,14 +186,41 @@ def _first_frame(bag: str | Path, topic: str, child: bool = False) -> str | None
     return None
 
 
+def clouds_axes(bag: str | Path, topic: str, max_clouds: int = 30) -> CloudAxes | None:
+    """The axes of the frame of the clouds on ``topic`` (:func:`cloud_axes` of the first of
+    the first ``max_clouds`` readable clouds that tells them), or None."""
+    from chair_perception.io.bags import BagReader
+    from chair_perception.io.pointcloud import read_xyz
+
+    try:
+        reader = BagReader(bag, topics=[topic])
+    except BagError:
+        return None
+    seen = 0
+    with reader:
+        for m in reader.messages():
+            seen += 1
+            if seen > max_clouds:
+                break
+            try:
+                axes = cloud_axes(read_xyz(reader.deserialize(m)))
+            except (BagError, CloudFormatError):  # an unreadable cloud tells nothing
+                continue
+            if axes is not None:
+                return axes
+    return None
+
+
 def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
-                         cloud_topic: str = "/camera/points", odom_topic: str = "/odom"
-                         ) -> tuple[RecordedMount | None, list[str]]:
+                         cloud_topic: str = "/camera/points", odom_topic: str = "/odom",
+                         axes: str = "auto") -> tuple[RecordedMount | None, list[str]]:
     """The mount of the recording's camera: ``/tf_static`` chained from the robot frame to
     the first cloud's frame (``camera_frame`` when the clouds name none). The robot frame is
     the odometry's ``child_frame_id`` (the frame whose pose the odometry gives, e.g.
-    ``base_footprint``) when ``/tf_static`` reaches it, else ``base_frame``. (None, notes)
-    when the recording has no such chain; notes say why, or what was ignored."""
+    ``base_footprint``) when ``/tf_static`` reaches it, else ``base_frame``. With ``axes``
+    ``auto`` (the preprocessor's ``cloud_axes``) a cloud frame whose axes are not optical
+    (read from the clouds) gives its optical frame's pose. (None, notes) when the recording
+    has no such chain; notes say why, or what was ignored."""
     edges, problems = static_transforms(bag)
     if not edges:
         return None, problems
@@ -192,7 +239,15 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
         problems.append(f"{STATIC_TF_TOPIC} does not connect {base} to the clouds' frame "
                         f"{frame} (frames: {', '.join(frames)})")
         return None, problems
+    frame_xyz, frame_rpy = camera_mount_from_transform(t)
+    found = clouds_axes(bag, cloud_topic) if axes == "auto" else None
+    found = OPTICAL if found is None else found
+    if not found.is_optical:
+        turn = np.eye(4)
+        turn[:3, :3] = found.R_cloud_optical
+        t = t @ turn
     xyz, rpy = camera_mount_from_transform(t)
     # To the nanometre and nanoradian: the mount a recording was made with comes back as the
     # very numbers of its parameters (the same voxels to the bit), not 1e-16 beside them.
-    return RecordedMount(_nano(xyz), _nano(rpy), base, frame), problems
+    return RecordedMount(_nano(xyz), _nano(rpy), base, frame, found,
+                         _nano(frame_xyz), _nano(frame_rpy)), problems

@@ -38,6 +38,7 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from chair_perception.core.camera import CameraModel, warmup
+from chair_perception.core.cloud_axes import OPTICAL, CloudAxes
 from chair_perception.core.config import param, validate
 from chair_perception.core.ground_truth import ObjectTruth
 from chair_perception.core.robot import RobotConfig
@@ -120,9 +121,12 @@ class CameraSimConfig:
 # --------------------------------------------------------------------------- messages
 
 
-def cloud_message(frame: SimFrame, frame_id: str) -> PointCloud2:
-    """Organised PointCloud2 (x, y, z, intensity float32; NaN invalid) of a simulated frame."""
+def cloud_message(frame: SimFrame, frame_id: str, axes: CloudAxes = OPTICAL) -> PointCloud2:
+    """Organised PointCloud2 (x, y, z, intensity float32; NaN invalid) of a simulated frame,
+    in a frame of ``axes`` (optical, the topic contract's, by default)."""
     pts = frame.points_optical
+    if not axes.is_optical:
+        pts = (pts @ axes.R_cloud_optical.T).astype(np.float32)
     h, w = pts.shape[:2]
     fields = {"x": pts[..., 0], "y": pts[..., 1], "z": pts[..., 2],
               "intensity": frame.intensity}

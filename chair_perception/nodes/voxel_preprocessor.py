@@ -26,6 +26,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
+from chair_perception.core.cloud_axes import CloudAxes
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig, warmup
 from chair_perception.core.voxels import VoxelFrame
@@ -59,6 +60,7 @@ class _Pending:
     stamp: TimeMsg
     points: NDArray[np.float32]
     arrival_s: float
+    frame_id: str = ""
 
 
 class VoxelPreprocessorNode(Node):
@@ -68,6 +70,7 @@ class VoxelPreprocessorNode(Node):
         super().__init__(node_name)
         self._config = declare_config(self, PreprocessorConfig)
         self._pre = Preprocessor(self._config)
+        self._axes_reported: CloudAxes | None = None
         self._odom = self._make_odometry_buffer(self._config)
         self._pending: list[_Pending] = []
         self._cloud_guard = StampGuard()
@@ -152,7 +155,8 @@ class VoxelPreprocessorNode(Node):
         if check == "jump":
             self._odom_guard.reset()
             self._reset("cloud time jumped back")
-        self._pending.append(_Pending(stamp_s, msg.header.stamp, points, self._now_s()))
+        self._pending.append(_Pending(stamp_s, msg.header.stamp, points, self._now_s(),
+                                      msg.header.frame_id))
         while len(self._pending) > cfg.max_pending_clouds:
             self._pending.pop(0)
             self._diag.count("overrun")
@@ -213,17 +217,35 @@ class VoxelPreprocessorNode(Node):
             return
         t0 = time.perf_counter()
         try:
-            frame = self._pre.process(item.points, pose, item.stamp_s)
+            frame = self._pre.process(item.points, pose, item.stamp_s, item.frame_id)
         except (CloudFormatError, ValueError) as exc:
             self._diag.count("bad_cloud")
             self._diag.warn(f"cloud could not be processed: {exc}", key="bad_cloud")
             return
+        self._report_axes()
         self._publish(frame, item.stamp)
         self._diag.timing(1e3 * (time.perf_counter() - t0))
         for stage, ms in self._pre.last_timings_ms.items():
             self._diag.set(f"{stage}_ms", f"{ms:.2f}")
         self._diag.set("voxels", len(frame))
         self._diag.count("processed")
+
+    def _report_axes(self) -> None:
+        """Say once which axes the clouds' frame was found to have (``cloud_axes``)."""
+        axes = self._pre.axes
+        if axes is None:  # the clouds so far cannot tell (too few rays, unorganised)
+            self._diag.set("cloud_axes", "not read from the clouds (taken as optical)")
+            self._axes_reported = None
+            return
+        if axes == self._axes_reported:
+            return
+        self._axes_reported = axes
+        self._diag.set("cloud_axes", "optical" if axes.is_optical else axes.describe())
+        if not axes.is_optical:
+            self.get_logger().info(
+                f"clouds in a frame of axes {axes.describe()} (not optical, as the topic "
+                "contract has them): turned into the optical convention; the camera mount is "
+                "the optical frame's pose")
 
     def _publish(self, frame: VoxelFrame, stamp: TimeMsg) -> None:
         cfg = self._config

@@ -214,7 +214,8 @@ def recorded_mount(bag: Path, config: PipelineConfig, tool: str, *, quiet: bool 
 
     pre = config.preprocessor
     mount, notes = mount_from_recording(bag, pre.base_frame, pre.camera_frame,
-                                        cloud_topic=cloud_topic, odom_topic=odom_topic)
+                                        cloud_topic=cloud_topic, odom_topic=odom_topic,
+                                        axes=pre.cloud_axes)
     for note in notes:
         print(f"{tool}: {note}", file=sys.stderr)
     if mount is None:

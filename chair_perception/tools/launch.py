@@ -283,21 +283,31 @@ def _use_recorded_mount(bag: Path, specs: list[NodeSpec], cloud_topic: str = CLO
     mount, notes = mount_from_recording(
         bag, _frame_parameter(pre, "base_frame", "base_link"),
         _frame_parameter(pre, "camera_frame", "camera_optical_frame"),
-        cloud_topic=cloud_topic, odom_topic=odom_topic)
+        cloud_topic=cloud_topic, odom_topic=odom_topic,
+        axes=_frame_parameter(pre, "cloud_axes", "auto"))
     for note in notes:
         print(f"launch: {note}", file=sys.stderr)
     if mount is None:
         return
     print(f"launch: {mount.describe()}", file=sys.stderr)
-    overrides = []
-    for name, values in mount.parameters().items():
-        overrides += ["-p", f"{name}:=[{', '.join(f'{v:.9f}' for v in values)}]"]
+
+    def overrides(parameters: dict[str, list[float]]) -> list[str]:
+        out = []
+        for name, values in parameters.items():
+            out += ["-p", f"{name}:=[{', '.join(f'{v:.9f}' for v in values)}]"]
+        return out
+
     for s in specs:
-        if s.executable in MOUNT_NODES:
-            s.extra += overrides
-        if s.executable == "recorder":  # its /tf_static names the frames the mount joins
+        if s.executable in MOUNT_NODES and s.executable != "recorder":
+            s.extra += overrides(mount.parameters())
+        if s.executable == "voxel_preprocessor":  # the frame the mount is for
+            s.extra += ["-p", f"camera_frame:={mount.camera_frame}"]
+        if s.executable == "recorder":
+            # Its /tf_static names the frames the mount joins, with the pose of the clouds'
+            # own frame (axes and all), so that Foxglove places the recorded clouds.
             s.extra += ["-p", f"base_frame:={mount.base_frame}",
-                        "-p", f"camera_frame:={mount.camera_frame}"]
+                        "-p", f"camera_frame:={mount.camera_frame}",
+                        *overrides(mount.frame_parameters())]
 
 
 class _Process:

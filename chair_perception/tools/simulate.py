@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from chair_perception.core.camera import CameraModel, warmup
+from chair_perception.core.cloud_axes import OPTICAL, X_FORWARD, CloudAxes
 from chair_perception.core.robot import RobotConfig
 from chair_perception.core.scenes import DESIGN_SETS, SCENE_NAMES
 from chair_perception.errors import ConfigError
@@ -60,6 +61,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar=("ROLL", "PITCH", "YAW"),
                         help="camera body rotation in base_link, rad; pitch > 0 looks down "
                              "(default 0 0.2618 0); written on /tf_static")
+    parser.add_argument("--cloud-axes", choices=("optical", "x-forward"), default="optical",
+                        help="optical (default): clouds in camera_optical_frame (z forward, x "
+                             "right, y down), as the topic contract has them; x-forward: in "
+                             "camera_link (x forward, y left, z up), as Gazebo's depth camera "
+                             "publishes them, /tf_static naming camera_link")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing recording at --output")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
@@ -80,8 +86,10 @@ def write_recording(
     progress: bool = False,
     mount_xyz: tuple[float, ...] | None = None,
     mount_rpy: tuple[float, ...] | None = None,
+    cloud_axes: str = "optical",
 ) -> dict[str, int]:
-    """Simulate ``frames`` frames and write the recording and its ground truth.
+    """Simulate ``frames`` frames and write the recording and its ground truth
+    (``cloud_axes``: ``optical`` or ``x-forward``, see ``--cloud-axes``).
 
     Returns the message count per topic. Raises ``ConfigError`` for bad settings and
     ``BagError`` when the folder cannot be written.
@@ -102,9 +110,14 @@ def write_recording(
     robot = robot or RobotConfig()
     duration_s = frames / rate_hz + 1e-6
     sim = make_simulator(cfg, camera, robot, duration_s)
+    if cloud_axes not in ("optical", "x-forward"):
+        raise ConfigError(f"--cloud-axes is {cloud_axes!r}; allowed: optical, x-forward")
+    axes = X_FORWARD if cloud_axes == "x-forward" else OPTICAL
+    camera_frame = "camera_link" if cloud_axes == "x-forward" else cfg.camera_frame
     return write_simulator(sim, Path(output), frames=frames, overwrite=overwrite,
                            extra={"designs": designs}, progress=progress,
-                           frame_ids=(cfg.camera_frame, cfg.odom_frame, cfg.base_frame))
+                           frame_ids=(camera_frame, cfg.odom_frame, cfg.base_frame),
+                           cloud_axes=axes)
 
 
 def write_simulator(
@@ -116,11 +129,13 @@ def write_simulator(
     extra: dict[str, Any] | None = None,
     progress: bool = False,
     frame_ids: tuple[str, str, str] = ("camera_optical_frame", "odom", "base_link"),
+    cloud_axes: CloudAxes = OPTICAL,
 ) -> dict[str, int]:
     """Write the first ``frames`` frames of a :class:`Simulator` (all by default) as a
     recording — /clock, /odom and /camera/points with their offered QoS, the camera mount on
     /tf_static and the odometry as /tf (what rviz and Foxglove place the cloud with) — and
-    its ``ground_truth.json``. ``frame_ids``: camera, odom and base frame names.
+    its ``ground_truth.json``. ``frame_ids``: camera, odom and base frame names; the clouds
+    are written in a camera frame of ``cloud_axes``, whose pose /tf_static gives.
 
     Returns the message count per topic.
     """
@@ -148,6 +163,7 @@ def write_simulator(
         bag.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.TF_QOS_DICT])
         bag.add_topic(tf.STATIC_TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.STATIC_TF_QOS_DICT])
         mount = camera_mount_transform(sim.config.camera_mount_xyz, sim.config.camera_mount_rpy)
+        mount[:3, :3] = mount[:3, :3] @ cloud_axes.R_cloud_optical.T  # the clouds' own frame
         for k in range(n_frames):
             for sample in sim.odometry_for_frame(k):
                 ns = round(sample.stamp_s * 1e9)
@@ -164,7 +180,7 @@ def write_simulator(
                 counts["/odom"] += 1
                 counts[tf.TF_TOPIC] += 1
             frame = sim.frame(k)
-            cloud = cloud_message(frame, camera_frame)
+            cloud = cloud_message(frame, camera_frame, cloud_axes)
             bag.write_raw("/camera/points", cloud_t, canonical_cdr(cloud, cloud_t),
                           sim.frame_stamp_ns(k))
             counts["/camera/points"] += 1
@@ -193,5 +209,5 @@ def run(args: argparse.Namespace) -> int:
                     rate_hz=args.rate, designs=args.designs, odom_multiple=args.odom_multiple,
                     camera=camera, robot=robot, overwrite=args.overwrite,
                     progress=not args.quiet, mount_xyz=args.mount_xyz,
-                    mount_rpy=args.mount_rpy)
+                    mount_rpy=args.mount_rpy, cloud_axes=args.cloud_axes)
     return 0
