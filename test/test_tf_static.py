@@ -21,6 +21,7 @@ from chair_perception.core.geometry import (
     matrix_to_rpy,
     rpy_to_matrix,
 )
+from chair_perception.errors import ConfigError
 from chair_perception.io.bags import BagReader, BagWriter, _typestore
 from chair_perception.io.pointcloud import make_cloud, read_xyz
 from chair_perception.io.tf_static import STATIC_TF_TOPIC, mount_from_recording
@@ -195,11 +196,41 @@ def test_detect_reads_clouds_from_another_topic(tmp_path, capsys):
     bag = _copy_with_tf(tmp_path / "rec", _mount_edges((0.0, 0.0, 1.1), 0.2618), 6,
                         cloud_topic="/depth/points")
     out = tmp_path / "o.jsonl"
-    assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1"]) == 2
-    assert "no /camera/points topic" in capsys.readouterr().err
     assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1",
                      "--cloud-topic", "/depth/points"]) == 0
-    assert len(out.read_text().splitlines()) > 0
+    given = out.read_text()
+    assert len(given.splitlines()) > 0
+    # Its only PointCloud2 topic is taken without being named, and said.
+    assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1"]) == 0
+    assert out.read_text() == given
+    assert ("PointCloud2 from /depth/points (the recording's only "
+            "sensor_msgs/msg/PointCloud2 topic" in capsys.readouterr().err)
+    assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1",
+                     "--cloud-topic", "/nothing"]) == 2
+    assert "no /nothing topic" in capsys.readouterr().err
+
+
+def test_several_cloud_topics_and_none_of_the_contracts_name_are_refused(tmp_path, capsys):
+    bag = tmp_path / "two"
+    with BagReader(BAG) as reader, BagWriter(bag) as writer:
+        for m in reader.messages():
+            if m.topic == "/camera/points":
+                writer.write_raw("/front/points", m.type_name, m.data, m.stamp_ns)
+                writer.write_raw("/rear/points", m.type_name, m.data, m.stamp_ns)
+            else:
+                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    out = tmp_path / "o.jsonl"
+    assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "several sensor_msgs/msg/PointCloud2 topics (/front/points, /rear/points)" in err
+    assert "--cloud-topic" in err
+    parser = argparse.ArgumentParser()
+    launch.add_arguments(parser)
+    with pytest.raises(ConfigError, match="several"):
+        launch.plan(parser.parse_args(["--bag", str(bag)]))
+    specs = launch.plan(parser.parse_args(["--bag", str(bag), "--cloud-topic", "/rear/points"]))
+    player = " ".join(next(s for s in specs if s.executable == "bag_player").command())
+    assert "/rear/points:=/camera/points" in player
 
 
 def test_clouds_in_the_camera_link_frame_give_the_optical_frames_mount(tmp_path, capsys):

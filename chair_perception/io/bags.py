@@ -896,3 +896,45 @@ class BagReader:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+
+
+#: The graph's inputs (DESIGN.md's topic contract) and the types they carry.
+CLOUD_TOPIC, CLOUD_TYPE = "/camera/points", "sensor_msgs/msg/PointCloud2"
+ODOM_TOPIC, ODOM_TYPE = "/odom", "nav_msgs/msg/Odometry"
+
+
+def input_topics(path: str | Path, cloud_topic: str | None = None,
+                 odom_topic: str | None = None) -> tuple[str, str, list[str]]:
+    """The recording's topics of clouds and odometry, and what was chosen without being asked.
+
+    A topic given is taken as it is (``BagReader`` then says when it is missing). Else the
+    contract's name (``/camera/points``, ``/odom``) when the recording has it, else the
+    recording's only topic of that type (a robot's ``/rgbd_camera/points``), said in a note.
+    A recording that cannot be read keeps the contract's names (reading it says why). Raises
+    ``BagError`` naming the candidates when the recording has several topics of a type and
+    none of the contract's name.
+    """
+    chosen = [cloud_topic, odom_topic]
+    wanted = ((CLOUD_TOPIC, CLOUD_TYPE, "--cloud-topic"), (ODOM_TOPIC, ODOM_TYPE, "--odom-topic"))
+    if all(chosen):
+        return str(cloud_topic), str(odom_topic), []
+    try:
+        with BagReader(path) as reader:
+            recorded = dict(reader.topics)
+    except BagError:
+        recorded = {}
+    notes = []
+    for k, (name, type_name, flag) in enumerate(wanted):
+        if chosen[k]:
+            continue
+        of_type = sorted(t for t, ty in recorded.items() if ty == type_name)
+        if name in recorded or not of_type:
+            chosen[k] = name  # missing or of another type: the reader says so
+            continue
+        if len(of_type) > 1:
+            raise BagError(f"{path}: no {name} topic and several {type_name} topics "
+                           f"({', '.join(of_type)}); choose one with {flag}")
+        chosen[k] = of_type[0]
+        notes.append(f"{type_name.rsplit('/', 1)[-1]} from {of_type[0]} (the recording's only "
+                     f"{type_name} topic; {flag} chooses another)")
+    return str(chosen[0]), str(chosen[1]), notes

@@ -187,10 +187,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after N processed clouds (0 = all)")
     parser.add_argument("--config-dir", type=Path, default=None,
                         help="folder of the nodes' parameter files (default: the package's)")
-    parser.add_argument("--cloud-topic", default="/camera/points", metavar="TOPIC",
-                        help="the recording's PointCloud2 topic (default /camera/points)")
-    parser.add_argument("--odom-topic", default="/odom", metavar="TOPIC",
-                        help="the recording's Odometry topic (default /odom)")
+    parser.add_argument("--cloud-topic", default=None, metavar="TOPIC",
+                        help="the recording's PointCloud2 topic (default /camera/points, or "
+                             "the recording's only PointCloud2 topic)")
+    parser.add_argument("--odom-topic", default=None, metavar="TOPIC",
+                        help="the recording's Odometry topic (default /odom, or the "
+                             "recording's only Odometry topic)")
     add_camera_mount_argument(parser)
     add_threads_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -286,9 +288,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"detect: {exc}", file=sys.stderr)
         return 2
     config = config.with_threads(args.threads)
+    from chair_perception.io.bags import input_topics
+
+    try:
+        cloud_topic, odom_topic, notes = input_topics(args.bag, args.cloud_topic,
+                                                      args.odom_topic)
+    except BagError as exc:
+        print(f"detect: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    for note in notes:
+        print(f"detect: {note}", file=sys.stderr)
     if args.camera_mount == "recording":
         config = recorded_mount(args.bag, config, "detect", quiet=args.quiet,
-                                cloud_topic=args.cloud_topic, odom_topic=args.odom_topic)
+                                cloud_topic=cloud_topic, odom_topic=odom_topic)
     progress = None if args.quiet else sys.stderr
     t0 = time.perf_counter()
     try:
@@ -296,7 +308,7 @@ def run(args: argparse.Namespace) -> int:
         with args.output.open("w", encoding="utf-8") as out:
             processed, problems, drops = detect(
                 args.bag, out, config, max_frames=args.max_frames, progress=progress,
-                cloud_topic=args.cloud_topic, odom_topic=args.odom_topic,
+                cloud_topic=cloud_topic, odom_topic=odom_topic,
             )
     except BagError as exc:
         print(f"detect: {' '.join(str(exc).split())}", file=sys.stderr)

@@ -138,8 +138,8 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
                  "-p", f"wait_for_subscribers_s:={BAG_WAIT_S}"]
         if args.loop:
             extra += ["-p", "loop:=true"]
-        remap = _input_remaps(bag, _topic(args, "cloud_topic", CLOUD_TOPIC),
-                              _topic(args, "odom_topic", ODOM_TOPIC))
+        cloud_topic, odom_topic = _bag_inputs(bag, args)
+        remap = _input_remaps(bag, cloud_topic, odom_topic)
         if remap:
             extra += ["-p", f"remap:=[{','.join(repr(r) for r in remap)}]"]
         nodes = [s.name for s in specs]  # the player waits for these, and the recorder
@@ -188,8 +188,8 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
     for s in specs:
         s.params += overrides  # after the node's own files: later files win
     if args.bag and getattr(args, "camera_mount", "recording") == "recording":
-        _use_recorded_mount(Path(args.bag), specs, _topic(args, "cloud_topic", CLOUD_TOPIC),
-                            _topic(args, "odom_topic", ODOM_TOPIC))
+        _use_recorded_mount(Path(args.bag), specs, *_bag_inputs(Path(args.bag), args,
+                                                                 quiet=True))
     return specs
 
 
@@ -201,6 +201,25 @@ ODOM_TOPIC = "/odom"
 def _topic(args: argparse.Namespace, name: str, default: str) -> str:
     value = getattr(args, name, None) or default
     return "/" + value.lstrip("/")
+
+
+def _bag_inputs(bag: Path, args: argparse.Namespace, *, quiet: bool = False
+                ) -> tuple[str, str]:
+    """The recording's cloud and odometry topics: ``--cloud-topic`` / ``--odom-topic``, else
+    the contract's names, else the recording's only topic of each type (printed, unless
+    ``quiet``); ``ConfigError`` when it cannot be told."""
+    from chair_perception.io.bags import input_topics
+
+    given = [None if not getattr(args, n, None) else _topic(args, n, "")
+             for n in ("cloud_topic", "odom_topic")]
+    try:
+        cloud_topic, odom_topic, notes = input_topics(bag, given[0], given[1])
+    except ChairPerceptionError as exc:
+        raise ConfigError(" ".join(str(exc).split())) from exc
+    if not quiet:
+        for note in notes:
+            print(f"launch: {note}", file=sys.stderr)
+    return cloud_topic, odom_topic
 
 
 def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
@@ -450,10 +469,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "has base_link -> the clouds' frame) or the parameter files'")
     parser.add_argument("--cloud-topic", metavar="TOPIC", default=None,
                         help="with --bag: the recording's PointCloud2 topic, played as "
-                             f"{CLOUD_TOPIC} (default {CLOUD_TOPIC})")
+                             f"{CLOUD_TOPIC} (default {CLOUD_TOPIC}, or the recording's "
+                             "only PointCloud2 topic)")
     parser.add_argument("--odom-topic", metavar="TOPIC", default=None,
                         help=f"with --bag: the recording's Odometry topic, played as "
-                             f"{ODOM_TOPIC} (default {ODOM_TOPIC})")
+                             f"{ODOM_TOPIC} (default {ODOM_TOPIC}, or the recording's only "
+                             "Odometry topic)")
 
 
 def run(args: argparse.Namespace) -> int:
