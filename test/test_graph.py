@@ -89,3 +89,38 @@ def test_launch_replays_a_recording_of_other_topics(tmp_path, ros_domain):
     assert counts["/camera/points"] > 0 and counts["/voxels"] > 0, dict(counts)
     assert counts["/chairs"] > 0, dict(counts)
     assert counts["/depth/points"] == 0, dict(counts)
+
+
+def test_launch_live_runs_the_graph_on_a_robots_topics(tmp_path, ros_domain):
+    """`launch --live`: no simulator and no player of its own; the nodes take a running
+    robot's topics (here a bag player standing in for it, its clouds on /depth/points, its
+    /clock for --use-sim-time) and the recorder keeps them under the robot's names."""
+    import os
+
+    sample = Path(__file__).resolve().parents[1] / "bags" / "single_chair_short"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), PYTHONUNBUFFERED="1")
+    robot = subprocess.Popen(
+        [sys.executable, "-m", "chair_perception.nodes.bag_player", "--ros-args",
+         "-p", f"bag:={sample}", "-p", "remap:=['/camera/points:=/depth/points']",
+         "-p", "wait_for_subscribers_s:=90.0", "-p", "wait_for_topics:=[/depth/points,/odom]",
+         "-p", "wait_for_every_topic:=false"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = tmp_path / "run"
+    try:
+        cmd = [sys.executable, "-m", "chair_perception.tools.cli", "launch", "--live",
+               "--use-sim-time", "--cloud-topic", "/depth/points", "--duration", "45",
+               "--domain-id", str(ros_domain), "--record", str(out)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=150, env=env)
+        robot_log, _ = robot.communicate(timeout=30)
+    finally:
+        if robot.poll() is None:
+            robot.kill()
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-3000:]
+    assert "[camera_sim]" not in log and "[bag_player]" not in log
+    assert "starting after" in robot_log, robot_log[-2000:]
+    with BagReader(out) as reader:
+        counts = Counter(m.topic for m in reader.messages())
+    assert counts["/depth/points"] > 0 and counts["/voxels"] > 0, dict(counts)
+    assert counts["/chairs"] > 0, dict(counts)
+    assert counts["/camera/points"] == 0, dict(counts)

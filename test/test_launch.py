@@ -217,3 +217,23 @@ def test_interrupt_found_through_nested_system_errors() -> None:
     loop.__context__ = SystemError("back")
     loop.__context__.__context__ = loop
     assert not _caused_by_interrupt(loop)
+
+
+def test_live_runs_the_graph_on_a_robots_own_topics(tmp_path):
+    specs = launch.plan(_args(live=True, cloud_topic="depth/points", record=str(tmp_path / "o")))
+    kinds = [s.executable for s in specs]
+    assert "camera_sim" not in kinds and "bag_player" not in kinds
+    pre = next(s for s in specs if s.executable == "voxel_preprocessor").command()
+    assert pre[pre.index("/camera/points:=/depth/points") - 1] == "-r"
+    assert "/odom:=" not in " ".join(pre)  # /odom is the robot's too
+    assert not any("use_sim_time" in " ".join(s.command()) for s in specs)  # the wall clock
+    recorder = " ".join(specs[-1].command())
+    assert "topics:=[/depth/points,/odom,/clock," in recorder
+    on_clock = launch.plan(_args(live=True, use_sim_time=True, odom_topic="/base/odom"))
+    for s in on_clock:
+        assert "use_sim_time:=true" in s.command()
+        assert "/odom:=/base/odom" in s.command()
+    with pytest.raises(ConfigError, match="--use-sim-time is for a robot"):
+        launch.plan(_args(use_sim_time=True))
+    with pytest.raises(ConfigError, match="or a robot"):
+        launch.plan(_args(cloud_topic="/depth/points"))

@@ -157,11 +157,16 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
                   "-p", f"wait_for_topics:=[{','.join(topics)}]",
                   "-p", "wait_for_every_topic:=false"]
         specs.insert(0, NodeSpec("bag_player", "bag_player", player_params, {}, True, extra))
+    elif getattr(args, "live", False):
+        specs = [s for s in specs if not s.source]  # the mount: the parameter files'
+        for s in specs:
+            s.extra += _live_remaps(args)
     else:
         for name in ("cloud_topic", "odom_topic"):
             if getattr(args, name, None):
-                raise ConfigError(f"--{name.replace('_', '-')} is for a recording (--bag); "
-                                  "the simulator publishes the graph's own topics")
+                raise ConfigError(f"--{name.replace('_', '-')} is for a recording (--bag) "
+                                  "or a robot (--live); the simulator publishes the graph's "
+                                  "own topics")
         for s in specs:
             if s.source:
                 if args.scene:
@@ -170,6 +175,12 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
                     s.extra += ["-p", f"seed:={int(args.seed)}"]
                 if args.rate != 1.0:
                     s.extra += ["-p", f"real_time_factor:={float(args.rate)}"]
+    live = bool(getattr(args, "live", False))
+    if live and not getattr(args, "use_sim_time", False):
+        sim_time = []  # a robot's own clock
+    elif getattr(args, "use_sim_time", False) and not live:
+        raise ConfigError("--use-sim-time is for a robot (--live); the simulator and the bag "
+                          "player run the graph on /clock already")
     for s in specs:
         if not s.source:
             s.extra += sim_time
@@ -177,7 +188,8 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         out = Path(args.record)
         specs.append(
             NodeSpec("recorder", "recorder", [], {}, False,
-                     ["-p", f"output:={out.resolve()}", *sim_time])
+                     ["-p", f"output:={out.resolve()}", *sim_time,
+                      *(_live_recorder_topics(args) if live else [])])
         )
     overrides = [Path(p) for p in getattr(args, "params", None) or []]
     for path in overrides:
@@ -201,6 +213,30 @@ ODOM_TOPIC = "/odom"
 def _topic(args: argparse.Namespace, name: str, default: str) -> str:
     value = getattr(args, name, None) or default
     return "/" + value.lstrip("/")
+
+
+def _live_remaps(args: argparse.Namespace) -> list[str]:
+    """``-r`` rules that give a live graph's nodes the robot's topics for the inputs."""
+    out = []
+    for name, topic in (("cloud_topic", CLOUD_TOPIC), ("odom_topic", ODOM_TOPIC)):
+        if getattr(args, name, None):
+            given = _topic(args, name, topic)
+            if given != topic:
+                out += ["-r", f"{topic}:={given}"]
+    return out
+
+
+def _live_recorder_topics(args: argparse.Namespace) -> list[str]:
+    """The recorder's ``topics`` (and ``odom_topic``) with the robot's input topics in place
+    of the graph's: it records what it finds on the graph under the names it has there."""
+    from chair_perception.nodes.recorder import DEFAULT_TOPICS
+
+    names = {CLOUD_TOPIC: _topic(args, "cloud_topic", CLOUD_TOPIC),
+             ODOM_TOPIC: _topic(args, "odom_topic", ODOM_TOPIC)}
+    if all(k == v for k, v in names.items()):
+        return []
+    topics = [names.get(t, t) for t in DEFAULT_TOPICS]
+    return ["-p", f"topics:=[{','.join(topics)}]", "-p", f"odom_topic:={names[ODOM_TOPIC]}"]
 
 
 def _bag_inputs(bag: Path, args: argparse.Namespace, *, quiet: bool = False
@@ -453,6 +489,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--bag", help="replay this recording instead of running the simulator")
     src.add_argument("--scene", help="simulator scene (single_chair, cafeteria, ...)")
+    src.add_argument("--live", action="store_true",
+                     help="neither simulator nor recording: the graph on a running robot's "
+                          "camera and odometry (--cloud-topic / --odom-topic name them if "
+                          "not /camera/points and /odom; the camera mount from the "
+                          "parameter files; until Ctrl-C or --duration)")
+    parser.add_argument("--use-sim-time", action="store_true",
+                        help="with --live: every node on /clock (a robot in a simulator)")
     parser.add_argument("--seed", type=int, help="simulator seed")
     parser.add_argument("--rate", type=float, default=1.0,
                         help="playback rate of the bag, or real-time factor of the simulator")
@@ -470,11 +513,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cloud-topic", metavar="TOPIC", default=None,
                         help="with --bag: the recording's PointCloud2 topic, played as "
                              f"{CLOUD_TOPIC} (default {CLOUD_TOPIC}, or the recording's "
-                             "only PointCloud2 topic)")
+                             "only PointCloud2 topic); with --live: the robot's, remapped")
     parser.add_argument("--odom-topic", metavar="TOPIC", default=None,
                         help=f"with --bag: the recording's Odometry topic, played as "
                              f"{ODOM_TOPIC} (default {ODOM_TOPIC}, or the recording's only "
-                             "Odometry topic)")
+                             "Odometry topic); with --live: the robot's, remapped")
 
 
 def run(args: argparse.Namespace) -> int:
