@@ -303,8 +303,16 @@ def test_focal_length_read_from_the_rays_of_an_organised_cloud(width, height):
     # The SR-3000-like camera is the reference: r0 exactly as configured.
     if width == 176:
         assert support_range_m(cfg, cloud) == 3.0
-    # Unorganised or nearly empty clouds, or the scaling off: r0 as it is.
-    assert cloud_focal_px(cloud.reshape(-1, 3)) is None
+    # An unorganised cloud tells its focal length by the grid its rays lie on (valid points
+    # only, as a RealSense driver publishes them by default); one whose rays lie on no grid,
+    # a nearly empty cloud, or the scaling off: r0 as it is.
+    flat = cloud.reshape(-1, 3)
+    flat = flat[np.isfinite(flat).all(axis=1)]
+    assert cloud_focal_px(flat) == pytest.approx(cloud_focal_px(cloud), rel=1e-3)
+    assert support_range_m(cfg, flat) == support_range_m(cfg, cloud)
+    rng = np.random.default_rng(5)
+    scattered = flat * (1.0 + rng.uniform(-0.02, 0.02, flat.shape)).astype(np.float32)
+    assert cloud_focal_px(scattered) is None and support_range_m(cfg, scattered) == 3.0
     empty = np.full_like(cloud, np.nan)
     empty[0, 0] = [0.0, 0.0, 1.0]
     assert cloud_focal_px(empty) is None and support_range_m(cfg, empty) == 3.0
@@ -326,9 +334,18 @@ def test_pixel_stride_keeps_every_sth_pixel_and_the_camera_it_makes():
     assert half.shape == (144, 176, 3)
     np.testing.assert_array_equal(half, cloud[::2, ::2])
     assert cloud_focal_px(half) == pytest.approx(cloud_focal_px(cloud) / 2.0, rel=1e-3)
+    # Unorganised (valid points only): the points of every second row and column of the
+    # pixel grid the rays lie on, counted from the optical axis: here those kept above.
     flat = cloud.reshape(-1, 3)
-    np.testing.assert_array_equal(decimate(flat, 3), flat[::3])
-    np.testing.assert_array_equal(decimate(flat[None], 3), flat[::3])
+    flat = flat[np.isfinite(flat).all(axis=1)]
+    kept = half.reshape(-1, 3)
+    kept = kept[np.isfinite(kept).all(axis=1)]
+    np.testing.assert_array_equal(decimate(flat, 2), kept)
+    np.testing.assert_array_equal(decimate(flat[None], 2), kept)
+    # Rays on no grid: every s-th point.
+    rng = np.random.default_rng(2)
+    scattered = flat * (1.0 + rng.uniform(-0.02, 0.02, flat.shape)).astype(np.float32)
+    np.testing.assert_array_equal(decimate(scattered, 3), scattered[::3])
     assert decimate(cloud, 1) is cloud
     pose = robot_pose()
     cfg = PreprocessorConfig(accumulate_clouds=1, support_reference_range_m=3.0)
@@ -358,10 +375,35 @@ def test_pixel_stride_0_follows_the_cameras_focal_length(width, height, want):
     assert auto_pixel_stride(cfg, cloud) == want
     pre = Preprocessor(cfg)
     assert pre.pixel_stride(cloud) == want
-    assert pre.pixel_stride(cloud.reshape(-1, 3)) == 1  # unorganised: no focal length
+    flat = cloud.reshape(-1, 3)
+    assert Preprocessor(cfg).pixel_stride(flat[np.isfinite(flat).all(axis=1)]) == want
+    assert pre.pixel_stride(cloud.reshape(-1, 3)) == want  # NaN points left in, too
     fixed = dataclasses.replace(cfg, pixel_stride=want)
     pose = robot_pose()
     a, b = pre.process(cloud, pose, 0.0), Preprocessor(fixed).process(cloud, pose, 0.0)
     np.testing.assert_array_equal(a.ijk, b.ijk)
     pure = preprocess_clouds([(cloud, pose, 0.0)], cfg)
     np.testing.assert_array_equal(pure.ijk, a.ijk)
+
+
+def test_an_unorganised_cloud_gives_the_organised_ones_voxels():
+    """A 352 x 288 camera's clouds as a RealSense driver publishes them by default (height
+    1, valid points only): with pixel_stride 2 and the range weighting scaled by the focal
+    length, the very voxels of the organised clouds."""
+    from chair_perception.core.camera import CameraModel
+    from chair_perception.core.simulation import Simulator
+
+    sim = Simulator.from_seed("cafeteria", 3, camera=CameraModel(width=352, height=288))
+    cfg = PreprocessorConfig(pixel_stride=2, support_reference_range_m=3.0,
+                             support_reference_focal_px=200.0, window_voxels=(11, 11, 3))
+    organised, unorganised = Preprocessor(cfg), Preprocessor(cfg)
+    for k in range(3):
+        frame = sim.frame(4 * k)
+        flat = frame.points_optical.reshape(-1, 3)
+        flat = flat[np.isfinite(flat).all(axis=1)][None]
+        pose = robot_pose(x=0.1 * k)
+        a = organised.process(frame.points_optical, pose, 0.1 * k)
+        b = unorganised.process(flat, pose, 0.1 * k)
+        np.testing.assert_array_equal(a.ijk, b.ijk)
+        np.testing.assert_array_equal(a.counts, b.counts)
+        np.testing.assert_array_equal(a.shape_factors, b.shape_factors)

@@ -268,6 +268,28 @@ def test_simulate_writes_clouds_in_the_camera_link_frame_as_gazebo_does(tmp_path
             == load_ground_truth(tmp_path / "optical").to_json())
 
 
+def test_simulate_writes_unorganised_clouds_of_the_valid_points(tmp_path) -> None:
+    pytest.importorskip("rclpy")
+    from chair_perception.io.bags import BagReader
+    from chair_perception.io.pointcloud import read_fields, read_xyz
+    from chair_perception.tools.cli import main
+
+    clouds = {}
+    for name, extra in (("organised", []), ("unorganised", ["--unorganised"])):
+        assert main(["simulate", "--scene", "single_chair", "--seed", "4", "--frames", "2",
+                     "--width", "88", "--height", "72", *extra,
+                     "--output", str(tmp_path / name), "--quiet"]) == 0
+        with BagReader(tmp_path / name, topics=["/camera/points"]) as reader:
+            clouds[name] = [reader.deserialize(m) for m in reader.messages()]
+    for a, b in zip(clouds["organised"], clouds["unorganised"], strict=True):
+        assert b.height == 1 and b.is_dense
+        pts = read_xyz(a).reshape(-1, 3)
+        valid = np.isfinite(pts).all(axis=1)
+        np.testing.assert_array_equal(read_xyz(b)[0], pts[valid])
+        np.testing.assert_array_equal(read_fields(b, ["intensity"])["intensity"][0],
+                                      read_fields(a, ["intensity"])["intensity"].ravel()[valid])
+
+
 def test_simulate_takes_the_cameras_field_of_view(tmp_path) -> None:
     pytest.importorskip("rclpy")
     import math

@@ -53,7 +53,7 @@ class PreprocessorConfig:
     support_reference_focal_px: float = param(
         0.0,
         "the camera support_reference_range_m is for, as its focal length sqrt(fx fy) in "
-        "pixels (the SR-3000-like 176x144 camera: 200); an organised cloud's own focal length "
+        "pixels (the SR-3000-like 176x144 camera: 200); a cloud's own focal length "
         "(read from its rays) scales r0, a camera with twice the pixels a radian giving a "
         "surface four times the points; 0 = r0 as it is",
         low=0.0, high=100000.0,
@@ -87,8 +87,9 @@ class PreprocessorConfig:
     min_range_m: float = param(0.1, "points nearer to the camera are dropped, metres",
                                low=0.0, high=100.0)
     pixel_stride: int = param(
-        1, "keep every s-th row and column of an organised cloud (every s-th point of an "
-        "unorganised one) before anything else: a camera of many more pixels than the "
+        1, "keep every s-th row and column of an organised cloud (of an unorganised one, "
+        "the points of every s-th row and column of the pixel grid its rays lie on, or "
+        "every s-th point) before anything else: a camera of many more pixels than the "
         "SR-3000 at about its cost (1 = every pixel); 0 = from the cloud's own focal "
         "length f: the largest s with f / s >= 1.5 support_reference_focal_px (1 for the "
         "176x144 and 352x288 cameras, 2 for 640x480)", low=0, high=16,
@@ -239,23 +240,109 @@ def smooth_ranges(points_optical: ArrayLike, radius_px: int = 1, gate: float = 0
                           float(gate), int(min_support))
 
 
-def decimate(points_optical: ArrayLike, stride: int) -> NDArray[Any]:
-    """Every ``stride``-th row and column of an organised cloud (H, W, 3) with H > 1, every
-    ``stride``-th point of an unorganised one ((P, 3) or (1, P, 3)); the cloud itself for a
-    stride of 1."""
+def decimate(points_optical: ArrayLike, stride: int,
+             lattice: RayLattice | None = None) -> NDArray[Any]:
+    """Every ``stride``-th row and column of an organised cloud (H, W, 3) with H > 1; of an
+    unorganised one ((P, 3) or (1, P, 3)) the points of every ``stride``-th row and column
+    of the camera's pixels, read from its rays (``lattice``, or :func:`ray_lattice` of this
+    cloud), or every ``stride``-th point when its rays tell no pixels; the cloud itself for
+    a stride of 1."""
     p = np.asarray(points_optical)
     if stride <= 1 or p.ndim not in (2, 3) or p.shape[-1] != 3:
         return p  # what registration refuses, it refuses whole
     if p.ndim == 3 and p.shape[0] > 1:
         return p[::stride, ::stride]
-    return p.reshape(-1, 3)[::stride]
+    flat = p.reshape(-1, 3)
+    lattice = lattice if lattice is not None else ray_lattice(flat)
+    if lattice is None:
+        return flat[::stride]
+    col, row = lattice.pixels(flat)
+    return flat[(col % stride == 0) & (row % stride == 0)]
+
+
+@dataclass(frozen=True)
+class RayLattice:
+    """The pixel grid of a pinhole camera's unorganised cloud: a point of pixel (u, v) lies on
+    x/z = (u - cx) / fx and y/z = (v - cy) / fy whatever its range, so x/z takes one value a
+    column, ``1 / fx`` apart (and y/z one a row); ``phase_*`` is where the grid sits."""
+
+    fx: float
+    fy: float
+    phase_x: float
+    phase_y: float
+
+    @property
+    def focal_px(self) -> float:
+        return math.sqrt(self.fx * self.fy)
+
+    def pixels(self, points: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Column and row of each point (N, 3), counted from about the optical axis (an even
+        image's column W/2 is 0), the same for every cloud of the camera; an invalid point
+        gets -1 in both."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = p[:, 0] / p[:, 2] * self.fx - self.phase_x
+            ty = p[:, 1] / p[:, 2] * self.fy - self.phase_y
+        ok = np.isfinite(tx) & np.isfinite(ty) & (p[:, 2] > 0.0)
+        col = np.where(ok, np.rint(np.where(ok, tx, 0.0)), -1).astype(np.int64)
+        row = np.where(ok, np.rint(np.where(ok, ty, 0.0)), -1).astype(np.int64)
+        return col, row
+
+
+def _lattice_axis(t: NDArray[np.float64], max_focal_px: float = 20000.0,
+                  tolerance: float = 0.05) -> tuple[float, float] | None:
+    """(focal, phase) of one axis's ray slopes ``t`` (x/z or y/z of the valid points), or None
+    when they are not on one lattice (a lens's distortion, a cloud made of several)."""
+    if t.size < 200:
+        return None
+    u = np.unique(t)
+    gaps = np.diff(u)
+    gaps = gaps[gaps > 1.0 / max_focal_px]  # float noise inside a column is far below
+    if gaps.size < 10:
+        return None
+    focal = 1.0 / float(np.median(gaps))
+    k = t * focal
+    angle = 2.0 * np.pi * k
+    phase = math.atan2(float(np.mean(np.sin(angle))), float(np.mean(np.cos(angle))))
+    # One representative of the phase for every cloud of the camera, in [0.25, 1.25): a
+    # grid sits at 0 (an odd image width) or 0.5 (an even one) from the optical axis, so
+    # the numbering never flips between clouds on float noise.
+    phase = (phase / (2.0 * np.pi) - 0.25) % 1.0 + 0.25
+    off = k - phase
+    if np.mean(np.abs(off - np.rint(off)) < tolerance) < 0.95:
+        return None
+    return focal, phase
+
+
+def ray_lattice(points_optical: ArrayLike, max_points: int = 100_000) -> RayLattice | None:
+    """The pixel grid an unorganised pinhole cloud was made on (:class:`RayLattice`), or None
+    when its rays are on none (too few valid points, or no one lattice a axis)."""
+    p = np.asarray(points_optical)
+    if p.shape[-1:] != (3,) or not np.issubdtype(p.dtype, np.number):
+        return None
+    flat = p.reshape(-1, 3)[:max_points].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok = np.isfinite(flat).all(axis=1) & (flat[:, 2] > 0.0)
+        flat = flat[ok]
+        tx, ty = flat[:, 0] / flat[:, 2], flat[:, 1] / flat[:, 2]
+    ax, ay = _lattice_axis(tx), _lattice_axis(ty)
+    if ax is None or ay is None:
+        return None
+    return RayLattice(ax[0], ay[0], ax[1], ay[1])
+
+
+def _camera_key(points_optical: ArrayLike) -> tuple[int, ...]:
+    """What a camera's cached figures are kept under: an organised cloud's (H, W); every
+    unorganised cloud (its point count changes from cloud to cloud) under one key."""
+    shape = tuple(np.shape(points_optical)[:-1])
+    return shape if len(shape) == 2 and min(shape) >= 2 else (-1,)
 
 
 def auto_pixel_stride(config: PreprocessorConfig, points_optical: ArrayLike) -> int | None:
     """``pixel_stride`` 0: the largest stride s at which the cloud's camera, its focal length
     f read from its rays (:func:`cloud_focal_px`), keeps f / s >= 1.5
-    ``support_reference_focal_px``; None when the cloud cannot tell (unorganised, nearly
-    empty) or the reference is off."""
+    ``support_reference_focal_px``; None when the cloud cannot tell (nearly empty, or
+    unorganised on no pixel grid) or the reference is off."""
     if config.support_reference_focal_px <= 0.0:
         return None
     focal = cloud_focal_px(points_optical)
@@ -272,7 +359,7 @@ def pixel_stride_for(config: PreprocessorConfig, points_optical: ArrayLike,
     :func:`support_range_m` does."""
     if config.pixel_stride > 0:
         return int(config.pixel_stride)
-    shape = tuple(np.shape(points_optical)[:-1])
+    shape = _camera_key(points_optical)
     if cache is not None and shape in cache:
         return cache[shape]
     stride = auto_pixel_stride(config, points_optical)
@@ -339,16 +426,21 @@ def register_cloud(
 
 
 def cloud_focal_px(points_optical: ArrayLike, min_pairs: int = 50) -> float | None:
-    """The focal length sqrt(fx fy), pixels, of the pinhole camera that made an organised
-    cloud (H, W, 3), or None (unorganised, or fewer than ``min_pairs`` pairs of valid
-    neighbours along a row or a column).
+    """The focal length sqrt(fx fy), pixels, of the pinhole camera that made a cloud, or None
+    (fewer than ``min_pairs`` pairs of valid neighbours along a row or a column, or an
+    unorganised cloud whose rays lie on no pixel grid).
 
     A pixel's point lies on its ray whatever its range (noise, flying pixels and outliers
     move it along the ray), so x/z grows by exactly 1/fx from a pixel to its right-hand
     neighbour and y/z by 1/fy from a pixel to the one below: the medians of those steps over
-    valid neighbours (every eighth row or column) give fx and fy.
+    valid neighbours (every eighth row or column) give fx and fy. An unorganised cloud (a
+    RealSense driver's default, valid points only) gives them through its grid of x/z and y/z
+    values (:func:`ray_lattice`).
     """
     p = np.asarray(points_optical)
+    if p.ndim in (2, 3) and p.shape[-1] == 3 and (p.ndim == 2 or min(p.shape[:2]) < 2):
+        lattice = ray_lattice(p)  # unorganised: the pixel grid from the rays
+        return None if lattice is None else lattice.focal_px
     if p.ndim != 3 or min(p.shape[:2]) < 2 or p.shape[2] != 3:
         return None
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -376,7 +468,7 @@ def support_range_m(config: PreprocessorConfig, points_optical: ArrayLike,
     r0 = config.support_reference_range_m
     if r0 <= 0.0 or config.support_reference_focal_px <= 0.0:
         return r0
-    shape = tuple(np.shape(points_optical)[:-1])
+    shape = _camera_key(points_optical)
     if cache is not None and shape in cache:
         return cache[shape]
     focal = cloud_focal_px(points_optical)
@@ -434,6 +526,8 @@ class Preprocessor:
         self._support_range: dict[tuple[int, ...], float] = {}
         # pixel_stride 0: the stride a cloud shape (H, W), once its focal length is known
         self._strides: dict[tuple[int, ...], int] = {}
+        # unorganised clouds: the camera's pixel grid, once a cloud has told it
+        self._lattice: RayLattice | None = None
         # cloud_axes auto: the axes of each cloud frame, once a cloud of it has told them
         self._axes: dict[str, CloudAxes] = {}
         self._last_axes: CloudAxes | None = None
@@ -494,7 +588,10 @@ class Preprocessor:
         cfg = self.config
         t0 = time.perf_counter()
         points_optical = self.to_optical(points_optical, frame_id)
-        points_optical = decimate(points_optical, self.pixel_stride(points_optical))
+        stride = self.pixel_stride(points_optical)
+        if stride > 1 and _camera_key(points_optical) == (-1,) and self._lattice is None:
+            self._lattice = ray_lattice(points_optical)
+        points_optical = decimate(points_optical, stride, self._lattice)
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
         self._accumulator.add_points(

@@ -121,16 +121,22 @@ class CameraSimConfig:
 # --------------------------------------------------------------------------- messages
 
 
-def cloud_message(frame: SimFrame, frame_id: str, axes: CloudAxes = OPTICAL) -> PointCloud2:
+def cloud_message(frame: SimFrame, frame_id: str, axes: CloudAxes = OPTICAL,
+                  organised: bool = True) -> PointCloud2:
     """Organised PointCloud2 (x, y, z, intensity float32; NaN invalid) of a simulated frame,
-    in a frame of ``axes`` (optical, the topic contract's, by default)."""
+    in a frame of ``axes`` (optical, the topic contract's, by default); with ``organised``
+    false, of the valid points only, height 1 (as a RealSense driver publishes by default)."""
     pts = frame.points_optical
     if not axes.is_optical:
         pts = (pts @ axes.R_cloud_optical.T).astype(np.float32)
     h, w = pts.shape[:2]
     fields = {"x": pts[..., 0], "y": pts[..., 1], "z": pts[..., 2],
               "intensity": frame.intensity}
-    return make_cloud(fields, make_header(frame_id, frame.stamp_s), organised_shape=(h, w))
+    header = make_header(frame_id, frame.stamp_s)
+    if organised:
+        return make_cloud(fields, header, organised_shape=(h, w))
+    valid = np.isfinite(pts).all(axis=-1)
+    return make_cloud({k: np.asarray(v)[valid] for k, v in fields.items()}, header)
 
 
 def odometry_message(sample: OdomSample, odom_frame: str, base_frame: str) -> Odometry:

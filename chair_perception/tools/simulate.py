@@ -66,6 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "right, y down), as the topic contract has them; x-forward: in "
                              "camera_link (x forward, y left, z up), as Gazebo's depth camera "
                              "publishes them, /tf_static naming camera_link")
+    parser.add_argument("--unorganised", action="store_true",
+                        help="clouds of the valid points only, height 1, as a RealSense "
+                             "driver publishes them by default (organised H x W by default)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing recording at --output")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
@@ -87,9 +90,11 @@ def write_recording(
     mount_xyz: tuple[float, ...] | None = None,
     mount_rpy: tuple[float, ...] | None = None,
     cloud_axes: str = "optical",
+    organised: bool = True,
 ) -> dict[str, int]:
     """Simulate ``frames`` frames and write the recording and its ground truth
-    (``cloud_axes``: ``optical`` or ``x-forward``, see ``--cloud-axes``).
+    (``cloud_axes``: ``optical`` or ``x-forward``, see ``--cloud-axes``; ``organised`` false:
+    clouds of the valid points only, see ``--unorganised``).
 
     Returns the message count per topic. Raises ``ConfigError`` for bad settings and
     ``BagError`` when the folder cannot be written.
@@ -117,7 +122,7 @@ def write_recording(
     return write_simulator(sim, Path(output), frames=frames, overwrite=overwrite,
                            extra={"designs": designs}, progress=progress,
                            frame_ids=(camera_frame, cfg.odom_frame, cfg.base_frame),
-                           cloud_axes=axes)
+                           cloud_axes=axes, organised=organised)
 
 
 def write_simulator(
@@ -130,12 +135,14 @@ def write_simulator(
     progress: bool = False,
     frame_ids: tuple[str, str, str] = ("camera_optical_frame", "odom", "base_link"),
     cloud_axes: CloudAxes = OPTICAL,
+    organised: bool = True,
 ) -> dict[str, int]:
     """Write the first ``frames`` frames of a :class:`Simulator` (all by default) as a
     recording — /clock, /odom and /camera/points with their offered QoS, the camera mount on
     /tf_static and the odometry as /tf (what rviz and Foxglove place the cloud with) — and
     its ``ground_truth.json``. ``frame_ids``: camera, odom and base frame names; the clouds
-    are written in a camera frame of ``cloud_axes``, whose pose /tf_static gives.
+    are written in a camera frame of ``cloud_axes``, whose pose /tf_static gives, organised
+    or of their valid points only.
 
     Returns the message count per topic.
     """
@@ -180,7 +187,7 @@ def write_simulator(
                 counts["/odom"] += 1
                 counts[tf.TF_TOPIC] += 1
             frame = sim.frame(k)
-            cloud = cloud_message(frame, camera_frame, cloud_axes)
+            cloud = cloud_message(frame, camera_frame, cloud_axes, organised)
             bag.write_raw("/camera/points", cloud_t, canonical_cdr(cloud, cloud_t),
                           sim.frame_stamp_ns(k))
             counts["/camera/points"] += 1
@@ -209,5 +216,6 @@ def run(args: argparse.Namespace) -> int:
                     rate_hz=args.rate, designs=args.designs, odom_multiple=args.odom_multiple,
                     camera=camera, robot=robot, overwrite=args.overwrite,
                     progress=not args.quiet, mount_xyz=args.mount_xyz,
-                    mount_rpy=args.mount_rpy, cloud_axes=args.cloud_axes)
+                    mount_rpy=args.mount_rpy, cloud_axes=args.cloud_axes,
+                    organised=not args.unorganised)
     return 0
