@@ -138,9 +138,10 @@ def test_bad_or_unconnected_transforms_give_no_mount_and_say_why(tmp_path):
 
 
 def test_detect_uses_the_recorded_mount_as_the_parameters_would(tmp_path, capsys):
-    bag = _copy_with_tf(tmp_path / "rec", _mount_edges((0.0, 0.0, 1.15), 0.30))
+    # 3 cm and 1.3 degrees off the sample's own mount: within what the floor lets stand.
+    bag = _copy_with_tf(tmp_path / "rec", _mount_edges((0.0, 0.0, 1.13), 0.285))
     params = tmp_path / "mount.yaml"
-    mount = {"camera_mount_xyz": [0.0, 0.0, 1.15], "camera_mount_rpy": [0.0, 0.30, 0.0]}
+    mount = {"camera_mount_xyz": [0.0, 0.0, 1.13], "camera_mount_rpy": [0.0, 0.285, 0.0]}
     params.write_text(yaml.safe_dump({"voxel_preprocessor": {"ros__parameters": mount},
                                       "structure_verifier": {"ros__parameters": mount}}))
     outs = {}

@@ -41,6 +41,21 @@ def synthetic_cloud(height=36, width=44):
     return pts
 
 
+def floor_cloud(xyz, rpy, height=36, width=44):
+    """Organised optical-frame cloud of a camera at mount (xyz, rpy) over a bare floor."""
+    from chair_perception.core.geometry import camera_mount_transform
+
+    t = camera_mount_transform(xyz, rpy)
+    u, v = np.meshgrid(np.linspace(-0.4, 0.4, width), np.linspace(-0.3, 0.3, height))
+    rays = np.stack([u, v, np.ones_like(u)], axis=-1)
+    down = rays @ t[:3, :3].T  # ray directions in base_link
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(down[..., 2] < -1e-3, -t[2, 3] / down[..., 2], np.nan)
+    pts = rays * scale[..., None]
+    pts[scale > 6.0] = np.nan
+    return pts.astype(np.float32)
+
+
 def wait_for(executor, cond, timeout_s):
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -141,6 +156,11 @@ def test_node_publishes_voxels_survives_bad_cloud_and_exits_cleanly(ros_domain):
         fourth = send(51.0, points=body, frame="camera_link")
         for name in FIELDS:
             np.testing.assert_array_equal(read_table(fourth, FIELDS)[name], table[name])
+        # a floor seen from 0.8 m, 25 degrees down, by a node told 1.1 m, 15 degrees: once
+        # its first 30 clouds are in, the node says the mount is off, with the floor's
+        floor = floor_cloud((0.0, 0.0, 0.8), (0.0, 0.4363, 0.0))
+        for k in range(30 - 4):
+            send(60.0 + 0.2 * k, points=floor)
     finally:
         rclpy.try_shutdown(context=context)
         if proc.poll() is None:
@@ -154,3 +174,4 @@ def test_node_publishes_voxels_survives_bad_cloud_and_exits_cleanly(ros_domain):
     assert "malformed cloud" in out
     assert "jumped back" in out
     assert "clouds in a frame of axes x forward, y left, z up" in out
+    assert "check the camera mount (the floor gives camera_mount_xyz" in out

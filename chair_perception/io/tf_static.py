@@ -15,17 +15,26 @@ frame, as the preprocessor turns the points.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from chair_perception.core.cloud_axes import OPTICAL, CloudAxes, cloud_axes
+from chair_perception.core.floor import (
+    FLOOR_TILT_TOLERANCE_RAD,
+    FloorMount,
+    fit_floor,
+    floor_disagrees,
+    mount_from_floor,
+)
 from chair_perception.core.geometry import (
     camera_mount_from_transform,
+    camera_mount_transform,
     chain_transform,
     is_unit_quaternion,
     matrix_to_quat,
@@ -57,6 +66,8 @@ class RecordedMount:
     #: ``/tf_static`` naming that frame must say. The same as ``xyz``/``rpy`` when optical.
     frame_xyz: tuple[float, float, float] | None = None
     frame_rpy: tuple[float, float, float] | None = None
+    #: Where the mount was read: ``tf_static``, or ``floor`` (:func:`choose_mount`).
+    source: str = "tf_static"
 
     def describe(self) -> str:
         deg = ", ".join(f"{math.degrees(a):.1f}" for a in self.rpy)
@@ -251,3 +262,122 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
     # very numbers of its parameters (the same voxels to the bit), not 1e-16 beside them.
     return RecordedMount(_nano(xyz), _nano(rpy), base, frame, found,
                          _nano(frame_xyz), _nano(frame_rpy)), problems
+
+
+def _first_odometry_z(bag: str | Path, topic: str) -> float:
+    """The z of the first readable odometry pose (0.0 when there is none)."""
+    from chair_perception.errors import OdometryError
+    from chair_perception.io.bags import BagReader
+    from chair_perception.io.messages import odometry_to_pose
+
+    try:
+        reader = BagReader(bag, topics=[topic])
+    except BagError:
+        return 0.0
+    with reader:
+        for m in reader.messages():
+            try:
+                return float(odometry_to_pose(reader.deserialize(m))[1][2])
+            except (BagError, OdometryError):
+                continue
+    return 0.0
+
+
+def floor_of_recording(bag: str | Path, xyz: ArrayLike, rpy: ArrayLike,
+                       cloud_topic: str = "/camera/points", axes: str = "auto",
+                       max_clouds: int = 30, seed: int = 0,
+                       odom_topic: str = "/odom") -> tuple[FloorMount | None, int]:
+    """The mount the floor of the first ``max_clouds`` readable clouds gives
+    (:func:`chair_perception.core.floor.mount_from_floor`, with the first odometry pose's z
+    as the base frame's height), searched near the assumed mount ``xyz`` / ``rpy`` (None
+    when too few of them show the floor), and how many clouds were read."""
+    from chair_perception.io.bags import BagReader
+    from chair_perception.io.pointcloud import read_xyz
+
+    prior = camera_mount_transform(xyz, rpy)
+    rng = np.random.default_rng(seed)
+    fits = []
+    found: CloudAxes | None = OPTICAL if axes != "auto" else None
+    try:
+        reader = BagReader(bag, topics=[cloud_topic])
+    except BagError:
+        return None, 0
+    seen = read = 0
+    with reader:
+        for m in reader.messages():
+            seen += 1
+            if seen > max_clouds:
+                break
+            try:
+                points = read_xyz(reader.deserialize(m))
+            except (BagError, CloudFormatError):
+                continue
+            read += 1
+            if found is None:
+                found = cloud_axes(points)
+            points = points if found is None else found.to_optical(points)
+            fit = fit_floor(points, prior, rng)
+            if fit is not None:
+                fits.append(fit)
+    return mount_from_floor(fits, xyz, rpy,
+                            base_height_m=_first_odometry_z(bag, odom_topic)), read
+
+
+def choose_mount(bag: str | Path, base_frame: str, camera_frame: str,
+                 xyz: ArrayLike, rpy: ArrayLike, mode: str = "recording",
+                 cloud_topic: str = "/camera/points", odom_topic: str = "/odom",
+                 axes: str = "auto") -> tuple[RecordedMount | None, list[str]]:
+    """The camera mount to process a recording with, and what to say about it; None keeps
+    the parameters' ``xyz`` / ``rpy``.
+
+    ``recording``: the ``/tf_static`` chain when there is one (a floor that disagrees with
+    it is said); else the floor's mount when the floor of the first clouds disagrees with
+    the parameters by more than 5 cm in height or 3 degrees of tilt. ``floor``: the floor's
+    mount whenever the floor is seen. ``parameters``: the parameters."""
+    if mode == "parameters":
+        return None, []
+    notes: list[str] = []
+    mount = None
+    if mode == "recording":
+        mount, notes = mount_from_recording(bag, base_frame, camera_frame, cloud_topic,
+                                            odom_topic, axes)
+    assumed = (mount.xyz, mount.rpy) if mount is not None else (xyz, rpy)
+    floor, read = floor_of_recording(bag, assumed[0], assumed[1], cloud_topic, axes,
+                                     odom_topic=odom_topic)
+    if mount is not None:
+        notes.append(mount.describe())
+        if floor is None or not floor_disagrees(floor):
+            return mount, notes
+        if floor.tilt_change_rad <= FLOOR_TILT_TOLERANCE_RAD:
+            # The chain's tilt is the floor's, its height not: the base frame is not on the
+            # floor (base_link at the wheels' axle), and every height here is the floor's.
+            dz = floor.height_change_m
+            frame_xyz = mount.frame_xyz or mount.xyz
+            notes.append(f"the floor lies {-dz:+.3f} m from the base frame's z = 0: the "
+                         f"camera's height is taken from the floor, {floor.xyz[2]:.3f} m")
+            return dataclasses.replace(
+                mount, xyz=_nano((mount.xyz[0], mount.xyz[1], mount.xyz[2] + dz)),
+                frame_xyz=_nano((frame_xyz[0], frame_xyz[1], frame_xyz[2] + dz))), notes
+        notes.append(f"warning: {floor.describe()}, not as {STATIC_TF_TOPIC} says: check "
+                     "the recording's camera mount")
+        return mount, notes
+    if floor is None:
+        if read:  # (a recording with no readable cloud is said so by what reads it next)
+            notes.append("the floor is not seen well enough in the first clouds to check "
+                         "the camera mount; the parameters' mount is used")
+        return None, notes
+    if mode == "recording" and not floor_disagrees(floor):
+        return None, notes  # the parameters' mount, as the floor confirms
+    found = clouds_axes(bag, cloud_topic) if axes == "auto" else None
+    found = OPTICAL if found is None else found
+    frame = _first_frame(bag, cloud_topic) or camera_frame
+    t = camera_mount_transform(floor.xyz, floor.rpy)
+    t[:3, :3] = t[:3, :3] @ found.R_cloud_optical.T  # the clouds' own frame
+    frame_xyz, frame_rpy = camera_mount_from_transform(t)
+    why = ("" if mode == "floor" else
+           f" (no {STATIC_TF_TOPIC} mount; the parameters' "
+           f"{float(np.asarray(xyz)[2]):.3f} m, pitch "
+           f"{math.degrees(float(np.asarray(rpy)[1])):.1f} deg disagree)")
+    notes.append(f"camera mount from the floor: {floor.describe()}{why}")
+    return RecordedMount(floor.xyz, floor.rpy, base_frame, frame, found,
+                         _nano(frame_xyz), _nano(frame_rpy), source="floor"), notes

@@ -4,7 +4,10 @@ Registration, accumulation, quantisation and shape factors (DESIGN 2.1–2.3) ar
 :class:`chair_perception.core.preprocess.Preprocessor`; this file is plumbing. A cloud waits at
 most ``odom_timeout_s`` (node clock) for odometry covering its stamp in a small bounded queue;
 when several clouds are ready at once the newest is processed and the older ones are dropped
-(``overrun``). Drops are counted by reason in ``/diagnostics``: ``no_odometry``, ``stale``,
+(``overrun``). The floor in the first clouds is compared with the camera mount parameters
+(:mod:`chair_perception.core.floor`): a mount more than 5 cm or 3 degrees off the floor's
+height and tilt is warned about, with the floor's numbers. Drops are counted by reason in
+``/diagnostics``: ``no_odometry``, ``stale``,
 ``bad_cloud``, ``bad_odometry``, ``overrun``, ``old_stamp``. A backward time jump on either
 input (a looping bag) clears the odometry, the pending clouds and the accumulated voxels.
 """
@@ -12,6 +15,7 @@ input (a looping bag) clears the odometry, the pending clouds and the accumulate
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -27,6 +31,7 @@ from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
 from chair_perception.core.cloud_axes import CloudAxes
+from chair_perception.core.floor import FloorFit, fit_floor, floor_disagrees, mount_from_floor
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig, warmup
 from chair_perception.core.voxels import VoxelFrame
@@ -52,6 +57,8 @@ from chair_perception.nodes.common import (
 )
 
 _ODOM_FIELDS = ("odom_buffer_s", "max_interpolation_gap_s", "max_extrapolation_s")
+#: Clouds whose floor is compared with the configured camera mount at the start.
+FLOOR_CLOUDS = 30
 
 
 @dataclass
@@ -71,6 +78,9 @@ class VoxelPreprocessorNode(Node):
         self._config = declare_config(self, PreprocessorConfig)
         self._pre = Preprocessor(self._config)
         self._axes_reported: CloudAxes | None = None
+        self._floor_rng = np.random.default_rng(0)
+        self._floor_fits: list[FloorFit] = []
+        self._floor_seen = 0
         self._odom = self._make_odometry_buffer(self._config)
         self._pending: list[_Pending] = []
         self._cloud_guard = StampGuard()
@@ -101,6 +111,7 @@ class VoxelPreprocessorNode(Node):
         old = self._config
         self._config = cfg
         self._pre = Preprocessor(cfg)
+        self._floor_fits, self._floor_seen = [], 0  # check the new mount
         if any(getattr(old, f) != getattr(cfg, f) for f in _ODOM_FIELDS):
             self._odom = self._make_odometry_buffer(cfg)
         changed = [f.name for f in dataclasses.fields(cfg) if getattr(old, f.name) !=
@@ -223,12 +234,46 @@ class VoxelPreprocessorNode(Node):
             self._diag.warn(f"cloud could not be processed: {exc}", key="bad_cloud")
             return
         self._report_axes()
+        self._check_floor(item, float(pose[2, 3]))
         self._publish(frame, item.stamp)
         self._diag.timing(1e3 * (time.perf_counter() - t0))
         for stage, ms in self._pre.last_timings_ms.items():
             self._diag.set(f"{stage}_ms", f"{ms:.2f}")
         self._diag.set("voxels", len(frame))
         self._diag.count("processed")
+
+    def _check_floor(self, item: _Pending, base_height_m: float) -> None:
+        """Over the first FLOOR_CLOUDS clouds, compare the floor they show with the
+        configured mount; say once (log and ``/diagnostics``) what it says of it."""
+        if self._floor_seen >= FLOOR_CLOUDS:
+            return
+        cfg = self._config
+        self._floor_seen += 1
+        try:
+            fit = fit_floor(self._pre.to_optical(item.points, item.frame_id),
+                            cfg.T_base_optical, self._floor_rng)
+        except (ValueError, np.linalg.LinAlgError):
+            fit = None
+        if fit is not None:
+            self._floor_fits.append(fit)
+        if self._floor_seen < FLOOR_CLOUDS:
+            return
+        floor = mount_from_floor(self._floor_fits, cfg.camera_mount_xyz, cfg.camera_mount_rpy,
+                                 base_height_m=base_height_m)
+        if floor is None:
+            self._diag.set("camera_mount_check", f"floor not seen in {FLOOR_CLOUDS} clouds")
+        elif floor_disagrees(floor):
+            xyz, rpy = cfg.camera_mount_xyz, cfg.camera_mount_rpy
+            self._diag.warn(
+                f"{floor.describe()}, but camera_mount_xyz / camera_mount_rpy say "
+                f"{xyz[2]:.3f} m high, pitch {math.degrees(rpy[1]):.1f} deg, roll "
+                f"{math.degrees(rpy[0]):.1f} deg: check the camera mount (the floor gives "
+                f"camera_mount_xyz [{', '.join(f'{v:.3f}' for v in floor.xyz)}], "
+                f"camera_mount_rpy [{', '.join(f'{v:.4f}' for v in floor.rpy)}])",
+                key="camera_mount")
+            self._diag.set("camera_mount_check", "the floor disagrees")
+        else:
+            self._diag.set("camera_mount_check", f"the floor agrees ({floor.describe()})")
 
     def _report_axes(self) -> None:
         """Say once which axes the clouds' frame was found to have (``cloud_axes``)."""

@@ -199,31 +199,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_camera_mount_argument(parser: argparse.ArgumentParser) -> None:
-    """``--camera-mount {recording,parameters}``: where the camera mount comes from."""
-    parser.add_argument("--camera-mount", choices=("recording", "parameters"),
+    """``--camera-mount {recording,floor,parameters}``: where the camera mount comes from."""
+    parser.add_argument("--camera-mount", choices=("recording", "floor", "parameters"),
                         default="recording",
                         help="recording (default): the recording's /tf_static from the robot "
-                             "frame to the clouds' frame when it has one, else the parameters; "
-                             "parameters: camera_mount_xyz/rpy of the parameter files")
+                             "frame to the clouds' frame when it has one, else the "
+                             "parameters, or the floor's height and tilt when the floor of "
+                             "the first clouds disagrees with them by over 5 cm or 3 deg; "
+                             "floor: the floor's whenever it is seen; parameters: "
+                             "camera_mount_xyz/rpy of the parameter files")
 
 
 def recorded_mount(bag: Path, config: PipelineConfig, tool: str, *, quiet: bool = False,
-                   cloud_topic: str = "/camera/points", odom_topic: str = "/odom"
-                   ) -> PipelineConfig:
-    """``config`` with the camera mount of the recording's ``/tf_static`` when it has one
-    (see :mod:`chair_perception.io.tf_static`); notes on stderr."""
-    from chair_perception.io.tf_static import mount_from_recording
+                   cloud_topic: str = "/camera/points", odom_topic: str = "/odom",
+                   mode: str = "recording") -> PipelineConfig:
+    """``config`` with the camera mount :func:`~chair_perception.io.tf_static.choose_mount`
+    chooses for the recording (its ``/tf_static``, or the floor's); notes on stderr (the
+    mount found only without ``quiet``; warnings always)."""
+    from chair_perception.io.tf_static import choose_mount
 
     pre = config.preprocessor
-    mount, notes = mount_from_recording(bag, pre.base_frame, pre.camera_frame,
-                                        cloud_topic=cloud_topic, odom_topic=odom_topic,
-                                        axes=pre.cloud_axes)
+    mount, notes = choose_mount(bag, pre.base_frame, pre.camera_frame, pre.camera_mount_xyz,
+                                pre.camera_mount_rpy, mode, cloud_topic=cloud_topic,
+                                odom_topic=odom_topic, axes=pre.cloud_axes)
     for note in notes:
-        print(f"{tool}: {note}", file=sys.stderr)
+        if not quiet or not note.startswith("camera mount from"):
+            print(f"{tool}: {note}", file=sys.stderr)
     if mount is None:
         return config
-    if not quiet:
-        print(f"{tool}: {mount.describe()}", file=sys.stderr)
     return config.with_camera_mount(mount.xyz, mount.rpy)
 
 
@@ -298,9 +301,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     for note in notes:
         print(f"detect: {note}", file=sys.stderr)
-    if args.camera_mount == "recording":
+    if args.camera_mount != "parameters":
         config = recorded_mount(args.bag, config, "detect", quiet=args.quiet,
-                                cloud_topic=cloud_topic, odom_topic=odom_topic)
+                                cloud_topic=cloud_topic, odom_topic=odom_topic,
+                                mode=args.camera_mount)
     progress = None if args.quiet else sys.stderr
     t0 = time.perf_counter()
     try:

@@ -199,9 +199,10 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         _check_override_names(overrides, specs)
     for s in specs:
         s.params += overrides  # after the node's own files: later files win
-    if args.bag and getattr(args, "camera_mount", "recording") == "recording":
+    mount_mode = getattr(args, "camera_mount", "recording")
+    if args.bag and mount_mode != "parameters":
         _use_recorded_mount(Path(args.bag), specs, *_bag_inputs(Path(args.bag), args,
-                                                                 quiet=True))
+                                                                 quiet=True), mode=mount_mode)
     return specs
 
 
@@ -312,6 +313,13 @@ MOUNT_NODES = ("voxel_preprocessor", "structure_verifier", "recorder")
 def _frame_parameter(spec: NodeSpec, name: str, default: str) -> str:
     """A frame name from a node's parameter files (the last one that sets it); a file that
     cannot be read is left to the node to report."""
+    value = _parameter(spec, name, default)
+    return value if isinstance(value, str) else default
+
+
+def _parameter(spec: NodeSpec, name: str, default: Any) -> Any:
+    """A parameter from a node's parameter files (the last one that sets it), else
+    ``default``; a file that cannot be read is left to the node to report."""
     from chair_perception.core.pipeline import node_parameters
 
     value = default
@@ -320,31 +328,42 @@ def _frame_parameter(spec: NodeSpec, name: str, default: str) -> str:
             params = node_parameters(yaml.safe_load(path.read_text()), spec.name)
         except (OSError, yaml.YAMLError, ConfigError):
             continue
-        if isinstance(params.get(name), str):
+        if name in params:
             value = params[name]
     return value
 
 
+def _mount_parameter(spec: NodeSpec, name: str, default: tuple[float, ...]
+                     ) -> tuple[float, ...]:
+    value = _parameter(spec, name, default)
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        return default  # the node refuses it, with its own message
+    return out if len(out) == 3 else default
+
+
 def _use_recorded_mount(bag: Path, specs: list[NodeSpec], cloud_topic: str = CLOUD_TOPIC,
-                        odom_topic: str = ODOM_TOPIC) -> None:
+                        odom_topic: str = ODOM_TOPIC, mode: str = "recording") -> None:
     """Give the mount nodes the recording's camera mount (its ``/tf_static``, to the frame
-    of the clouds on ``cloud_topic``), if it has one; the parameter files' mount otherwise.
-    Prints which."""
-    from chair_perception.io.tf_static import mount_from_recording
+    of the clouds on ``cloud_topic``, or the floor's: ``choose_mount`` with ``mode``), if it
+    has one; the parameter files' mount otherwise. Prints which."""
+    from chair_perception.io.tf_static import choose_mount
 
     pre = next((s for s in specs if s.executable == "voxel_preprocessor"), None)
     if pre is None:
         return
-    mount, notes = mount_from_recording(
+    mount, notes = choose_mount(
         bag, _frame_parameter(pre, "base_frame", "base_link"),
         _frame_parameter(pre, "camera_frame", "camera_optical_frame"),
+        _mount_parameter(pre, "camera_mount_xyz", (0.0, 0.0, 1.1)),
+        _mount_parameter(pre, "camera_mount_rpy", (0.0, 0.2618, 0.0)), mode,
         cloud_topic=cloud_topic, odom_topic=odom_topic,
         axes=_frame_parameter(pre, "cloud_axes", "auto"))
     for note in notes:
         print(f"launch: {note}", file=sys.stderr)
     if mount is None:
         return
-    print(f"launch: {mount.describe()}", file=sys.stderr)
 
     def overrides(parameters: dict[str, list[float]]) -> list[str]:
         out = []
@@ -506,10 +525,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", action="append", default=[], metavar="FILE",
                         help="parameter YAML given to every node after its own files, as "
                              "detect --params takes it (repeatable)")
-    parser.add_argument("--camera-mount", choices=("recording", "parameters"),
+    parser.add_argument("--camera-mount", choices=("recording", "floor", "parameters"),
                         default="recording",
                         help="with --bag: the recording's /tf_static mount (default, when it "
-                             "has base_link -> the clouds' frame) or the parameter files'")
+                             "has base_link -> the clouds' frame; else the parameter files', "
+                             "or the floor's height and tilt where the floor disagrees with "
+                             "them), the floor's, or the parameter files'")
     parser.add_argument("--cloud-topic", metavar="TOPIC", default=None,
                         help="with --bag: the recording's PointCloud2 topic, played as "
                              f"{CLOUD_TOPIC} (default {CLOUD_TOPIC}, or the recording's "
