@@ -61,7 +61,7 @@ def test_no_floor_no_fit_and_too_few_clouds_no_mount():
 
 
 def _recording(tmp_path: Path, name: str, xyz, rpy, *, tf: bool) -> Path:
-    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.io.bags import BagReader
     from chair_perception.tools.simulate import write_recording
 
     out = tmp_path / name
@@ -70,11 +70,24 @@ def _recording(tmp_path: Path, name: str, xyz, rpy, *, tf: bool) -> Path:
     if tf:
         return out
     bare = tmp_path / f"{name}_bare"
-    with BagReader(out) as reader, BagWriter(bare) as writer:
-        for m in reader.messages():
-            if m.topic not in ("/tf_static", "/tf"):
-                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    assert _script("without_mount").main([str(out), str(bare)]) == 0
+    with BagReader(out, typestore_types=True) as reader:
+        assert "/tf_static" in reader.topics
+    with BagReader(bare, typestore_types=True) as reader:
+        assert "/tf_static" not in reader.topics
+    assert (bare / "ground_truth.json").is_file()
     return bare
+
+
+def _script(name: str):
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(name, root / "scripts" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_a_recording_without_a_mount_takes_the_floors_where_the_parameters_are_off(tmp_path):
