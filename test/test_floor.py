@@ -30,6 +30,7 @@ def _scene_cloud(xyz, rpy, rng, n=6000):
 
 @pytest.mark.parametrize("xyz,rpy", [((0.0, 0.0, 0.8), (0.0, 0.4363, 0.0)),
                                      ((0.1, 0.0, 1.4), (0.02, 0.349, 0.3)),
+                                     ((0.0, 0.2, 1.0), (0.1, 0.4, 0.8)),
                                      ((0.0, 0.0, 0.6), (0.0, 0.1745, 0.0))])
 def test_the_floor_gives_the_height_and_tilt_of_a_mount_far_from_the_assumed_one(xyz, rpy):
     rng = np.random.default_rng(3)
@@ -42,7 +43,7 @@ def test_the_floor_gives_the_height_and_tilt_of_a_mount_far_from_the_assumed_one
     assert mount.xyz[:2] == pytest.approx(xyz[:2], abs=1e-9)  # the floor cannot tell x, y
     assert mount.rpy[1] == pytest.approx(rpy[1], abs=math.radians(0.5))
     assert mount.rpy[0] == pytest.approx(rpy[0], abs=math.radians(0.5))
-    assert mount.rpy[2] == pytest.approx(rpy[2], abs=math.radians(1.0))  # yaw kept
+    assert mount.rpy[2] == rpy[2]  # the yaw as assumed, whatever the roll
     assert mount.clouds == 6 and abs(mount.height_change_m) == pytest.approx(
         abs(1.1 - xyz[2]), abs=0.01)
 

@@ -233,6 +233,10 @@ def test_live_runs_the_graph_on_a_robots_own_topics(tmp_path):
     for s in on_clock:
         assert "use_sim_time:=true" in s.command()
         assert "/odom:=/base/odom" in s.command()
+    with pytest.raises(ConfigError, match="--loop is for a recording"):
+        launch.plan(_args(live=True, loop=True))
+    with pytest.raises(ConfigError, match="--camera-mount is for a recording"):
+        launch.plan(_args(live=True, camera_mount="floor"))
     with pytest.raises(ConfigError, match="--use-sim-time is for a robot"):
         launch.plan(_args(use_sim_time=True))
     with pytest.raises(ConfigError, match="or a robot"):

@@ -223,7 +223,8 @@ def test_several_cloud_topics_and_none_of_the_contracts_name_are_refused(tmp_pat
     out = tmp_path / "o.jsonl"
     assert cli.main(["detect", str(bag), "-o", str(out), "--threads", "1"]) == 2
     err = capsys.readouterr().err
-    assert "several sensor_msgs/msg/PointCloud2 topics (/front/points, /rear/points)" in err
+    assert ("no /camera/points topic of type sensor_msgs/msg/PointCloud2 and several others "
+            "(/front/points, /rear/points)") in err
     assert "--cloud-topic" in err
     parser = argparse.ArgumentParser()
     launch.add_arguments(parser)

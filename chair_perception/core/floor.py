@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from chair_perception.core.geometry import camera_mount_from_transform, camera_mount_transform
+from chair_perception.core.geometry import R_BODY_OPTICAL, camera_mount_transform
 
 
 @dataclass(frozen=True)
@@ -49,8 +49,13 @@ class FloorMount:
                 f"{math.degrees(self.rpy[0]):.1f} deg")
 
 
-def _valid_points(points_optical: ArrayLike, max_range_m: float) -> NDArray[np.float64]:
-    p = np.asarray(points_optical, dtype=np.float64).reshape(-1, 3)
+def _valid_points(points_optical: ArrayLike, max_range_m: float,
+                  max_points: int) -> NDArray[np.float64]:
+    """Valid points within range, of at most about ``max_points`` evenly spread points."""
+    p = np.asarray(points_optical).reshape(-1, 3)
+    if len(p) > max_points:
+        p = p[:: len(p) // max_points + 1]
+    p = p.astype(np.float64)
     with np.errstate(invalid="ignore"):
         r2 = np.einsum("ij,ij->i", p, p)
         return p[(r2 > 0.01) & (r2 <= max_range_m ** 2)]
@@ -60,9 +65,9 @@ def fit_floor(points_optical: ArrayLike, T_base_optical: ArrayLike,
               rng: np.random.Generator, *, max_range_m: float = 5.0,
               band_m: tuple[float, float] = (-0.8, 0.8),
               max_tilt_rad: float = math.radians(25.0),
-              inlier_m: float = 0.03, below_m: float = 0.10, iterations: int = 150,
+              inlier_m: float = 0.03, below_m: float = 0.10, iterations: int = 120,
               min_inliers: int = 300,
-              max_points: int = 20000) -> FloorFit | None:
+              max_points: int = 6000) -> FloorFit | None:
     """The floor in one cloud, or None when it shows too little of one.
 
     Candidates are the valid points within ``max_range_m`` that the assumed mount
@@ -75,7 +80,7 @@ def fit_floor(points_optical: ArrayLike, T_base_optical: ArrayLike,
     points and lies below the camera.
     """
     t = np.asarray(T_base_optical, dtype=np.float64)
-    p = _valid_points(points_optical, max_range_m)
+    p = _valid_points(points_optical, max_range_m, 8 * max_points)
     if len(p) == 0:
         return None
     up_prior = t[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # base +z in the optical frame
@@ -84,7 +89,7 @@ def fit_floor(points_optical: ArrayLike, T_base_optical: ArrayLike,
     if len(cand) < min_inliers:
         return None
     if len(cand) > max_points:
-        cand = cand[rng.choice(len(cand), max_points, replace=False)]
+        cand = cand[rng.integers(0, len(cand), max_points)]
     cos_tilt = math.cos(max_tilt_rad)
     planes: list[tuple[int, NDArray[np.float64], float]] = []
     picks = rng.integers(0, len(cand), size=(iterations, 3))
@@ -121,42 +126,32 @@ def fit_floor(points_optical: ArrayLike, T_base_optical: ArrayLike,
     return FloorFit((float(n[0]), float(n[1]), float(n[2])), d, len(inl))
 
 
-def _turn_onto(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The smallest rotation taking unit vector ``a`` onto unit vector ``b``."""
-    v = np.cross(a, b)
-    c = float(a @ b)
-    s = float(np.linalg.norm(v))
-    if s < 1e-12:
-        return np.eye(3)
-    k = v / s
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    angle = math.atan2(s, c)
-    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * kx @ kx
-
-
 def mount_from_floor(fits: Sequence[FloorFit], xyz: ArrayLike, rpy: ArrayLike,
                      min_clouds: int = 5, base_height_m: float = 0.0) -> FloorMount | None:
-    """The assumed mount (``xyz``, ``rpy``) turned and raised so that the floor of ``fits``
-    (the median height and the mean normal) is level and at z = 0 in ``odom``, the base
-    frame being ``base_height_m`` high there (the odometry's z: 0 for a planar robot's); None
-    with fewer than ``min_clouds`` fits."""
+    """The assumed mount (``xyz``, ``rpy``) with the roll, pitch and height the floor of
+    ``fits`` gives (the mean normal, the median height), so that the floor is level and at
+    z = 0 in ``odom``, the base frame being ``base_height_m`` high there (the odometry's z: 0
+    for a planar robot's); x, y and yaw as assumed. None with fewer than ``min_clouds``
+    fits."""
     if len(fits) < min_clouds:
         return None
-    t = camera_mount_transform(xyz, rpy)
-    r = t[:3, :3]
+    x0, y0, z0 = (float(v) for v in np.asarray(xyz, dtype=np.float64))
+    yaw = float(np.asarray(rpy, dtype=np.float64)[2])
     ups = np.array([f.up for f in fits], dtype=np.float64)
     up = ups.mean(axis=0)
     up /= np.linalg.norm(up)
     height = float(np.median([f.height_m for f in fits]))
-    turn = _turn_onto(r @ up, np.array([0.0, 0.0, 1.0]))  # about a level axis: yaw kept
-    out = np.eye(4)
-    out[:3, :3] = turn @ r
-    out[:3, 3] = (float(t[0, 3]), float(t[1, 3]), height - float(base_height_m))
-    new_xyz, new_rpy = camera_mount_from_transform(out)
-    tilt = math.acos(max(-1.0, min(1.0, float((r @ up)[2]))))
-    return FloorMount(tuple(round(v, 4) + 0.0 for v in new_xyz),  # type: ignore[arg-type]
-                      tuple(round(v, 5) + 0.0 for v in new_rpy),  # type: ignore[arg-type]
-                      height - float(base_height_m) - float(t[2, 3]), tilt, len(fits))
+    # The floor's up in the camera body frame is R^T e_z = (-sin p, sin r cos p, cos r cos p)
+    # for R = Rz(yaw) Ry(p) Rx(r): roll and pitch whatever the yaw.
+    ub = R_BODY_OPTICAL @ up
+    roll = math.atan2(float(ub[1]), float(ub[2]))
+    pitch = math.atan2(-float(ub[0]), math.hypot(float(ub[1]), float(ub[2])))
+    assumed_up = camera_mount_transform(xyz, rpy)[:3, :3] @ up  # the floor's up, in base
+    tilt = math.acos(max(-1.0, min(1.0, float(assumed_up[2]))))
+    new_z = height - float(base_height_m)
+    return FloorMount((round(x0, 4) + 0.0, round(y0, 4) + 0.0, round(new_z, 4) + 0.0),
+                      (round(roll, 5) + 0.0, round(pitch, 5) + 0.0, yaw),
+                      new_z - z0, tilt, len(fits))
 
 
 #: How far the floor's mount may lie from the assumed one before it counts as another mount.

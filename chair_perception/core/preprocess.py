@@ -241,19 +241,20 @@ def smooth_ranges(points_optical: ArrayLike, radius_px: int = 1, gate: float = 0
 
 
 def decimate(points_optical: ArrayLike, stride: int,
-             lattice: RayLattice | None = None) -> NDArray[Any]:
+             lattice: RayLattice | None = None, read_lattice: bool = True) -> NDArray[Any]:
     """Every ``stride``-th row and column of an organised cloud (H, W, 3) with H > 1; of an
     unorganised one ((P, 3) or (1, P, 3)) the points of every ``stride``-th row and column
     of the camera's pixels, read from its rays (``lattice``, or :func:`ray_lattice` of this
-    cloud), or every ``stride``-th point when its rays tell no pixels; the cloud itself for
-    a stride of 1."""
+    cloud unless ``read_lattice`` is false), or every ``stride``-th point when its rays tell
+    no pixels; the cloud itself for a stride of 1."""
     p = np.asarray(points_optical)
     if stride <= 1 or p.ndim not in (2, 3) or p.shape[-1] != 3:
         return p  # what registration refuses, it refuses whole
     if p.ndim == 3 and p.shape[0] > 1:
         return p[::stride, ::stride]
     flat = p.reshape(-1, 3)
-    lattice = lattice if lattice is not None else ray_lattice(flat)
+    if lattice is None and read_lattice:
+        lattice = ray_lattice(flat)
     if lattice is None:
         return flat[::stride]
     col, row = lattice.pixels(flat)
@@ -276,9 +277,10 @@ class RayLattice:
         return math.sqrt(self.fx * self.fy)
 
     def pixels(self, points: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Column and row of each point (N, 3), counted from about the optical axis (an even
-        image's column W/2 is 0), the same for every cloud of the camera; an invalid point
-        gets -1 in both."""
+        """Column and row of each point (N, 3), counted from near the optical axis (with the
+        principal point at the image's centre, an even image's column W/2 is 0); an invalid
+        point gets -1 in both. Cache one lattice a camera (as :class:`Preprocessor` does): a
+        grid whose phase lies near 0.25 may be numbered one apart from cloud to cloud."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         with np.errstate(divide="ignore", invalid="ignore"):
             tx = p[:, 0] / p[:, 2] * self.fx - self.phase_x
@@ -304,9 +306,9 @@ def _lattice_axis(t: NDArray[np.float64], max_focal_px: float = 20000.0,
     k = t * focal
     angle = 2.0 * np.pi * k
     phase = math.atan2(float(np.mean(np.sin(angle))), float(np.mean(np.cos(angle))))
-    # One representative of the phase for every cloud of the camera, in [0.25, 1.25): a
-    # grid sits at 0 (an odd image width) or 0.5 (an even one) from the optical axis, so
-    # the numbering never flips between clouds on float noise.
+    # One representative of the phase, in [0.25, 1.25): a grid with its principal point at
+    # the image's centre sits at 0 (an odd image width) or 0.5 (an even one), far from the
+    # representation's edge, so its numbering does not flip between clouds on float noise.
     phase = (phase / (2.0 * np.pi) - 0.25) % 1.0 + 0.25
     off = k - phase
     if np.mean(np.abs(off - np.rint(off)) < tolerance) < 0.95:
@@ -329,6 +331,23 @@ def ray_lattice(points_optical: ArrayLike, max_points: int = 100_000) -> RayLatt
     if ax is None or ay is None:
         return None
     return RayLattice(ax[0], ay[0], ax[1], ay[1])
+
+
+#: Unorganised clouds that may fail to tell the camera's figures before the fallback is kept
+#: (reading them costs tens of milliseconds a cloud).
+UNORGANISED_TRIES = 10
+
+
+def _keep_fallback(cache: dict[tuple[int, ...], Any] | None, key: tuple[int, ...],
+                   fallback: Any) -> None:
+    """Count a cloud that could not tell under ``key``; an unorganised camera's fallback is
+    kept after UNORGANISED_TRIES of them (an organised cloud is cheap to read again)."""
+    if cache is None or key != (-1,):
+        return
+    tries = int(cache.get((-2,), 0)) + 1
+    cache[(-2,)] = tries
+    if tries >= UNORGANISED_TRIES:
+        cache[key] = fallback
 
 
 def _camera_key(points_optical: ArrayLike) -> tuple[int, ...]:
@@ -364,6 +383,7 @@ def pixel_stride_for(config: PreprocessorConfig, points_optical: ArrayLike,
         return cache[shape]
     stride = auto_pixel_stride(config, points_optical)
     if stride is None:
+        _keep_fallback(cache, shape, 1)
         return 1
     if cache is not None:
         cache[shape] = stride
@@ -473,6 +493,7 @@ def support_range_m(config: PreprocessorConfig, points_optical: ArrayLike,
         return cache[shape]
     focal = cloud_focal_px(points_optical)
     if focal is None:
+        _keep_fallback(cache, shape, r0)
         return r0
     scaled = r0 * round(focal / config.support_reference_focal_px, 2)
     if cache is not None:
@@ -526,10 +547,12 @@ class Preprocessor:
         self._support_range: dict[tuple[int, ...], float] = {}
         # pixel_stride 0: the stride a cloud shape (H, W), once its focal length is known
         self._strides: dict[tuple[int, ...], int] = {}
-        # unorganised clouds: the camera's pixel grid, once a cloud has told it
+        # unorganised clouds: the camera's pixel grid, once a cloud has told it (tries left)
         self._lattice: RayLattice | None = None
+        self._lattice_tries = UNORGANISED_TRIES
         # cloud_axes auto: the axes of each cloud frame, once a cloud of it has told them
         self._axes: dict[str, CloudAxes] = {}
+        self._axes_tries: dict[str, int] = {}
         self._last_axes: CloudAxes | None = None
 
     def reset(self) -> None:
@@ -556,8 +579,15 @@ class Preprocessor:
         axes = self._axes.get(frame_id)
         if axes is None:
             axes = cloud_axes(points)
+            tries = self._axes_tries.get(frame_id, 0) + 1
+            self._axes_tries[frame_id] = tries
             if axes is not None:
                 self._axes[frame_id] = axes
+                if not axes.is_optical and tries > 1:
+                    # the clouds before, taken as optical, were not: not among the last K
+                    self._accumulator.clear()
+            elif tries >= UNORGANISED_TRIES:
+                self._axes[frame_id] = OPTICAL  # the contract's, as the clouds cannot tell
         self._last_axes = axes
         return points if axes is None else axes.to_optical(points)
 
@@ -589,9 +619,12 @@ class Preprocessor:
         t0 = time.perf_counter()
         points_optical = self.to_optical(points_optical, frame_id)
         stride = self.pixel_stride(points_optical)
-        if stride > 1 and _camera_key(points_optical) == (-1,) and self._lattice is None:
+        if (stride > 1 and _camera_key(points_optical) == (-1,) and self._lattice is None
+                and self._lattice_tries > 0):
+            self._lattice_tries -= 1
             self._lattice = ray_lattice(points_optical)
-        points_optical = decimate(points_optical, stride, self._lattice)
+        points_optical = decimate(points_optical, stride, self._lattice,
+                                  read_lattice=False)
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
         self._accumulator.add_points(
@@ -626,11 +659,15 @@ def preprocess_clouds(
         raise ValueError("preprocess_clouds needs at least one cloud")
     recent = list(clouds)[-cfg.accumulate_clouds:]
     acc = VoxelAccumulator(cfg.accumulate_clouds, cfg.voxel_size_m)
+    lattice: RayLattice | None = None
     for p, t, _ in recent:
         if cfg.cloud_axes == "auto":
             axes = cloud_axes(p)
             p = p if axes is None else axes.to_optical(p)
-        p = decimate(p, pixel_stride_for(cfg, p))
+        stride = pixel_stride_for(cfg, p)
+        if stride > 1 and _camera_key(p) == (-1,) and lattice is None:
+            lattice = ray_lattice(p)  # one grid for the camera, as the class keeps it
+        p = decimate(p, stride, lattice, read_lattice=False)
         pts, range_m = register_cloud(p, t, cfg)
         acc.add_points(pts, cloud_point_support(cfg, p, range_m))
     ijk, counts = acc.voxels(cfg.min_points_per_voxel)

@@ -908,8 +908,9 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
     """The recording's topics of clouds and odometry, and what was chosen without being asked.
 
     A topic given is taken as it is (``BagReader`` then says when it is missing). Else the
-    contract's name (``/camera/points``, ``/odom``) when the recording has it, else the
-    recording's only topic of that type (a robot's ``/rgbd_camera/points``), said in a note.
+    contract's name (``/camera/points``, ``/odom``) when the recording has it with that
+    type, else the recording's only topic of that type (a robot's ``/rgbd_camera/points``),
+    said in a note.
     A recording that cannot be read keeps the contract's names (reading it says why). Raises
     ``BagError`` naming the candidates when the recording has several topics of a type and
     none of the contract's name.
@@ -928,12 +929,12 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
         if chosen[k]:
             continue
         of_type = sorted(t for t, ty in recorded.items() if ty == type_name)
-        if name in recorded or not of_type:
-            chosen[k] = name  # missing or of another type: the reader says so
+        if recorded.get(name) == type_name or not of_type:
+            chosen[k] = name  # the contract's; or none of the type: the reader says so
             continue
         if len(of_type) > 1:
-            raise BagError(f"{path}: no {name} topic and several {type_name} topics "
-                           f"({', '.join(of_type)}); choose one with {flag}")
+            raise BagError(f"{path}: no {name} topic of type {type_name} and several "
+                           f"others ({', '.join(of_type)}); choose one with {flag}")
         chosen[k] = of_type[0]
         notes.append(f"{type_name.rsplit('/', 1)[-1]} from {of_type[0]} (the recording's only "
                      f"{type_name} topic; {flag} chooses another)")

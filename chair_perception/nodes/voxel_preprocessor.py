@@ -81,6 +81,7 @@ class VoxelPreprocessorNode(Node):
         self._floor_rng = np.random.default_rng(0)
         self._floor_fits: list[FloorFit] = []
         self._floor_seen = 0
+        self._floor_base_z = 0.0
         self._odom = self._make_odometry_buffer(self._config)
         self._pending: list[_Pending] = []
         self._cloud_guard = StampGuard()
@@ -248,6 +249,8 @@ class VoxelPreprocessorNode(Node):
         if self._floor_seen >= FLOOR_CLOUDS:
             return
         cfg = self._config
+        if self._floor_seen == 0:
+            self._floor_base_z = base_height_m  # the first pose's, as detect reads it
         self._floor_seen += 1
         try:
             fit = fit_floor(self._pre.to_optical(item.points, item.frame_id),
@@ -259,7 +262,7 @@ class VoxelPreprocessorNode(Node):
         if self._floor_seen < FLOOR_CLOUDS:
             return
         floor = mount_from_floor(self._floor_fits, cfg.camera_mount_xyz, cfg.camera_mount_rpy,
-                                 base_height_m=base_height_m)
+                                 base_height_m=self._floor_base_z)
         if floor is None:
             self._diag.set("camera_mount_check", f"floor not seen in {FLOOR_CLOUDS} clouds")
         elif floor_disagrees(floor):

@@ -158,6 +158,13 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
                   "-p", "wait_for_every_topic:=false"]
         specs.insert(0, NodeSpec("bag_player", "bag_player", player_params, {}, True, extra))
     elif getattr(args, "live", False):
+        for flag, given in (("--loop", args.loop), ("--rate", args.rate != 1.0),
+                            ("--seed", args.seed is not None),
+                            ("--camera-mount", getattr(args, "camera_mount", "recording")
+                             != "recording")):
+            if given:
+                raise ConfigError(f"{flag} is for a recording or the simulator; a live graph "
+                                  "runs at the robot's pace with the parameter files' mount")
         specs = [s for s in specs if not s.source]  # the mount: the parameter files'
         for s in specs:
             s.extra += _live_remaps(args)
