@@ -80,6 +80,23 @@ def _recording(tmp_path: Path, name: str, xyz, rpy, *, tf: bool) -> Path:
     return bare
 
 
+def _with_mount(rec: Path, out: Path, t_base_optical: np.ndarray) -> Path:
+    """A copy of ``rec`` whose /tf_static says ``t_base_optical`` (base_link ->
+    camera_optical_frame), without /tf."""
+    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.io.tf_static import STATIC_TF_TOPIC, tf_message_cdr
+
+    with BagReader(rec, typestore_types=True) as reader, BagWriter(out) as writer:
+        for m in reader.messages():
+            if m.topic == STATIC_TF_TOPIC:
+                writer.write_raw(m.topic, m.type_name, tf_message_cdr(
+                    [("base_link", "camera_optical_frame", t_base_optical)], m.stamp_ns),
+                    m.stamp_ns)
+            elif m.topic != "/tf":
+                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    return out
+
+
 def _script(name: str):
     import importlib.util
 
@@ -116,25 +133,14 @@ def test_a_recording_without_a_mount_takes_the_floors_where_the_parameters_are_o
 
 def test_a_recorded_mount_the_floor_contradicts_is_kept_and_warned_about(tmp_path):
     pytest.importorskip("rclpy")
-    from chair_perception.io.tf_static import STATIC_TF_TOPIC, choose_mount
+    from chair_perception.io.tf_static import choose_mount
 
     rec = _recording(tmp_path, "right", (0.0, 0.0, 0.8), (0.0, 0.4363, 0.0), tf=True)
     mount, notes = choose_mount(rec, "base_link", "camera_optical_frame", PAPER_XYZ, PAPER_RPY)
     assert mount is not None and mount.source == "tf_static" and mount.xyz[2] == 0.8
     assert not any("warning" in n for n in notes)
     # A recording whose /tf_static says 1.1 m for a camera 0.8 m high.
-    from chair_perception.io.bags import BagReader, BagWriter
-    from chair_perception.io.tf_static import tf_message_cdr
-
-    wrong = tmp_path / "wrong"
-    with BagReader(rec, typestore_types=True) as reader, BagWriter(wrong) as writer:
-        for m in reader.messages():
-            if m.topic == STATIC_TF_TOPIC:
-                writer.write_raw(m.topic, m.type_name, tf_message_cdr(
-                    [("base_link", "camera_optical_frame",
-                      camera_mount_transform(PAPER_XYZ, PAPER_RPY))], m.stamp_ns), m.stamp_ns)
-            elif m.topic != "/tf":
-                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    wrong = _with_mount(rec, tmp_path / "wrong", camera_mount_transform(PAPER_XYZ, PAPER_RPY))
     mount, notes = choose_mount(wrong, "base_link", "camera_optical_frame", PAPER_XYZ,
                                 PAPER_RPY)
     assert mount is not None and mount.xyz[2] == 1.1  # the recording's word stands
@@ -147,20 +153,11 @@ def test_a_base_frame_above_the_floor_takes_the_floors_height(tmp_path):
     holds at z = 0, 0.2 m above the floor (at the wheels' axle): every height of the
     pipeline is the floor's, so the camera is taken 1.1 m high, the tilt as recorded."""
     pytest.importorskip("rclpy")
-    from chair_perception.io.bags import BagReader, BagWriter
-    from chair_perception.io.tf_static import STATIC_TF_TOPIC, choose_mount, tf_message_cdr
+    from chair_perception.io.tf_static import choose_mount
 
     rec = _recording(tmp_path, "rec", PAPER_XYZ, PAPER_RPY, tf=True)
-    raised = tmp_path / "raised"
-    with BagReader(rec, typestore_types=True) as reader, BagWriter(raised) as writer:
-        for m in reader.messages():
-            if m.topic == STATIC_TF_TOPIC:
-                writer.write_raw(m.topic, m.type_name, tf_message_cdr(
-                    [("base_link", "camera_optical_frame",
-                      camera_mount_transform((0.0, 0.0, 0.9), PAPER_RPY))], m.stamp_ns),
-                    m.stamp_ns)
-            elif m.topic != "/tf":
-                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    raised = _with_mount(rec, tmp_path / "raised",
+                         camera_mount_transform((0.0, 0.0, 0.9), PAPER_RPY))
     mount, notes = choose_mount(raised, "base_link", "camera_optical_frame", PAPER_XYZ,
                                 PAPER_RPY)
     assert mount is not None and mount.source == "tf_static"

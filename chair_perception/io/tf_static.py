@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -197,28 +198,34 @@ def _first_frame(bag: str | Path, topic: str, child: bool = False) -> str | None
     return None
 
 
-def clouds_axes(bag: str | Path, topic: str, max_clouds: int = 30) -> CloudAxes | None:
-    """The axes of the frame of the clouds on ``topic`` (:func:`cloud_axes` of the first of
-    the first ``max_clouds`` readable clouds that tells them), or None."""
+def first_clouds(bag: str | Path, topic: str, max_clouds: int = 30
+                 ) -> Iterator[NDArray[np.float32]]:
+    """The points of the readable clouds among the first ``max_clouds`` messages on
+    ``topic`` (nothing when the recording cannot be read; an unreadable cloud is passed)."""
     from chair_perception.io.bags import BagReader
     from chair_perception.io.pointcloud import read_xyz
 
     try:
         reader = BagReader(bag, topics=[topic])
     except BagError:
-        return None
-    seen = 0
+        return
     with reader:
-        for m in reader.messages():
-            seen += 1
-            if seen > max_clouds:
+        for seen, m in enumerate(reader.messages()):
+            if seen >= max_clouds:
                 break
             try:
-                axes = cloud_axes(read_xyz(reader.deserialize(m)))
+                yield read_xyz(reader.deserialize(m))
             except (BagError, CloudFormatError):  # an unreadable cloud tells nothing
                 continue
-            if axes is not None:
-                return axes
+
+
+def clouds_axes(bag: str | Path, topic: str, max_clouds: int = 30) -> CloudAxes | None:
+    """The axes of the frame of the clouds on ``topic`` (:func:`cloud_axes` of the first of
+    the first ``max_clouds`` readable clouds that tells them), or None."""
+    for points in first_clouds(bag, topic, max_clouds):
+        axes = cloud_axes(points)
+        if axes is not None:
+            return axes
     return None
 
 
@@ -291,34 +298,18 @@ def floor_of_recording(bag: str | Path, xyz: ArrayLike, rpy: ArrayLike,
     (:func:`chair_perception.core.floor.mount_from_floor`, with the first odometry pose's z
     as the base frame's height), searched near the assumed mount ``xyz`` / ``rpy`` (None
     when too few of them show the floor), and how many clouds were read."""
-    from chair_perception.io.bags import BagReader
-    from chair_perception.io.pointcloud import read_xyz
-
     prior = camera_mount_transform(xyz, rpy)
     rng = np.random.default_rng(seed)
     fits = []
     found: CloudAxes | None = OPTICAL if axes != "auto" else None
-    try:
-        reader = BagReader(bag, topics=[cloud_topic])
-    except BagError:
-        return None, 0
-    seen = read = 0
-    with reader:
-        for m in reader.messages():
-            seen += 1
-            if seen > max_clouds:
-                break
-            try:
-                points = read_xyz(reader.deserialize(m))
-            except (BagError, CloudFormatError):
-                continue
-            read += 1
-            if found is None:
-                found = cloud_axes(points)
-            points = points if found is None else found.to_optical(points)
-            fit = fit_floor(points, prior, rng)
-            if fit is not None:
-                fits.append(fit)
+    read = 0
+    for points in first_clouds(bag, cloud_topic, max_clouds):
+        read += 1
+        if found is None:
+            found = cloud_axes(points)
+        fit = fit_floor(points if found is None else found.to_optical(points), prior, rng)
+        if fit is not None:
+            fits.append(fit)
     return mount_from_floor(fits, xyz, rpy,
                             base_height_m=_first_odometry_z(bag, odom_topic)), read
 
