@@ -157,4 +157,5 @@
     max_interpolation_gap_s: 0.2
     max_extrapolation_s: 0.02
     frame_id: odom
+    static_base: false                    # true: no /odom, the camera stands still at the origin
     max_pending_stamps: 20

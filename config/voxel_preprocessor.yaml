@@ -38,6 +38,7 @@
     max_interpolation_gap_s: 0.2
     max_extrapolation_s: 0.02
     max_pending_clouds: 3
+    static_base: false                    # true: no /odom, the camera stands still at the origin
     shape_factor_threads: 1
     publish_markers: true
     odom_frame: odom

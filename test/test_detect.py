@@ -112,3 +112,36 @@ def test_chair_json_format() -> None:
                                               "size": [0.03, 0.03, 0.4], "yaw": 0.0,
                                               "probability": 0.9}]}
     json.dumps(d)
+
+
+def test_a_recording_without_odometry_runs_with_static_base(tmp_path: Path) -> None:
+    """--static-base: a camera standing still, no /odom recorded; every cloud is processed at
+    the odom origin, as with odometry saying so at every cloud's stamp."""
+    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.io.messages import pose_to_odometry
+
+    sample = Path(__file__).resolve().parents[1] / "bags" / "single_chair_short"
+    bare, still = tmp_path / "bare", tmp_path / "still"
+    clouds = 0
+    with BagReader(sample) as reader, BagWriter(bare) as w_bare, BagWriter(still) as w_still:
+        for m in reader.messages():
+            if m.topic == "/odom":
+                continue
+            if m.topic == "/camera/points":
+                clouds += 1
+                stamp = reader.deserialize(m).header.stamp
+                s = stamp.sec + 1e-9 * stamp.nanosec
+                w_still.write("/odom", pose_to_odometry(
+                    s, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], frame_id="odom",
+                    child_frame_id="base_link"), m.stamp_ns)
+            w_bare.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+            w_still.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    res = run_detect(str(bare), "-o", str(tmp_path / "x.jsonl"), "--threads", "1")
+    assert res.returncode == 2 and "no /odom topic" in res.stderr
+    a, b = tmp_path / "static.jsonl", tmp_path / "odom.jsonl"
+    assert run_detect(str(bare), "-o", str(a), "--threads", "1", "--static-base",
+                      "--quiet").returncode == 0
+    assert run_detect(str(still), "-o", str(b), "--threads", "1", "--quiet").returncode == 0
+    lines = a.read_text().splitlines()
+    assert len(lines) == clouds
+    assert lines == b.read_text().splitlines()

@@ -233,6 +233,10 @@ def test_live_runs_the_graph_on_a_robots_own_topics(tmp_path):
     for s in on_clock:
         assert "use_sim_time:=true" in s.command()
         assert "/odom:=/base/odom" in s.command()
+    still = launch.plan(_args(live=True, static_base=True))
+    for s in still:
+        has = "static_base:=true" in s.command()
+        assert has == (s.executable in ("voxel_preprocessor", "structure_verifier"))
     with pytest.raises(ConfigError, match="--loop is for a recording"):
         launch.plan(_args(live=True, loop=True))
     with pytest.raises(ConfigError, match="--camera-mount is for a recording"):

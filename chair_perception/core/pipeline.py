@@ -325,6 +325,8 @@ class CloudRegistrar:
             self._drop("old_stamp")
             return out
         self._last_cloud_s = stamp_s
+        if self.config.static_base:  # the robot stands still: the identity at every stamp
+            self.odometry.add(stamp_s, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
         self._pending.append((float(stamp_s), now, points_optical))
         while len(self._pending) > self.config.max_pending_clouds:
             self._pending.pop(0)

@@ -139,6 +139,10 @@ class PreprocessorConfig:
     max_pending_clouds: int = param(
         3, "clouds waiting for odometry; more drop the oldest (overrun)", low=1, high=50
     )
+    static_base: bool = param(
+        False, "no /odom: the robot stands still at the odom origin (a camera on a desk or a "
+        "tripod); every input stamp gets the identity pose"
+    )
     shape_factor_threads: int = param(
         1, "numba threads for the shape-factor sweep (1 = serial)", low=1, high=64
     )

@@ -144,6 +144,10 @@ class VerifierNodeConfig:
         low=0.0, high=0.2,
     )
     frame_id: str = param("odom", "frame of the parts and of the outputs")
+    static_base: bool = param(
+        False, "no /odom: the robot stands still at the odom origin (a camera on a desk or a "
+        "tripod); every input stamp gets the identity pose"
+    )
     max_pending_stamps: int = param(
         20, "stamps waiting for their part tables; more drop the oldest", low=1, high=1000
     )
@@ -321,8 +325,11 @@ class StructureVerifierNode(Node):
         occupied, which = self._voxels.take(key)
         if which != "own":
             self._diag.count("held_voxels" if which == "held" else "no_voxels")
-        with self._odom_lock:
-            pose = self._odom.pose_at(entry.stamp_s)
+        if self._ncfg.static_base:
+            pose: NDArray[np.float64] | None = np.eye(4)
+        else:
+            with self._odom_lock:
+                pose = self._odom.pose_at(entry.stamp_s)
         verified, chairs = verify_stamp(self._verifier, self._map, entry.parts, entry.stamp_s,
                                         pose, occupied, voxels_expected=self._voxels.seen)
         if pose is None:

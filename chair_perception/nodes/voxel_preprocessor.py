@@ -167,6 +167,8 @@ class VoxelPreprocessorNode(Node):
         if check == "jump":
             self._odom_guard.reset()
             self._reset("cloud time jumped back")
+        if cfg.static_base:  # the robot stands still: the identity at every cloud's stamp
+            self._odom.add(stamp_s, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
         self._pending.append(_Pending(stamp_s, msg.header.stamp, points, self._now_s(),
                                       msg.header.frame_id))
         while len(self._pending) > cfg.max_pending_clouds:

@@ -18,6 +18,7 @@ was damaged but partly read gives what could be read and exit code 1.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -194,6 +195,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the recording's Odometry topic (default /odom, or the "
                              "recording's only Odometry topic)")
     add_camera_mount_argument(parser)
+    parser.add_argument("--static-base", action="store_true",
+                        help="a recording without odometry of a camera standing still (on a "
+                             "desk, a tripod): every cloud at the odom origin")
     add_threads_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -291,6 +295,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"detect: {exc}", file=sys.stderr)
         return 2
     config = config.with_threads(args.threads)
+    if args.static_base:
+        config = dataclasses.replace(config, preprocessor=dataclasses.replace(
+            config.preprocessor, static_base=True))
     from chair_perception.io.bags import input_topics
 
     try:

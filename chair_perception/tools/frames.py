@@ -94,9 +94,11 @@ class FrameRunner:
         read_s = 0.0
         t_read = time.perf_counter()
         cloud_topic, odom_topic = self.cloud_topic, self.odom_topic
-        with BagReader(self.bag, topics=[cloud_topic, odom_topic]) as reader:
+        static = self.config.preprocessor.static_base
+        wanted = [cloud_topic] if static else [cloud_topic, odom_topic]
+        with BagReader(self.bag, topics=wanted) as reader:
             topics = reader.topics
-            for needed in (cloud_topic, odom_topic):
+            for needed in wanted:
                 if needed not in topics:
                     raise BagError(
                         f"{self.bag}: no {needed} topic (has {', '.join(sorted(topics))})"

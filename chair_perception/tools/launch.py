@@ -191,6 +191,8 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
     for s in specs:
         if not s.source:
             s.extra += sim_time
+        if getattr(args, "static_base", False) and s.executable in STATIC_BASE_NODES:
+            s.extra += ["-p", "static_base:=true"]
     if args.record:
         out = Path(args.record)
         specs.append(
@@ -315,6 +317,8 @@ def _check_override_names(overrides: list[Path], specs: list[NodeSpec]) -> None:
 
 #: Nodes that use the camera mount (they must agree; the recorder writes it as /tf_static).
 MOUNT_NODES = ("voxel_preprocessor", "structure_verifier", "recorder")
+#: The nodes that take odometry, and stand the robot still with ``--static-base``.
+STATIC_BASE_NODES = ("voxel_preprocessor", "structure_verifier")
 
 
 def _frame_parameter(spec: NodeSpec, name: str, default: str) -> str:
@@ -522,6 +526,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           "parameter files; until Ctrl-C or --duration)")
     parser.add_argument("--use-sim-time", action="store_true",
                         help="with --live: every node on /clock (a robot in a simulator)")
+    parser.add_argument("--static-base", action="store_true",
+                        help="no odometry: the camera stands still at the odom origin (on a "
+                             "desk, a tripod); for --live or a recording without /odom")
     parser.add_argument("--seed", type=int, help="simulator seed")
     parser.add_argument("--rate", type=float, default=1.0,
                         help="playback rate of the bag, or real-time factor of the simulator")
