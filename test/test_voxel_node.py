@@ -179,44 +179,31 @@ def test_node_publishes_voxels_survives_bad_cloud_and_exits_cleanly(ros_domain):
 
 def test_a_node_with_static_base_needs_no_odometry(ros_domain):
     """static_base: clouds with no /odom at all are registered at the odom origin."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "chair_perception.nodes.voxel_preprocessor", "--ros-args",
-         "--params-file", str(ROOT / "config" / "voxel_preprocessor.yaml"),
-         "-p", "accumulate_clouds:=1", "-p", "min_points_per_voxel:=1",
-         "-p", "window_voxels:=[11, 11, 3]", "-p", "static_base:=true"],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    context = Context()
-    rclpy.init(context=context, domain_id=ros_domain)
+    from rostest_utils import CONFIG, NodeProcess, Probe
+
+    proc = NodeProcess("voxel_preprocessor", ros_domain,
+                       params_files=[CONFIG / "voxel_preprocessor.yaml"],
+                       params={"accumulate_clouds": 1, "min_points_per_voxel": 1,
+                               "window_voxels": [11, 11, 3], "static_base": True})
+    probe = Probe(ros_domain, "voxel_static_test")
     try:
-        node = rclpy.create_node("voxel_static_test", context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        cloud_pub = node.create_publisher(PointCloud2, "camera/points", SENSOR_QOS)
-        received: list[PointCloud2] = []
-        node.create_subscription(PointCloud2, "voxels", received.append, OUTPUT_QOS)
-        assert wait_for(executor, lambda: cloud_pub.get_subscription_count() > 0, 30.0)
+        cloud_pub = probe.publisher(PointCloud2, "camera/points", SENSOR_QOS)
+        received = probe.collect(PointCloud2, "voxels", OUTPUT_QOS)
+        assert probe.wait_connected([cloud_pub]), proc.output
         cloud = synthetic_cloud()
         for k in range(20):
             cloud_pub.publish(make_cloud({"x": cloud[..., 0], "y": cloud[..., 1],
                                           "z": cloud[..., 2]},
                                          make_header("camera_optical_frame", 10.0 + 0.1 * k),
                                          organised_shape=cloud.shape[:2]))
-            if wait_for(executor, lambda: bool(received), 0.5):
+            if probe.wait_for(lambda: bool(received), 0.5):
                 break
         assert received, "no /voxels without odometry"
         table = read_table(received[0], FIELDS)
         # the wall 3 m ahead of a robot at the origin: voxels ~ 2.9 m forward
         assert 2.5 < np.median(table["x"]) < 3.2 and abs(np.median(table["y"])) < 0.5
     finally:
-        rclpy.try_shutdown(context=context)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            out, _ = proc.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
-    assert proc.returncode == 0, out
-    assert "no odometry" not in out
+        probe.close()
+        code = proc.stop()
+    assert code == 0, proc.output
+    assert "no odometry" not in proc.output
