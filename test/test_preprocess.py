@@ -323,7 +323,8 @@ def test_focal_length_read_from_the_rays_of_an_organised_cloud(width, height):
 def test_pixel_stride_keeps_every_sth_pixel_and_the_camera_it_makes():
     """pixel_stride: a 352 x 288 camera's cloud with every second row and column kept is a
     176 x 144 camera's (its rays, hence its focal length and range weighting); the voxels are
-    those of that smaller cloud. Unorganised clouds keep every s-th point."""
+    those of that smaller cloud. Unorganised clouds keep the points of every s-th row and
+    column of the pixel grid their rays lie on (every s-th point when on none)."""
     from chair_perception.core.camera import CameraModel
     from chair_perception.core.preprocess import decimate
     from chair_perception.core.simulation import Simulator
