@@ -69,6 +69,19 @@ class CloudAxes:
                 np.negative(out[..., i], out=out[..., i])
         return out
 
+    def optical_pose(self, t_cloud: ArrayLike) -> NDArray[np.float64]:
+        """``T_x_optical`` (4, 4) of a cloud frame whose pose is ``T_x_cloud``."""
+        out = np.array(t_cloud, dtype=np.float64)
+        out[:3, :3] = out[:3, :3] @ self.R_cloud_optical
+        return out
+
+    def cloud_pose(self, t_optical: ArrayLike) -> NDArray[np.float64]:
+        """``T_x_cloud`` (4, 4) of a cloud frame whose optical frame's pose is
+        ``T_x_optical`` (the inverse of :meth:`optical_pose`)."""
+        out = np.array(t_optical, dtype=np.float64)
+        out[:3, :3] = out[:3, :3] @ self.R_cloud_optical.T
+        return out
+
     def describe(self) -> str:
         """The cloud frame's axes in words, e.g. ``x forward, y left, z up``."""
         words = []
@@ -150,3 +163,41 @@ def cloud_axes(points: ArrayLike, min_rays: int = 50, stride: int = 2) -> CloudA
     if np.linalg.det(r) < 0.0:  # a mirrored image is no camera's
         return None
     return CloudAxes(index, sign)
+
+
+class AxesReader:
+    """The axes of each cloud frame, read from its clouds (:func:`cloud_axes`) until one tells
+    them; a frame whose first ``tries`` clouds cannot tell is taken as optical for good, the
+    topic contract's frame (reading costs up to tens of milliseconds a cloud)."""
+
+    def __init__(self, tries: int = 10) -> None:
+        self.tries = int(tries)
+        self._axes: dict[str, CloudAxes] = {}
+        self._fails: dict[str, int] = {}
+        #: The axes of the last cloud's frame; None while its clouds have told none.
+        self.last: CloudAxes | None = None
+        #: Whether the last cloud was the first of its frame to tell axes that are not
+        #: optical, after clouds that could not (and were taken as optical).
+        self.found_late = False
+
+    def axes_of(self, points: ArrayLike, frame_id: str = "") -> CloudAxes | None:
+        """The axes of the frame ``frame_id`` this cloud is in (None: not told yet)."""
+        axes = self._axes.get(frame_id)
+        self.found_late = False
+        if axes is None:
+            axes = cloud_axes(points)
+            fails = self._fails.get(frame_id, 0)
+            if axes is not None:
+                self._axes[frame_id] = axes
+                self.found_late = fails > 0 and not axes.is_optical
+            elif fails + 1 >= self.tries:
+                self._axes[frame_id] = OPTICAL
+            else:
+                self._fails[frame_id] = fails + 1
+        self.last = axes
+        return axes
+
+    def to_optical(self, points: ArrayLike, frame_id: str = "") -> Any:
+        """The cloud in the optical convention (as it is while its frame's axes are untold)."""
+        axes = self.axes_of(points, frame_id)
+        return points if axes is None else axes.to_optical(points)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from chair_perception.core import shape_factors as _sf
-from chair_perception.core.cloud_axes import OPTICAL, CloudAxes, cloud_axes
+from chair_perception.core.cloud_axes import OPTICAL, AxesReader, CloudAxes, cloud_axes
 from chair_perception.core.config import param, validate
 from chair_perception.core.geometry import camera_mount_transform
 from chair_perception.core.voxels import VoxelAccumulator, VoxelFrame
@@ -340,25 +340,49 @@ def ray_lattice(points_optical: ArrayLike, max_points: int = 100_000) -> RayLatt
 #: Unorganised clouds that may fail to tell the camera's figures before the fallback is kept
 #: (reading them costs tens of milliseconds a cloud).
 UNORGANISED_TRIES = 10
+#: The key every unorganised cloud's figures are kept under (:func:`_camera_key`).
+UNORGANISED = (-1,)
 
 
-def _keep_fallback(cache: dict[tuple[int, ...], Any] | None, key: tuple[int, ...],
-                   fallback: Any) -> None:
-    """Count a cloud that could not tell under ``key``; an unorganised camera's fallback is
-    kept after UNORGANISED_TRIES of them (an organised cloud is cheap to read again)."""
-    if cache is None or key != (-1,):
-        return
-    tries = int(cache.get((-2,), 0)) + 1
-    cache[(-2,)] = tries
-    if tries >= UNORGANISED_TRIES:
-        cache[key] = fallback
+class CameraFigures:
+    """What a camera's clouds tell of it (a focal length, a stride, a pixel grid), kept by
+    cloud shape once read. A shape whose clouds cannot tell reads the next cloud again; an
+    unorganised camera's fallback is kept after UNORGANISED_TRIES of them (an organised
+    cloud is cheap to read again)."""
+
+    def __init__(self) -> None:
+        self._values: dict[tuple[int, ...], Any] = {}
+        self._fails: dict[tuple[int, ...], int] = {}
+
+    def get(self, key: tuple[int, ...], read: Callable[[], Any], fallback: Any) -> Any:
+        """The figure kept under ``key``, else ``read()`` (kept unless None), else
+        ``fallback``."""
+        if key in self._values:
+            return self._values[key]
+        value = read()
+        if value is not None:
+            self._values[key] = value
+            return value
+        if key == UNORGANISED:
+            self._fails[key] = self._fails.get(key, 0) + 1
+            if self._fails[key] >= UNORGANISED_TRIES:
+                self._values[key] = fallback
+        return fallback
+
+
+def _read(cache: CameraFigures | None, key: tuple[int, ...], read: Callable[[], Any],
+          fallback: Any) -> Any:
+    if cache is None:
+        value = read()
+        return fallback if value is None else value
+    return cache.get(key, read, fallback)
 
 
 def _camera_key(points_optical: ArrayLike) -> tuple[int, ...]:
     """What a camera's cached figures are kept under: an organised cloud's (H, W); every
     unorganised cloud (its point count changes from cloud to cloud) under one key."""
     shape = tuple(np.shape(points_optical)[:-1])
-    return shape if len(shape) == 2 and min(shape) >= 2 else (-1,)
+    return shape if len(shape) == 2 and min(shape) >= 2 else UNORGANISED
 
 
 def auto_pixel_stride(config: PreprocessorConfig, points_optical: ArrayLike) -> int | None:
@@ -375,23 +399,14 @@ def auto_pixel_stride(config: PreprocessorConfig, points_optical: ArrayLike) -> 
 
 
 def pixel_stride_for(config: PreprocessorConfig, points_optical: ArrayLike,
-                     cache: dict[tuple[int, ...], int] | None = None) -> int:
+                     cache: CameraFigures | None = None) -> int:
     """The stride this cloud is decimated by: ``pixel_stride``, or for 0 the one of its
-    camera (:func:`auto_pixel_stride`; 1 when the cloud cannot tell). ``cache`` (cloud shape
-    (H, W) -> stride) keeps it once a shape's focal length has been read, as
-    :func:`support_range_m` does."""
+    camera (:func:`auto_pixel_stride`; 1 when the cloud cannot tell). ``cache`` keeps it
+    once a cloud shape's focal length has been read, as :func:`support_range_m` does."""
     if config.pixel_stride > 0:
         return int(config.pixel_stride)
-    shape = _camera_key(points_optical)
-    if cache is not None and shape in cache:
-        return cache[shape]
-    stride = auto_pixel_stride(config, points_optical)
-    if stride is None:
-        _keep_fallback(cache, shape, 1)
-        return 1
-    if cache is not None:
-        cache[shape] = stride
-    return stride
+    return int(_read(cache, _camera_key(points_optical),
+                     lambda: auto_pixel_stride(config, points_optical), 1))
 
 
 def register_points(
@@ -482,31 +497,26 @@ def cloud_focal_px(points_optical: ArrayLike, min_pairs: int = 50) -> float | No
 
 
 def support_range_m(config: PreprocessorConfig, points_optical: ArrayLike,
-                    cache: dict[tuple[int, ...], float] | None = None) -> float:
+                    cache: CameraFigures | None = None) -> float:
     """``support_reference_range_m`` for this cloud: scaled by the cloud's focal length over
     ``support_reference_focal_px`` (the ratio rounded to 0.01) when both are known.
 
-    ``cache`` (cloud shape (H, W) -> range) keeps the result once a shape's focal length has
-    been read: a camera's rays do not change, and a cloud that cannot tell leaves it to the
-    next one."""
+    ``cache`` keeps the result once a cloud shape's focal length has been read: a camera's
+    rays do not change, and a cloud that cannot tell leaves it to the next one."""
     r0 = config.support_reference_range_m
     if r0 <= 0.0 or config.support_reference_focal_px <= 0.0:
         return r0
-    shape = _camera_key(points_optical)
-    if cache is not None and shape in cache:
-        return cache[shape]
-    focal = cloud_focal_px(points_optical)
-    if focal is None:
-        _keep_fallback(cache, shape, r0)
-        return r0
-    scaled = r0 * round(focal / config.support_reference_focal_px, 2)
-    if cache is not None:
-        cache[shape] = scaled
-    return scaled
+
+    def scaled() -> float | None:
+        focal = cloud_focal_px(points_optical)
+        return None if focal is None else r0 * round(
+            focal / config.support_reference_focal_px, 2)
+
+    return float(_read(cache, _camera_key(points_optical), scaled, r0))
 
 
 def cloud_point_support(config: PreprocessorConfig, points_optical: ArrayLike,
-                        range_m: ArrayLike, cache: dict[tuple[int, ...], float] | None = None
+                        range_m: ArrayLike, cache: CameraFigures | None = None
                         ) -> NDArray[np.float64] | None:
     """:func:`point_support` of a registered cloud's points (``range_m`` from
     :func:`register_cloud`) with ``config``'s range (:func:`support_range_m`) and bound."""
@@ -547,17 +557,15 @@ class Preprocessor:
             self.config.accumulate_clouds, self.config.voxel_size_m
         )
         self.last_timings_ms: dict[str, float] = {}
-        # support range a cloud shape (H, W): the camera's focal length is read once
-        self._support_range: dict[tuple[int, ...], float] = {}
-        # pixel_stride 0: the stride a cloud shape (H, W), once its focal length is known
-        self._strides: dict[tuple[int, ...], int] = {}
-        # unorganised clouds: the camera's pixel grid, once a cloud has told it (tries left)
-        self._lattice: RayLattice | None = None
-        self._lattice_tries = UNORGANISED_TRIES
+        # the camera's figures read from its clouds, once each: the support range and the
+        # stride (by cloud shape, as the focal length is read), an unorganised cloud's grid
+        self._support_range = CameraFigures()
+        self._strides = CameraFigures()
+        self._lattice = CameraFigures()
         # cloud_axes auto: the axes of each cloud frame, once a cloud of it has told them
-        self._axes: dict[str, CloudAxes] = {}
-        self._axes_tries: dict[str, int] = {}
-        self._last_axes: CloudAxes | None = None
+        self._axes = AxesReader(UNORGANISED_TRIES)
+        #: The last cloud in the optical convention, before decimation.
+        self.last_optical: Any = None
 
     def reset(self) -> None:
         """Forget the accumulated clouds."""
@@ -572,28 +580,18 @@ class Preprocessor:
         """The axes of the last cloud's frame (optical, or read from the clouds with
         ``cloud_axes: auto``); None while no cloud of that frame has told them (it is taken
         as optical until one does)."""
-        return self._last_axes
+        return OPTICAL if self.config.cloud_axes != "auto" else self._axes.last
 
     def to_optical(self, points: ArrayLike, frame_id: str = "") -> Any:
         """A cloud of frame ``frame_id`` in the optical convention (see
         :mod:`chair_perception.core.cloud_axes`); a frame's axes are read once."""
         if self.config.cloud_axes != "auto":
-            self._last_axes = OPTICAL
             return points
-        axes = self._axes.get(frame_id)
-        if axes is None:
-            axes = cloud_axes(points)
-            tries = self._axes_tries.get(frame_id, 0) + 1
-            self._axes_tries[frame_id] = tries
-            if axes is not None:
-                self._axes[frame_id] = axes
-                if not axes.is_optical and tries > 1:
-                    # the clouds before, taken as optical, were not: not among the last K
-                    self._accumulator.clear()
-            elif tries >= UNORGANISED_TRIES:
-                self._axes[frame_id] = OPTICAL  # the contract's, as the clouds cannot tell
-        self._last_axes = axes
-        return points if axes is None else axes.to_optical(points)
+        out = self._axes.to_optical(points, frame_id)
+        if self._axes.found_late:
+            # the clouds before, taken as optical, were not: not among the last K
+            self._accumulator.clear()
+        return out
 
     def pixel_stride(self, points_optical: ArrayLike) -> int:
         """The stride this cloud is decimated by (:func:`pixel_stride_for`, read once a cloud
@@ -621,14 +619,13 @@ class Preprocessor:
         """
         cfg = self.config
         t0 = time.perf_counter()
-        points_optical = self.to_optical(points_optical, frame_id)
+        points_optical = self.last_optical = self.to_optical(points_optical, frame_id)
         stride = self.pixel_stride(points_optical)
-        if (stride > 1 and _camera_key(points_optical) == (-1,) and self._lattice is None
-                and self._lattice_tries > 0):
-            self._lattice_tries -= 1
-            self._lattice = ray_lattice(points_optical)
-        points_optical = decimate(points_optical, stride, self._lattice,
-                                  read_lattice=False)
+        lattice = None
+        if stride > 1 and _camera_key(points_optical) == UNORGANISED:
+            cloud = points_optical
+            lattice = self._lattice.get(UNORGANISED, lambda: ray_lattice(cloud), None)
+        points_optical = decimate(points_optical, stride, lattice, read_lattice=False)
         pts, range_m = register_cloud(points_optical, T_odom_base, cfg)
         t1 = time.perf_counter()
         self._accumulator.add_points(
@@ -669,7 +666,7 @@ def preprocess_clouds(
             axes = cloud_axes(p)
             p = p if axes is None else axes.to_optical(p)
         stride = pixel_stride_for(cfg, p)
-        if stride > 1 and _camera_key(p) == (-1,) and lattice is None:
+        if stride > 1 and _camera_key(p) == UNORGANISED and lattice is None:
             lattice = ray_lattice(p)  # one grid for the camera, as the class keeps it
         p = decimate(p, stride, lattice, read_lattice=False)
         pts, range_m = register_cloud(p, t, cfg)

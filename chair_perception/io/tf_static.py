@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from chair_perception.core.cloud_axes import OPTICAL, CloudAxes, cloud_axes
+from chair_perception.core.cloud_axes import OPTICAL, AxesReader, CloudAxes, cloud_axes
 from chair_perception.core.floor import (
     FLOOR_TILT_TOLERANCE_RAD,
     FloorMount,
@@ -178,32 +178,10 @@ def static_transforms(bag: str | Path) -> tuple[list[tuple[str, str, NDArray[np.
     return edges, problems
 
 
-def _first_frame(bag: str | Path, topic: str, child: bool = False) -> str | None:
-    """``header.frame_id`` (``child_frame_id`` with ``child``) of the first readable message
-    on ``topic`` (None if none, or empty)."""
+def _first_messages(bag: str | Path, topic: str, limit: int | None = None) -> Iterator[Any]:
+    """The decodable messages among the first ``limit`` (all with None) on ``topic``;
+    nothing when the recording cannot be read."""
     from chair_perception.io.bags import BagReader
-
-    try:
-        reader = BagReader(bag, topics=[topic])
-    except BagError:
-        return None
-    with reader:
-        for m in reader.messages():
-            try:
-                msg: Any = reader.deserialize(m)
-            except BagError:
-                continue
-            name = msg.child_frame_id if child else msg.header.frame_id
-            return str(name).lstrip("/") or None
-    return None
-
-
-def first_clouds(bag: str | Path, topic: str, max_clouds: int = 30
-                 ) -> Iterator[NDArray[np.float32]]:
-    """The points of the readable clouds among the first ``max_clouds`` messages on
-    ``topic`` (nothing when the recording cannot be read; an unreadable cloud is passed)."""
-    from chair_perception.io.bags import BagReader
-    from chair_perception.io.pointcloud import read_xyz
 
     try:
         reader = BagReader(bag, topics=[topic])
@@ -211,12 +189,34 @@ def first_clouds(bag: str | Path, topic: str, max_clouds: int = 30
         return
     with reader:
         for seen, m in enumerate(reader.messages()):
-            if seen >= max_clouds:
+            if limit is not None and seen >= limit:
                 break
             try:
-                yield read_xyz(reader.deserialize(m))
-            except (BagError, CloudFormatError):  # an unreadable cloud tells nothing
+                yield reader.deserialize(m)
+            except BagError:  # an undecodable message tells nothing
                 continue
+
+
+def _first_frame(bag: str | Path, topic: str, child: bool = False) -> str | None:
+    """``header.frame_id`` (``child_frame_id`` with ``child``) of the first readable message
+    on ``topic`` (None if none, or empty)."""
+    for msg in _first_messages(bag, topic):
+        name = msg.child_frame_id if child else msg.header.frame_id
+        return str(name).lstrip("/") or None
+    return None
+
+
+def first_clouds(bag: str | Path, topic: str, max_clouds: int = 30
+                 ) -> Iterator[NDArray[np.float32]]:
+    """The points of the readable clouds among the first ``max_clouds`` messages on
+    ``topic`` (nothing when the recording cannot be read; an unreadable cloud is passed)."""
+    from chair_perception.io.pointcloud import read_xyz
+
+    for msg in _first_messages(bag, topic, max_clouds):
+        try:
+            yield read_xyz(msg)
+        except CloudFormatError:  # an unreadable cloud tells nothing
+            continue
 
 
 def clouds_axes(bag: str | Path, topic: str, max_clouds: int = 30) -> CloudAxes | None:
@@ -229,15 +229,26 @@ def clouds_axes(bag: str | Path, topic: str, max_clouds: int = 30) -> CloudAxes 
     return None
 
 
+def _resolve_axes(bag: str | Path, cloud_topic: str, axes: str | CloudAxes) -> CloudAxes:
+    """``axes`` as given, or for ``auto`` read from the clouds (:func:`clouds_axes`), or for
+    ``optical`` and clouds that cannot tell, the topic contract's."""
+    if isinstance(axes, CloudAxes):
+        return axes
+    found = clouds_axes(bag, cloud_topic) if axes == "auto" else None
+    return OPTICAL if found is None else found
+
+
 def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
                          cloud_topic: str = "/camera/points", odom_topic: str = "/odom",
-                         axes: str = "auto") -> tuple[RecordedMount | None, list[str]]:
+                         axes: str | CloudAxes = "auto"
+                         ) -> tuple[RecordedMount | None, list[str]]:
     """The mount of the recording's camera: ``/tf_static`` chained from the robot frame to
     the first cloud's frame (``camera_frame`` when the clouds name none). The robot frame is
     the odometry's ``child_frame_id`` (the frame whose pose the odometry gives, e.g.
     ``base_footprint``) when ``/tf_static`` reaches it, else ``base_frame``. With ``axes``
     ``auto`` (the preprocessor's ``cloud_axes``) a cloud frame whose axes are not optical
-    (read from the clouds) gives its optical frame's pose. (None, notes) when the recording
+    (read from the clouds; or the axes themselves, when known) gives its optical frame's
+    pose. (None, notes) when the recording
     has no such chain; notes say why, or what was ignored."""
     edges, problems = static_transforms(bag)
     if not edges:
@@ -258,13 +269,8 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
                         f"{frame} (frames: {', '.join(frames)})")
         return None, problems
     frame_xyz, frame_rpy = camera_mount_from_transform(t)
-    found = clouds_axes(bag, cloud_topic) if axes == "auto" else None
-    found = OPTICAL if found is None else found
-    if not found.is_optical:
-        turn = np.eye(4)
-        turn[:3, :3] = found.R_cloud_optical
-        t = t @ turn
-    xyz, rpy = camera_mount_from_transform(t)
+    found = _resolve_axes(bag, cloud_topic, axes)
+    xyz, rpy = camera_mount_from_transform(found.optical_pose(t))
     # To the nanometre and nanoradian: the mount a recording was made with comes back as the
     # very numbers of its parameters (the same voxels to the bit), not 1e-16 beside them.
     return RecordedMount(_nano(xyz), _nano(rpy), base, frame, found,
@@ -274,24 +280,18 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
 def _first_odometry_z(bag: str | Path, topic: str) -> float:
     """The z of the first readable odometry pose (0.0 when there is none)."""
     from chair_perception.errors import OdometryError
-    from chair_perception.io.bags import BagReader
     from chair_perception.io.messages import odometry_to_pose
 
-    try:
-        reader = BagReader(bag, topics=[topic])
-    except BagError:
-        return 0.0
-    with reader:
-        for m in reader.messages():
-            try:
-                return float(odometry_to_pose(reader.deserialize(m))[1][2])
-            except (BagError, OdometryError):
-                continue
+    for msg in _first_messages(bag, topic):
+        try:
+            return float(odometry_to_pose(msg)[1][2])
+        except OdometryError:
+            continue
     return 0.0
 
 
 def floor_of_recording(bag: str | Path, xyz: ArrayLike, rpy: ArrayLike,
-                       cloud_topic: str = "/camera/points", axes: str = "auto",
+                       cloud_topic: str = "/camera/points", axes: str | CloudAxes = "auto",
                        max_clouds: int = 30, seed: int = 0,
                        odom_topic: str = "/odom") -> tuple[FloorMount | None, int]:
     """The mount the floor of the first ``max_clouds`` readable clouds gives
@@ -301,13 +301,15 @@ def floor_of_recording(bag: str | Path, xyz: ArrayLike, rpy: ArrayLike,
     prior = camera_mount_transform(xyz, rpy)
     rng = np.random.default_rng(seed)
     fits = []
-    found: CloudAxes | None = OPTICAL if axes != "auto" else None
+    reader = AxesReader(max_clouds)
     read = 0
     for points in first_clouds(bag, cloud_topic, max_clouds):
         read += 1
-        if found is None:
-            found = cloud_axes(points)
-        fit = fit_floor(points if found is None else found.to_optical(points), prior, rng)
+        if isinstance(axes, CloudAxes):
+            points = axes.to_optical(points)
+        elif axes == "auto":
+            points = reader.to_optical(points)
+        fit = fit_floor(points, prior, rng)
         if fit is not None:
             fits.append(fit)
     return mount_from_floor(fits, xyz, rpy,
@@ -329,11 +331,12 @@ def choose_mount(bag: str | Path, base_frame: str, camera_frame: str,
         return None, []
     notes: list[str] = []
     mount = None
+    found = _resolve_axes(bag, cloud_topic, axes)  # read once, for the chain and the floor
     if mode == "recording":
         mount, notes = mount_from_recording(bag, base_frame, camera_frame, cloud_topic,
-                                            odom_topic, axes)
+                                            odom_topic, found)
     assumed = (mount.xyz, mount.rpy) if mount is not None else (xyz, rpy)
-    floor, read = floor_of_recording(bag, assumed[0], assumed[1], cloud_topic, axes,
+    floor, read = floor_of_recording(bag, assumed[0], assumed[1], cloud_topic, found,
                                      odom_topic=odom_topic)
     if mount is not None:
         notes.append(mount.describe())
@@ -359,12 +362,9 @@ def choose_mount(bag: str | Path, base_frame: str, camera_frame: str,
         return None, notes
     if mode == "recording" and not floor_disagrees(floor):
         return None, notes  # the parameters' mount, as the floor confirms
-    found = clouds_axes(bag, cloud_topic) if axes == "auto" else None
-    found = OPTICAL if found is None else found
     frame = _first_frame(bag, cloud_topic) or camera_frame
-    t = camera_mount_transform(floor.xyz, floor.rpy)
-    t[:3, :3] = t[:3, :3] @ found.R_cloud_optical.T  # the clouds' own frame
-    frame_xyz, frame_rpy = camera_mount_from_transform(t)
+    frame_xyz, frame_rpy = camera_mount_from_transform(
+        found.cloud_pose(camera_mount_transform(floor.xyz, floor.rpy)))  # the clouds' frame
     why = ("" if mode == "floor" else
            f" (no {STATIC_TF_TOPIC} mount; the parameters' "
            f"{float(np.asarray(xyz)[2]):.3f} m, pitch "

@@ -237,7 +237,7 @@ class VoxelPreprocessorNode(Node):
             self._diag.warn(f"cloud could not be processed: {exc}", key="bad_cloud")
             return
         self._report_axes()
-        self._check_floor(item, float(pose[2, 3]))
+        self._check_floor(float(pose[2, 3]))
         self._publish(frame, item.stamp)
         self._diag.timing(1e3 * (time.perf_counter() - t0))
         for stage, ms in self._pre.last_timings_ms.items():
@@ -245,9 +245,10 @@ class VoxelPreprocessorNode(Node):
         self._diag.set("voxels", len(frame))
         self._diag.count("processed")
 
-    def _check_floor(self, item: _Pending, base_height_m: float) -> None:
-        """Over the first FLOOR_CLOUDS clouds, compare the floor they show with the
-        configured mount; say once (log and ``/diagnostics``) what it says of it."""
+    def _check_floor(self, base_height_m: float) -> None:
+        """Over the first FLOOR_CLOUDS clouds (the preprocessor's last one, in the optical
+        convention), compare the floor they show with the configured mount; say once (log
+        and ``/diagnostics``) what it says of it."""
         if self._floor_seen >= FLOOR_CLOUDS:
             return
         cfg = self._config
@@ -255,8 +256,7 @@ class VoxelPreprocessorNode(Node):
             self._floor_base_z = base_height_m  # the first pose's, as detect reads it
         self._floor_seen += 1
         try:
-            fit = fit_floor(self._pre.to_optical(item.points, item.frame_id),
-                            cfg.T_base_optical, self._floor_rng)
+            fit = fit_floor(self._pre.last_optical, cfg.T_base_optical, self._floor_rng)
         except (ValueError, np.linalg.LinAlgError):
             fit = None
         if fit is not None:

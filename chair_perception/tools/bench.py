@@ -117,7 +117,9 @@ class _Baseline:
 
         self.pre = config.preprocessor
         self.config = BaselineConfig()
-        self.axes: Any = None  # the clouds' axes (cloud_axes auto), once a cloud tells them
+        from chair_perception.core.cloud_axes import AxesReader
+
+        self.axes = AxesReader()  # the clouds' axes (cloud_axes auto), as the pipeline's
         self.clouds: deque[Any] = deque(maxlen=config.preprocessor.accumulate_clouds)
 
     def reset(self) -> None:
@@ -126,13 +128,10 @@ class _Baseline:
     def __call__(self, points_optical: Any, T_odom_base: Any,
                  ) -> tuple[list[Any], dict[str, float]]:
         from chair_perception.core.baseline import detect_baseline
-        from chair_perception.core.cloud_axes import cloud_axes
         from chair_perception.core.preprocess import register_points
 
         t0 = time.perf_counter()
-        if self.axes is None and self.pre.cloud_axes == "auto":
-            self.axes = cloud_axes(points_optical)
-        if self.axes is not None:
+        if self.pre.cloud_axes == "auto":
             points_optical = self.axes.to_optical(points_optical)
         self.clouds.append(register_points(points_optical, T_odom_base, self.pre))
         t1 = time.perf_counter()

@@ -125,6 +125,7 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
     graph = Path(args.graph) if args.graph else config_dir() / "graph.yaml"
     specs = load_graph(graph)
     sim_time = ["-p", "use_sim_time:=true"]
+    inputs = (CLOUD_TOPIC, ODOM_TOPIC)  # the recording's cloud and odometry topics
     if args.bag:
         bag = Path(args.bag)
         if not bag.exists():
@@ -138,8 +139,8 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
                  "-p", f"wait_for_subscribers_s:={BAG_WAIT_S}"]
         if args.loop:
             extra += ["-p", "loop:=true"]
-        cloud_topic, odom_topic = _bag_inputs(bag, args)
-        remap = _input_remaps(bag, cloud_topic, odom_topic)
+        inputs = _bag_inputs(bag, args)
+        remap = _input_remaps(bag, *inputs)
         if remap:
             extra += ["-p", f"remap:=[{','.join(repr(r) for r in remap)}]"]
         nodes = [s.name for s in specs]  # the player waits for these, and the recorder
@@ -210,8 +211,7 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         s.params += overrides  # after the node's own files: later files win
     mount_mode = getattr(args, "camera_mount", "recording")
     if args.bag and mount_mode != "parameters":
-        _use_recorded_mount(Path(args.bag), specs, *_bag_inputs(Path(args.bag), args,
-                                                                 quiet=True), mode=mount_mode)
+        _use_recorded_mount(Path(args.bag), specs, *inputs, mode=mount_mode)
     return specs
 
 
@@ -249,11 +249,10 @@ def _live_recorder_topics(args: argparse.Namespace) -> list[str]:
     return ["-p", f"topics:=[{','.join(topics)}]", "-p", f"odom_topic:={names[ODOM_TOPIC]}"]
 
 
-def _bag_inputs(bag: Path, args: argparse.Namespace, *, quiet: bool = False
-                ) -> tuple[str, str]:
+def _bag_inputs(bag: Path, args: argparse.Namespace) -> tuple[str, str]:
     """The recording's cloud and odometry topics: ``--cloud-topic`` / ``--odom-topic``, else
-    the contract's names, else the recording's only topic of each type (printed, unless
-    ``quiet``); ``ConfigError`` when it cannot be told."""
+    the contract's names, else the recording's only topic of each type (printed);
+    ``ConfigError`` when it cannot be told."""
     from chair_perception.io.bags import input_topics
 
     given = [None if not getattr(args, n, None) else _topic(args, n, "")
@@ -262,9 +261,8 @@ def _bag_inputs(bag: Path, args: argparse.Namespace, *, quiet: bool = False
         cloud_topic, odom_topic, notes = input_topics(bag, given[0], given[1])
     except ChairPerceptionError as exc:
         raise ConfigError(" ".join(str(exc).split())) from exc
-    if not quiet:
-        for note in notes:
-            print(f"launch: {note}", file=sys.stderr)
+    for note in notes:
+        print(f"launch: {note}", file=sys.stderr)
     return cloud_topic, odom_topic
 
 

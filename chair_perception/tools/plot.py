@@ -107,8 +107,8 @@ def collect_run(bag: str | Path, config: PipelineConfig, *, max_frames: int = 0,
                         np.asarray(legs.centers_m, np.float64).reshape(-1, 3))
         rec.lines.append(frame_to_json(result))
         if ex.index in snapshot_frames:
-            pts = register_points(pipeline.preprocessor.to_optical(ex.points_optical),
-                                  ex.T_odom_base, config.preprocessor)
+            pts = register_points(pipeline.preprocessor.last_optical, ex.T_odom_base,
+                                  config.preprocessor)
             if len(pts) > MAX_CLOUD_POINTS:
                 pts = pts[rng.choice(len(pts), MAX_CLOUD_POINTS, replace=False)]
             cam = ex.T_odom_base @ config.preprocessor.T_base_optical

@@ -169,8 +169,8 @@ def write_simulator(
         bag.add_topic("/camera/points", cloud_t, offered_qos=[SENSOR_QOS_DICT])
         bag.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.TF_QOS_DICT])
         bag.add_topic(tf.STATIC_TF_TOPIC, tf.TF_TYPE, offered_qos=[tf.STATIC_TF_QOS_DICT])
-        mount = camera_mount_transform(sim.config.camera_mount_xyz, sim.config.camera_mount_rpy)
-        mount[:3, :3] = mount[:3, :3] @ cloud_axes.R_cloud_optical.T  # the clouds' own frame
+        mount = cloud_axes.cloud_pose(  # the pose of the clouds' own frame
+            camera_mount_transform(sim.config.camera_mount_xyz, sim.config.camera_mount_rpy))
         for k in range(n_frames):
             for sample in sim.odometry_for_frame(k):
                 ns = round(sample.stamp_s * 1e9)
