@@ -264,3 +264,44 @@ def test_recorder_writes_what_its_callbacks_queued_in_order(tmp_path) -> None:
     with BagReader(out, topics=["/odom"]) as reader:
         xs = [reader.deserialize(m).pose.pose.position.x for m in reader.messages()]
     assert xs == [0.01 * k for k in range(300)]
+
+
+def test_odometry_made_from_tf(tmp_path: Path, listener: Listener) -> None:
+    """odom_from_tf: each recorded /tf odom -> robot transform is published as Odometry (a
+    bad one is left out), with its stamp; the player still ends cleanly."""
+    from chair_perception.core.geometry import pose_to_transform
+    from chair_perception.io.tf_static import TF_TYPE, tf_message_cdr
+
+    path = tmp_path / "tf_only"
+    stamps = []
+    with BagWriter(path) as w:
+        for i in range(21):
+            ns = START_NS + i * S // 20
+            t = pose_to_transform([0.05 * i, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+            if i == 10:
+                t[0, 3] = float("nan")
+            else:
+                stamps.append(ns)
+            w.write_raw("/tf", TF_TYPE, tf_message_cdr([("odom", "base_link", t)], ns), ns)
+    got: list[tuple[int, float, str]] = []
+    listener.node.create_subscription(
+        Odometry, "/odom", lambda m: got.append((
+            m.header.stamp.sec * S + m.header.stamp.nanosec, m.pose.pose.position.x,
+            m.child_frame_id)), qos_profile_sensor_data)
+    proc = start("bag_player", f"bag:={path}", "odom_from_tf:=/odom",
+                 "wait_for_subscribers_s:=15.0", "wait_for_every_topic:=false",
+                 "wait_for_topics:=[/odom]")
+    listener.spin_while(proc, 30.0)
+    code, err = stop(proc)
+    assert code == 0, err
+    assert [g[0] for g in got] == [ns for ns in stamps if ns in {g[0] for g in got}]
+    assert len(got) >= len(stamps) - 2 and START_NS + 10 * S // 20 not in {g[0] for g in got}
+    assert all(g[2] == "base_link" for g in got)
+    for ns, x, _ in got:
+        assert x == pytest.approx(0.05 * round((ns - START_NS) * 20 / S))
+    # Without a /tf to make it from: refused in one line.
+    bare = tmp_path / "bare"
+    with BagWriter(bare) as w:
+        w.write("/odom", pose_to_odometry(1.0, [0, 0, 0], [0, 0, 0, 1]), S)
+    code, err = stop(start("bag_player", f"bag:={bare}", "odom_from_tf:=/odom"))
+    assert code == 1 and "no /tf" in err

@@ -145,3 +145,37 @@ def test_a_recording_without_odometry_runs_with_static_base(tmp_path: Path) -> N
     lines = a.read_text().splitlines()
     assert len(lines) == clouds
     assert lines == b.read_text().splitlines()
+
+
+def test_odometry_from_tf_gives_the_same_lines(tmp_path: Path) -> None:
+    """A recording whose odometry is only on /tf (odom -> base_link, beside a map -> odom
+    that is ignored): the odometry is read from it, said once, and gives the lines of the
+    same recording with /odom."""
+    from chair_perception.core.geometry import pose_to_transform
+    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.io.messages import odometry_to_pose
+    from chair_perception.io.tf_static import TF_TYPE, tf_message_cdr
+
+    sample = REPO / "bags" / "single_chair_short"
+    tf_only = tmp_path / "tf_only"
+    shift = pose_to_transform([5.0, -2.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+    with BagReader(sample) as reader, BagWriter(tf_only) as writer:
+        for m in reader.messages():
+            if m.topic == "/odom":
+                odom = reader.deserialize(m)
+                _, position, quat = odometry_to_pose(odom)
+                stamp = odom.header.stamp
+                writer.write_raw("/tf", TF_TYPE, tf_message_cdr(
+                    [("map", "odom", shift),
+                     ("odom", "base_link", pose_to_transform(position, quat))],
+                    stamp.sec * 1_000_000_000 + stamp.nanosec), m.stamp_ns)
+                continue
+            writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    a, b = tmp_path / "tf.jsonl", tmp_path / "odom.jsonl"
+    res = run_detect(str(tf_only), "-o", str(a), "--threads", "1")
+    assert res.returncode == 0, res.stderr
+    assert "odometry from /tf" in res.stderr and "dropped: none" in res.stderr, res.stderr
+    assert run_detect(str(sample), "-o", str(b), "--threads", "1", "--quiet").returncode == 0
+    lines = a.read_text().splitlines()
+    assert lines and lines == b.read_text().splitlines()
+    assert any(json.loads(x)["chairs"] for x in lines)  # the comparison has chairs in it

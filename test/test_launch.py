@@ -131,6 +131,24 @@ def test_a_recordings_own_topics_are_played_as_the_graphs_inputs(tmp_path):
         launch.plan(_args(cloud_topic="/depth/points"))
 
 
+def test_a_recording_with_odometry_only_on_tf_has_the_player_make_it(tmp_path):
+    """No Odometry topic, a /tf: the player publishes /odom from /tf's odom -> robot
+    transforms (odom_from_tf); a recorded /odom of another type moves aside."""
+    from test_tf_odometry import tf_recording
+
+    tf_recording(tmp_path / "a")
+    tf_recording(tmp_path / "b", other_odom=True)
+    a = launch.plan(_args(bag=str(tmp_path / "a"), camera_mount="parameters"))[0].command()
+    assert "odom_from_tf:=/odom" in a and not any(x.startswith("remap:=") for x in a)
+    b = launch.plan(_args(bag=str(tmp_path / "b"), camera_mount="parameters"))[0].command()
+    assert "odom_from_tf:=/odom" in b and "remap:=['/odom:=/recorded/odom']" in b
+    c = launch.plan(_args(bag=str(tmp_path / "a"), camera_mount="parameters",
+                          odom_topic="/tf"))[0].command()
+    assert "odom_from_tf:=/odom" in c
+    with pytest.raises(ConfigError, match="live graph takes nav_msgs/Odometry"):
+        launch.plan(_args(live=True, odom_topic="/tf"))
+
+
 def test_the_paper_file_is_taken_by_every_node_of_the_graph():
     paper = launch.config_dir() / "paper.yaml"
     specs = launch.plan(_args(params=[str(paper)]))  # its names are checked against the graph's

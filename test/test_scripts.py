@@ -152,3 +152,26 @@ def test_replay_verifier_runs_the_verifier_on_recorded_part_tables(tmp_path):
     assert mod.main([str(rec), "--output", str(tmp_path / "b"), "--params", str(never)]) == 0
     assert all(not json.loads(x)["chairs"]
                for x in (tmp_path / "b" / "detections.jsonl").read_text().splitlines())
+
+
+def test_without_odometry_keeps_every_topic_but_the_odometry(tmp_path):
+    """scripts/without_odometry.py: /odom gone, /tf and the rest copied byte for byte."""
+    without_odometry = _load_script("without_odometry")
+    from chair_perception.core.geometry import pose_to_transform
+    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.io.tf_static import TF_TYPE, tf_message_cdr
+
+    rec = tmp_path / "rec"
+    with BagReader(BAG) as reader, BagWriter(rec) as writer:
+        for m in reader.messages():
+            writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+        tf = tf_message_cdr([("odom", "base_link", pose_to_transform([0, 0, 0], [0, 0, 0, 1]))],
+                            m.stamp_ns)
+        writer.write_raw("/tf", TF_TYPE, tf, m.stamp_ns)
+    assert without_odometry.main([str(rec), str(tmp_path / "out")]) == 0
+    with BagReader(rec, typestore_types=True) as a, \
+            BagReader(tmp_path / "out", typestore_types=True) as b:
+        kept = [m for m in a.messages() if m.topic != "/odom"]
+        assert "/odom" in a.topics and "/odom" not in b.topics and "/tf" in b.topics
+        assert [(m.topic, m.data) for m in b.messages()] == [(m.topic, m.data) for m in kept]
+    assert without_odometry.main([str(tmp_path / "missing"), str(tmp_path / "o2")]) == 2

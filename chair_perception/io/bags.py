@@ -41,6 +41,7 @@ from mcap.writer import Writer as McapWriter
 from rclpy.serialization import deserialize_message, serialize_message
 
 from chair_perception.errors import BagError
+from chair_perception.io.tf_static import TF_TOPIC, TF_TYPE
 
 __all__ = [
     "BagMessage",
@@ -910,7 +911,8 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
     A topic given is taken as it is (``BagReader`` then says when it is missing). Else the
     contract's name (``/camera/points``, ``/odom``) when the recording has it with that
     type, else the recording's only topic of that type (a robot's ``/rgbd_camera/points``),
-    said in a note.
+    said in a note. A recording with no Odometry topic at all but a ``/tf`` gets ``/tf``:
+    its ``odom`` → robot transforms are the odometry (:mod:`chair_perception.io.tf_odometry`).
     A recording that cannot be read keeps the contract's names (reading it says why). Raises
     ``BagError`` naming the candidates when the recording has several topics of a type and
     none of the contract's name.
@@ -920,7 +922,7 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
     if all(chosen):
         return str(cloud_topic), str(odom_topic), []
     try:
-        with BagReader(path) as reader:
+        with BagReader(path, typestore_types=True) as reader:
             recorded = dict(reader.topics)
     except BagError:
         recorded = {}
@@ -929,6 +931,11 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
         if chosen[k]:
             continue
         of_type = sorted(t for t, ty in recorded.items() if ty == type_name)
+        if type_name == ODOM_TYPE and not of_type and recorded.get(TF_TOPIC) == TF_TYPE:
+            chosen[k] = TF_TOPIC
+            notes.append(f"odometry from {TF_TOPIC}, its odom -> robot frame transforms (the "
+                         f"recording has no {ODOM_TYPE} topic; {flag} chooses another)")
+            continue
         if recorded.get(name) == type_name or not of_type:
             chosen[k] = name  # the contract's; or none of the type: the reader says so
             continue

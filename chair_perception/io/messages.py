@@ -106,23 +106,33 @@ def odometry_to_pose(
     a zero quaternion or one far from unit norm raise ``OdometryError`` (never a made-up pose).
     """
     stamp = msg.header.stamp
-    stamp_s = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
     p = msg.pose.pose.position
     o = msg.pose.pose.orientation
-    position = np.array([p.x, p.y, p.z], dtype=np.float64)
-    quat = np.array([o.x, o.y, o.z, o.w], dtype=np.float64)
+    return checked_pose(float(stamp.sec) + 1e-9 * float(stamp.nanosec), (p.x, p.y, p.z),
+                        (o.x, o.y, o.z, o.w), unit_tolerance=unit_tolerance)
+
+
+def checked_pose(
+    stamp_s: float, position: ArrayLike, quat: ArrayLike, *, what: str = "odometry",
+    unit_tolerance: float = UNIT_QUATERNION_TOLERANCE,
+) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """``(stamp_s, position (3,), quaternion (4,))`` as float64, the quaternion normalised;
+    raises ``OdometryError`` (its message starting with ``what``) for NaN/Inf values, a zero
+    quaternion or one whose norm is more than ``unit_tolerance`` from one."""
+    position = np.asarray(position, dtype=np.float64).reshape(3)
+    quat = np.asarray(quat, dtype=np.float64).reshape(4)
     if not np.isfinite(position).all():
-        raise OdometryError(f"odometry position is not finite: {position.tolist()}")
+        raise OdometryError(f"{what} position is not finite: {position.tolist()}")
     if not np.isfinite(quat).all():
-        raise OdometryError(f"odometry orientation is not finite: {quat.tolist()}")
+        raise OdometryError(f"{what} orientation is not finite: {quat.tolist()}")
     norm = float(np.linalg.norm(quat))
     if norm < 1e-9:
-        raise OdometryError("odometry orientation is a zero quaternion")
+        raise OdometryError(f"{what} orientation is a zero quaternion")
     if abs(norm - 1.0) > unit_tolerance:
         raise OdometryError(
-            f"odometry orientation has norm {norm:.4f}; allowed 1 +- {unit_tolerance:g}"
+            f"{what} orientation has norm {norm:.4f}; allowed 1 +- {unit_tolerance:g}"
         )
-    return stamp_s, position, quat / norm
+    return float(stamp_s), position, quat / norm
 
 
 def _pose(position: ArrayLike, quat: ArrayLike) -> Pose:

@@ -255,7 +255,7 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
         return None, problems
     frame = _first_frame(bag, cloud_topic) or camera_frame
     base = base_frame.lstrip("/")
-    odom_child = _first_frame(bag, odom_topic, child=True)
+    odom_child = _odometry_child(bag, odom_topic)
     t = None
     if odom_child and odom_child != base:
         t = chain_transform(edges, odom_child, frame)
@@ -277,11 +277,27 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
                          _nano(frame_xyz), _nano(frame_rpy)), problems
 
 
+def _odometry_child(bag: str | Path, topic: str) -> str | None:
+    """The frame whose pose the odometry gives: an Odometry topic's ``child_frame_id``, or
+    the robot frame of odometry taken from ``/tf``."""
+    if topic == TF_TOPIC:
+        from chair_perception.io.tf_odometry import first_tf_pose
+
+        first = first_tf_pose(bag)
+        return None if first is None else first[0]
+    return _first_frame(bag, topic, child=True)
+
+
 def _first_odometry_z(bag: str | Path, topic: str) -> float:
     """The z of the first readable odometry pose (0.0 when there is none)."""
     from chair_perception.errors import OdometryError
     from chair_perception.io.messages import odometry_to_pose
 
+    if topic == TF_TOPIC:
+        from chair_perception.io.tf_odometry import first_tf_pose
+
+        first = first_tf_pose(bag)
+        return 0.0 if first is None else float(first[1][1][2])
     for msg in _first_messages(bag, topic):
         try:
             return float(odometry_to_pose(msg)[1][2])

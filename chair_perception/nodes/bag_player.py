@@ -24,6 +24,7 @@ import time
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node, NodeNameNonExistentError
 from rclpy.publisher import Publisher
@@ -33,6 +34,9 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from chair_perception.core.config import param, validate
 from chair_perception.errors import BagError, ConfigError
 from chair_perception.io.bags import BagMessage, BagReader, QosDict, message_class
+from chair_perception.io.messages import pose_to_odometry
+from chair_perception.io.tf_odometry import TfOdometry
+from chair_perception.io.tf_static import TF_TOPIC, TF_TYPE
 from chair_perception.nodes.common import (
     SENSOR_QOS,
     Diagnostics,
@@ -93,6 +97,11 @@ class BagPlayerConfig:
         "nobody takes do not hold it back)", read_only=True,
     )
     exit_on_end: bool = param(True, "exit (code 0) when the recording ends and loop is off")
+    odom_from_tf: str = param(
+        "", "also publish the recorded /tf's odom -> robot frame transforms as "
+        "nav_msgs/Odometry on this topic (a recording without odometry); empty = off",
+        read_only=True,
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -140,7 +149,8 @@ class BagPlayer(Node):
         cfg = self.config
         self.finished = False
         self.exit_code = 0
-        self.reader = BagReader(cfg.bag, topics=list(cfg.topics) or None)
+        self.reader = BagReader(cfg.bag, topics=list(cfg.topics) or None,
+                                typestore_types=bool(cfg.odom_from_tf))
         for problem in self.reader.problems:
             self.get_logger().warning(problem)
         self._problems_seen = len(self.reader.problems)
@@ -160,8 +170,20 @@ class BagPlayer(Node):
             if clock_out and name == clock_out:
                 skipped.append(topic)  # our /clock follows the log times; don't publish twice
                 continue
+            try:
+                cls = message_class(type_name)
+            except BagError:  # read for odom_from_tf only (tf2_msgs is not installed)
+                continue
             qos = qos_for(type_name, self.reader.offered_qos(topic))
-            self._topic_pubs[topic] = self.create_publisher(message_class(type_name), name, qos)
+            self._topic_pubs[topic] = self.create_publisher(cls, name, qos)
+        self._tf: TfOdometry | None = None
+        self._odom_pub: Publisher | None = None
+        if cfg.odom_from_tf:
+            if self.reader.topics.get(TF_TOPIC) != TF_TYPE:
+                raise BagError(f"{cfg.bag}: odom_from_tf is set but the recording has no "
+                               f"{TF_TOPIC} of type {TF_TYPE}")
+            self._tf = TfOdometry()
+            self._odom_pub = self.create_publisher(Odometry, cfg.odom_from_tf, SENSOR_QOS)
         if skipped:
             self.get_logger().info(
                 f"not replaying recorded {', '.join(skipped)}: publishing {clock_out} instead"
@@ -276,6 +298,8 @@ class BagPlayer(Node):
                 pub.publish(m.data)
                 self._published += 1
                 self.diagnostics.tick(m.topic)
+            if self._tf is not None and m.topic == TF_TOPIC:
+                self._publish_tf_odometry(m)
             self._next = next(self._iter, None) if self._iter is not None else None
             if time.monotonic() > deadline:
                 self.diagnostics.count("late_ticks")
@@ -288,6 +312,32 @@ class BagPlayer(Node):
         if self._next is None:
             self._publish_clock(self.reader.end_ns)
             self._at_end()
+
+    def _publish_tf_odometry(self, m: BagMessage) -> None:
+        """``odom_from_tf``: the odom -> robot transforms of one recorded ``/tf`` message as
+        Odometry messages (a bad transform is counted and warned of, never published)."""
+        assert self._tf is not None and self._odom_pub is not None
+        try:
+            msg = self.reader.deserialize_typestore(m)
+        except BagError as exc:
+            self.diagnostics.warn(str(exc))
+            self.diagnostics.count("undecodable_tf")
+            return
+        poses, refused = self._tf.poses(msg)
+        for problem in refused:
+            self.diagnostics.warn(problem)
+            self.diagnostics.count("bad_tf_odometry")
+        for stamp_s, position, quat in poses:
+            try:
+                odom = pose_to_odometry(stamp_s, position, quat, self._tf.odom_frame,
+                                        str(self._tf.robot_frame))
+            except ValueError as exc:  # a negative stamp
+                self.diagnostics.warn(f"{TF_TOPIC}: {exc}")
+                self.diagnostics.count("bad_tf_odometry")
+                continue
+            self._odom_pub.publish(odom)
+            self._published += 1
+            self.diagnostics.tick(self.config.odom_from_tf)
 
     def _report_problems(self) -> None:
         problems = self.reader.problems

@@ -87,6 +87,8 @@ class FrameRunner:
         from chair_perception.io.bags import BagReader
         from chair_perception.io.messages import odometry_to_pose
         from chair_perception.io.pointcloud import read_xyz
+        from chair_perception.io.tf_odometry import TfOdometry, first_tf_pose
+        from chair_perception.io.tf_static import TF_TYPE
 
         pipeline = self.pipeline
         registrar = CloudRegistrar(self.config.preprocessor)
@@ -96,26 +98,40 @@ class FrameRunner:
         cloud_topic, odom_topic = self.cloud_topic, self.odom_topic
         static = self.config.preprocessor.static_base
         wanted = [cloud_topic] if static else [cloud_topic, odom_topic]
-        with BagReader(self.bag, topics=wanted) as reader:
+        with BagReader(self.bag, topics=wanted, typestore_types=True) as reader:
             topics = reader.topics
             for needed in wanted:
                 if needed not in topics:
                     raise BagError(
                         f"{self.bag}: no {needed} topic (has {', '.join(sorted(topics))})"
                     )
+            # /tf as the odometry: its odom -> robot transforms (tf2_msgs: rosbags decodes).
+            tf = TfOdometry() if not static and topics[odom_topic] == TF_TYPE else None
+            if tf is not None and first_tf_pose(self.bag, tf.odom_frame) is None:
+                raise BagError(f"{self.bag}: {odom_topic} has no {tf.odom_frame} -> robot "
+                               "frame transform in its first messages to take the odometry "
+                               "from")
             last_cloud_s: float | None = None
             for m in reader.messages():
                 receive_s = m.stamp_ns * 1e-9
                 try:
-                    msg: Any = reader.deserialize(m)
+                    msg: Any = (reader.deserialize_typestore(m) if tf is not None
+                                and m.topic == odom_topic else reader.deserialize(m))
                 except BagError:
                     self._drop("undecodable")
                     continue
                 if m.topic == odom_topic:
                     try:
-                        stamp_s, position, quat = odometry_to_pose(msg)
-                        ready = registrar.add_odometry(stamp_s, position, quat, receive_s)
-                    except OdometryError:
+                        if tf is None:
+                            poses = [odometry_to_pose(msg)]
+                        else:
+                            poses, refused = tf.poses(msg)
+                            for _ in refused:
+                                self._drop("bad_odometry")
+                        ready = []
+                        for stamp_s, position, quat in poses:
+                            ready += registrar.add_odometry(stamp_s, position, quat, receive_s)
+                    except (OdometryError, AttributeError):
                         self._drop("bad_odometry")
                         continue
                 else:

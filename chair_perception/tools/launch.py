@@ -39,6 +39,7 @@ from typing import Any, TextIO
 import yaml
 
 from chair_perception.errors import ChairPerceptionError, ConfigError
+from chair_perception.io.tf_static import TF_TOPIC, TF_TYPE
 
 PACKAGE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 _STOP_GRACE_S = 10.0
@@ -143,6 +144,8 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         remap = _input_remaps(bag, *inputs)
         if remap:
             extra += ["-p", f"remap:=[{','.join(repr(r) for r in remap)}]"]
+        if inputs[1] == TF_TOPIC:  # no odometry recorded: the player makes it from /tf
+            extra += ["-p", f"odom_from_tf:={ODOM_TOPIC}"]
         nodes = [s.name for s in specs]  # the player waits for these, and the recorder
         # ... and for a subscriber on the graph's inputs, not on every recorded topic (a
         # recording of another robot has topics no node takes, and on a full ROS install
@@ -166,6 +169,10 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
             if given:
                 raise ConfigError(f"{flag} is for a recording or the simulator; a live graph "
                                   "runs at the robot's pace with the parameter files' mount")
+        if _topic(args, "odom_topic", ODOM_TOPIC) == TF_TOPIC:
+            raise ConfigError(f"--odom-topic {TF_TOPIC}: a live graph takes nav_msgs/Odometry "
+                              f"(this install has no tf2_msgs to read {TF_TOPIC} with); "
+                              f"odometry from {TF_TOPIC} is for recordings (--bag)")
         specs = [s for s in specs if not s.source]  # the mount: the parameter files'
         for s in specs:
             s.extra += _live_remaps(args)
@@ -270,20 +277,30 @@ def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
     """The player's ``remap`` entries that play a recording's clouds and odometry on the
     graph's input topics: ``cloud_topic:=/camera/points`` and ``odom_topic:=/odom`` where
     they differ, and a recorded topic of the graph's input name that is not the input moves
-    aside to ``/recorded/<name>`` (two streams never share a topic). Raises ``ConfigError``
-    when the recording lacks either topic or holds it with another type."""
+    aside to ``/recorded/<name>`` (two streams never share a topic). Odometry from ``/tf``
+    (``odom_topic`` ``/tf``: the player's ``odom_from_tf``) is not remapped. Raises
+    ``ConfigError`` when the recording lacks either topic or holds it with another type."""
     from chair_perception.io.bags import BagReader
 
-    wanted = ((cloud_topic, CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2"),
-              (odom_topic, ODOM_TOPIC, "nav_msgs/msg/Odometry"))
-    if all(src == dst for src, dst, _ in wanted):
+    wanted = [(cloud_topic, CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2"),
+              (odom_topic, ODOM_TOPIC, "nav_msgs/msg/Odometry")]
+    from_tf = odom_topic == TF_TOPIC
+    if from_tf:
+        wanted.pop()
+    if not from_tf and all(src == dst for src, dst, _ in wanted):
         return []
     try:
-        with BagReader(bag) as reader:
+        with BagReader(bag, typestore_types=from_tf) as reader:
             recorded = dict(reader.topics)
     except ChairPerceptionError as exc:
         raise ConfigError(f"cannot read the topics of {bag}: {exc}") from exc
     remap = []
+    if from_tf:
+        if recorded.get(TF_TOPIC) != TF_TYPE:
+            raise ConfigError(f"{bag}: no {TF_TOPIC} topic of type {TF_TYPE} to take the "
+                              "odometry from")
+        if ODOM_TOPIC in recorded:  # not Odometry (it would have been chosen): aside
+            remap.append(f"{ODOM_TOPIC}:=/recorded{ODOM_TOPIC}")
     for src, dst, type_name in wanted:
         if src not in recorded:
             raise ConfigError(f"{bag}: no {src} topic (has {', '.join(sorted(recorded))})")

@@ -1,0 +1,127 @@
+"""Odometry read from /tf (io.tf_odometry) and how the tools choose it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from chair_perception.core.geometry import pose_to_transform
+from chair_perception.io.bags import BagReader, BagWriter, input_topics
+from chair_perception.io.messages import pose_to_odometry
+from chair_perception.io.tf_odometry import TfOdometry, first_tf_pose
+from chair_perception.io.tf_static import TF_TYPE, tf_message_cdr
+
+
+def transform(parent: str, child: str, xyz: tuple[float, float, float],
+              quat: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
+              stamp_s: float = 2.5) -> SimpleNamespace:
+    sec = int(stamp_s)
+    return SimpleNamespace(
+        header=SimpleNamespace(frame_id=parent, stamp=SimpleNamespace(
+            sec=sec, nanosec=round((stamp_s - sec) * 1e9))),
+        child_frame_id=child,
+        transform=SimpleNamespace(translation=SimpleNamespace(x=xyz[0], y=xyz[1], z=xyz[2]),
+                                  rotation=SimpleNamespace(x=quat[0], y=quat[1], z=quat[2],
+                                                           w=quat[3])))
+
+
+def test_takes_the_first_child_of_odom_and_ignores_the_rest() -> None:
+    tf = TfOdometry()
+    msg = SimpleNamespace(transforms=[
+        transform("map", "odom", (9.0, 9.0, 0.0)),
+        transform("/odom", "base_footprint", (1.0, 2.0, 0.0), (0.0, 0.0, 0.6, 0.8)),
+        transform("base_footprint", "base_link", (0.0, 0.0, 0.1)),
+    ])
+    poses, problems = tf.poses(msg)
+    assert problems == [] and tf.robot_frame == "base_footprint"
+    assert len(poses) == 1
+    stamp, position, quat = poses[0]
+    assert stamp == pytest.approx(2.5)
+    np.testing.assert_allclose(position, [1.0, 2.0, 0.0])
+    np.testing.assert_allclose(quat, [0.0, 0.0, 0.6, 0.8])
+    # Later a second child of odom (another robot, a marker) is not the robot; the same
+    # transform again at the same stamp is a repeat; a later stamp is a new pose.
+    poses, _ = tf.poses(SimpleNamespace(transforms=[transform("odom", "other", (5, 5, 5))]))
+    assert poses == []
+    again = transform("odom", "base_footprint", (1.0, 2.0, 0.0), (0.0, 0.0, 0.6, 0.8))
+    assert tf.poses(SimpleNamespace(transforms=[again]))[0] == []
+    later = transform("odom", "base_footprint", (1.5, 2.0, 0.0), stamp_s=2.6)
+    assert [p[0] for p in tf.poses(SimpleNamespace(transforms=[later]))[0]] == [
+        pytest.approx(2.6)]
+
+
+def test_a_bad_transform_is_refused_with_its_frames() -> None:
+    tf = TfOdometry(robot_frame="base_link")
+    poses, problems = tf.poses(SimpleNamespace(transforms=[
+        transform("odom", "base_link", (float("nan"), 0.0, 0.0)),
+        transform("odom", "base_link", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)),
+        transform("odom", "base_link", (1.0, 0.0, 0.0), stamp_s=3.0),
+    ]))
+    assert len(poses) == 1 and poses[0][0] == pytest.approx(3.0)
+    assert len(problems) == 2 and all("odom -> base_link" in p for p in problems)
+    assert "not finite" in problems[0] and "zero quaternion" in problems[1]
+
+
+def test_an_empty_odom_frame_is_refused() -> None:
+    with pytest.raises(ValueError):
+        TfOdometry(odom_frame="/")
+
+
+def tf_recording(path: Path, *, odometry: bool = False, other_odom: bool = False,
+                 mount: bool = False) -> None:
+    """A little recording: /tf odom -> base_footprint and a 4-point /camera/points at 10 Hz
+    (and an Odometry /wheel_odom, or a /odom of another type)."""
+    from std_msgs.msg import String
+
+    from chair_perception.io.messages import make_header
+    from chair_perception.io.pointcloud import make_cloud
+
+    with BagWriter(path) as w:
+        if mount:  # base_footprint -> base_link 0.1 m up -> the camera 1 m over base_link
+            w.write_raw("/tf_static", TF_TYPE, tf_message_cdr([
+                ("base_footprint", "base_link", pose_to_transform([0, 0, 0.1], [0, 0, 0, 1])),
+                ("base_link", "camera_optical_frame", pose_to_transform(
+                    [0.2, 0, 1.0], [-0.5, 0.5, -0.5, 0.5]))], 1_000_000_000), 1_000_000_000)
+        for i in range(5):
+            ns = 1_000_000_000 + i * 100_000_000
+            w.write("/camera/points", make_cloud(
+                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
+                make_header("camera_optical_frame", ns * 1e-9)), ns)
+            t = pose_to_transform([0.1 * i, 0.0, 0.02], [0.0, 0.0, 0.0, 1.0])
+            w.write_raw("/tf", TF_TYPE, tf_message_cdr([("odom", "base_footprint", t)], ns), ns)
+            if odometry:
+                w.write("/wheel_odom", pose_to_odometry(ns * 1e-9, [0.1 * i, 0, 0],
+                                                        [0, 0, 0, 1]), ns)
+            if other_odom:
+                w.write("/odom", String(data="not odometry"), ns)
+
+
+def test_input_topics_take_tf_only_without_any_odometry_topic(tmp_path: Path) -> None:
+    tf_recording(tmp_path / "a")
+    cloud, odom, notes = input_topics(tmp_path / "a")
+    assert cloud == "/camera/points"
+    assert odom == "/tf" and any("odometry from /tf" in n for n in notes)
+    tf_recording(tmp_path / "b", odometry=True)
+    assert input_topics(tmp_path / "b")[1] == "/wheel_odom"  # an Odometry topic comes first
+    assert input_topics(tmp_path / "a", odom_topic="/odom")[1] == "/odom"  # as given
+    first = first_tf_pose(tmp_path / "a")
+    assert first is not None and first[0] == "base_footprint"
+    assert first[1][1][2] == pytest.approx(0.02)
+    with BagReader(tmp_path / "a", typestore_types=True) as r:
+        assert r.topics["/tf"] == TF_TYPE
+
+
+def test_the_mount_is_chained_from_the_tf_odometrys_robot_frame(tmp_path: Path) -> None:
+    """/tf gives base_footprint's pose: the camera mount is read from base_footprint (0.1 m
+    under base_link), as for an Odometry topic whose child frame it is."""
+    from chair_perception.io.tf_static import mount_from_recording
+
+    tf_recording(tmp_path / "a", mount=True)
+    mount, notes = mount_from_recording(tmp_path / "a", "base_link", "camera_optical_frame",
+                                        odom_topic="/tf", axes="optical")
+    assert mount is not None, notes
+    assert mount.base_frame == "base_footprint"
+    np.testing.assert_allclose(mount.xyz, [0.2, 0.0, 1.1], atol=1e-9)
