@@ -175,3 +175,28 @@ def test_without_odometry_keeps_every_topic_but_the_odometry(tmp_path):
         assert "/odom" in a.topics and "/odom" not in b.topics and "/tf" in b.topics
         assert [(m.topic, m.data) for m in b.messages()] == [(m.topic, m.data) for m in kept]
     assert without_odometry.main([str(tmp_path / "missing"), str(tmp_path / "o2")]) == 2
+
+
+def test_head_mounted_re_expresses_the_mount_through_a_joint(tmp_path):
+    """scripts/head_mounted.py: the copy's mount, chained through the head's joint on /tf,
+    is the original /tf_static mount."""
+    head_mounted = _load_script("head_mounted")
+
+    from chair_perception.core.geometry import camera_mount_transform
+    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.io.tf_static import TF_TYPE, mount_from_recording, tf_message_cdr
+
+    rec = tmp_path / "rec"
+    t = camera_mount_transform([0.1, 0.0, 1.4], [0.0, 0.35, 0.0])
+    with BagReader(BAG) as reader, BagWriter(rec) as writer:
+        writer.write_raw("/tf_static", TF_TYPE, tf_message_cdr(
+            [("base_link", "camera_optical_frame", t)], 1), 1)
+        for m in reader.messages():
+            writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    assert head_mounted.main([str(rec), str(tmp_path / "head"), "--tilt", "0.3"]) == 0
+    before, _ = mount_from_recording(rec, "base_link", "camera_optical_frame")
+    after, notes = mount_from_recording(tmp_path / "head", "base_link", "camera_optical_frame")
+    assert before is not None and after is not None and notes == []
+    assert before.source == "tf_static" and after.source == "tf"
+    assert after.xyz == before.xyz and after.rpy == before.rpy
+    assert head_mounted.main([str(BAG), str(tmp_path / "h2")]) == 2  # no mount to move

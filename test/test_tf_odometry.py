@@ -125,3 +125,61 @@ def test_the_mount_is_chained_from_the_tf_odometrys_robot_frame(tmp_path: Path) 
     assert mount is not None, notes
     assert mount.base_frame == "base_footprint"
     np.testing.assert_allclose(mount.xyz, [0.2, 0.0, 1.1], atol=1e-9)
+
+
+def head_recording(path: Path, tilts: list[float], wheel: bool = True) -> None:
+    """A camera on a head: /tf_static base_link -> head_pan (1.0 m up) and head_tilt ->
+    camera_optical_frame, the head's tilt joint (head_pan -> head_tilt, pitch ``tilts[i]``)
+    and a spinning wheel on /tf, with the odometry there too."""
+    from chair_perception.core.geometry import matrix_to_quat, rpy_to_matrix
+    from chair_perception.io.messages import make_header
+    from chair_perception.io.pointcloud import make_cloud
+
+    def quat(roll: float, pitch: float, yaw: float) -> list[float]:
+        return list(matrix_to_quat(rpy_to_matrix(roll, pitch, yaw)))
+
+    optical = [-0.5, 0.5, -0.5, 0.5]
+    with BagWriter(path) as w:
+        w.write_raw("/tf_static", TF_TYPE, tf_message_cdr([
+            ("base_link", "head_pan", pose_to_transform([0.1, 0, 1.0], [0, 0, 0, 1])),
+            ("head_tilt", "camera_optical_frame", pose_to_transform([0.05, 0, 0.1], optical)),
+        ], 1_000_000_000), 1_000_000_000)
+        for i, tilt in enumerate(tilts):
+            ns = 1_000_000_000 + i * 100_000_000
+            joints = [("odom", "base_link", pose_to_transform([0.1 * i, 0, 0], [0, 0, 0, 1])),
+                      ("head_pan", "head_tilt", pose_to_transform([0, 0, 0],
+                                                                  quat(0, tilt, 0)))]
+            if wheel:
+                joints.append(("base_link", "wheel_left", pose_to_transform(
+                    [0, 0.2, 0.05], quat(0, 0.7 * i, 0))))
+            w.write_raw("/tf", TF_TYPE, tf_message_cdr(joints, ns), ns)
+            w.write("/camera/points", make_cloud(
+                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
+                make_header("camera_optical_frame", ns * 1e-9)), ns)
+
+
+def test_a_camera_on_a_head_is_mounted_through_its_joints_on_tf(tmp_path: Path) -> None:
+    """/tf_static does not reach the camera; the head's tilt joint on /tf does: the mount is
+    chained through its first value, said; a wheel spinning on /tf is no concern of it."""
+    from chair_perception.io.tf_static import mount_from_recording
+
+    head_recording(tmp_path / "still", [0.3] * 5)
+    mount, notes = mount_from_recording(tmp_path / "still", "base_link",
+                                        "camera_optical_frame", odom_topic="/tf",
+                                        axes="optical")
+    assert mount is not None and notes == [], notes
+    assert mount.source == "tf" and "from /tf_static and /tf" in mount.describe()
+    assert mount.base_frame == "base_link"
+    # The head's pivot 1.0 m up; the camera 5 cm forward and 10 cm up of it, tilted 0.3 rad.
+    c, s = np.cos(0.3), np.sin(0.3)
+    np.testing.assert_allclose(mount.xyz, [0.1 + 0.05 * c + 0.1 * s, 0.0,
+                                           1.0 - 0.05 * s + 0.1 * c], atol=1e-9)
+    np.testing.assert_allclose(mount.rpy, [0.0, 0.3, 0.0], atol=1e-9)
+    # The head nodding through the first messages: warned of, the first pose kept.
+    head_recording(tmp_path / "nodding", [0.3, 0.3, 0.4, 0.5, 0.3], wheel=False)
+    moved, notes = mount_from_recording(tmp_path / "nodding", "base_link",
+                                        "camera_optical_frame", odom_topic="/tf",
+                                        axes="optical")
+    assert moved is not None and moved.rpy == mount.rpy
+    assert len(notes) == 1 and "the camera moves on the robot" in notes[0]
+    assert "head_pan -> head_tilt" in notes[0] and "11.5 deg" in notes[0]

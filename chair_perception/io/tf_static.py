@@ -37,11 +37,17 @@ from chair_perception.core.geometry import (
     camera_mount_from_transform,
     camera_mount_transform,
     chain_transform,
+    invert_transform,
     is_unit_quaternion,
     matrix_to_quat,
     pose_to_transform,
 )
 from chair_perception.errors import BagError, CloudFormatError
+
+#: A joint on the mount's chain that moves more than this in the first ``/tf`` messages
+#: is warned of (the mount is taken as it first was).
+JOINT_MOVED_M = 0.02
+JOINT_TURNED_RAD = math.radians(1.0)
 
 STATIC_TF_TOPIC = "/tf_static"
 TF_TOPIC = "/tf"
@@ -67,7 +73,8 @@ class RecordedMount:
     #: ``/tf_static`` naming that frame must say. The same as ``xyz``/``rpy`` when optical.
     frame_xyz: tuple[float, float, float] | None = None
     frame_rpy: tuple[float, float, float] | None = None
-    #: Where the mount was read: ``tf_static``, or ``floor`` (:func:`choose_mount`).
+    #: Where the mount was read: ``tf_static``; ``tf`` (through the robot's joints on
+    #: ``/tf`` too); or ``floor`` (:func:`choose_mount`).
     source: str = "tf_static"
 
     def describe(self) -> str:
@@ -75,7 +82,8 @@ class RecordedMount:
         xyz = ", ".join(f"{v:.3f}" for v in self.xyz)
         axes = "" if self.axes.is_optical else (
             f"; the clouds' frame has axes {self.axes.describe()}, turned to optical")
-        return (f"camera mount from {STATIC_TF_TOPIC} ({self.base_frame} -> "
+        where = STATIC_TF_TOPIC if self.source != "tf" else f"{STATIC_TF_TOPIC} and {TF_TOPIC}"
+        return (f"camera mount from {where} ({self.base_frame} -> "
                 f"{self.camera_frame}): xyz [{xyz}] m, rpy [{deg}] deg{axes}")
 
     def parameters(self) -> dict[str, list[float]]:
@@ -178,6 +186,66 @@ def static_transforms(bag: str | Path) -> tuple[list[tuple[str, str, NDArray[np.
     return edges, problems
 
 
+#: Frames whose transforms on ``/tf`` are the robot's motion (odometry, localisation), never
+#: a part of the camera's mount on the robot.
+WORLD_FRAMES = frozenset({"odom", "map", "world", "earth"})
+#: ``/tf`` messages read for a mount through the robot's joints (a camera on a head).
+BODY_TF_MESSAGES = 500
+
+
+@dataclass(frozen=True)
+class BodyTransform:
+    """A transform on ``/tf`` between two of the robot's own frames (a joint), over the first
+    ``/tf`` messages: its first value and how far later ones moved from it."""
+
+    first: NDArray[np.float64]
+    moved_m: float = 0.0
+    turned_rad: float = 0.0
+
+
+def body_transforms(bag: str | Path, max_messages: int = BODY_TF_MESSAGES
+                    ) -> dict[tuple[str, str], BodyTransform]:
+    """The robot's joints on ``/tf`` (a head's pan and tilt, a torso's lift): every
+    (parent, child) pair of the first ``max_messages`` messages whose parent is not one of
+    :data:`WORLD_FRAMES` and whose child is not the robot's base in them (the odometry),
+    with its first finite rigid transform and how far it moved after. Empty without a
+    readable ``/tf``."""
+    from chair_perception.io.bags import BagReader
+
+    out: dict[tuple[str, str], BodyTransform] = {}
+    try:
+        reader = BagReader(bag, topics=[TF_TOPIC], typestore_types=True)
+    except BagError:
+        return out
+    with reader:
+        if reader.topics.get(TF_TOPIC) != TF_TYPE:
+            return out
+        for seen, m in enumerate(reader.messages()):
+            if seen >= max_messages:
+                break
+            try:
+                msg = reader.deserialize_typestore(m)
+            except BagError:
+                continue
+            for ts in getattr(msg, "transforms", []):
+                parent = str(ts.header.frame_id).strip("/")
+                child = str(ts.child_frame_id).strip("/")
+                t = _transform_of(ts.transform)
+                if t is None or not parent or not child or parent in WORLD_FRAMES:
+                    continue
+                key = (parent, child)
+                known = out.get(key)
+                if known is None:
+                    out[key] = BodyTransform(t)
+                    continue
+                d = invert_transform(known.first) @ t
+                angle = math.acos(max(-1.0, min(1.0, (float(np.trace(d[:3, :3])) - 1.0) / 2)))
+                out[key] = dataclasses.replace(
+                    known, moved_m=max(known.moved_m, float(np.linalg.norm(d[:3, 3]))),
+                    turned_rad=max(known.turned_rad, angle))
+    return out
+
+
 def _first_messages(bag: str | Path, topic: str, limit: int | None = None) -> Iterator[Any]:
     """The decodable messages among the first ``limit`` (all with None) on ``topic``;
     nothing when the recording cannot be read."""
@@ -248,33 +316,66 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
     ``base_footprint``) when ``/tf_static`` reaches it, else ``base_frame``. With ``axes``
     ``auto`` (the preprocessor's ``cloud_axes``) a cloud frame whose axes are not optical
     (read from the clouds; or the axes themselves, when known) gives its optical frame's
-    pose. (None, notes) when the recording
+    pose. A chain that ``/tf_static`` alone does not make may pass through the robot's
+    joints on ``/tf`` (:func:`body_transforms`: a camera on a head, a torso's lift), taken at
+    their first values; a joint of the chain that moves in the first ``/tf`` messages is
+    warned of. (None, notes) when the recording
     has no such chain; notes say why, or what was ignored."""
     edges, problems = static_transforms(bag)
-    if not edges:
+    joints = body_transforms(bag)
+    if not edges and not joints:
         return None, problems
     frame = _first_frame(bag, cloud_topic) or camera_frame
     base = base_frame.lstrip("/")
     odom_child = _odometry_child(bag, odom_topic)
-    t = None
-    if odom_child and odom_child != base:
-        t = chain_transform(edges, odom_child, frame)
-        if t is not None:
-            base = odom_child
-    if t is None:
-        t = chain_transform(edges, base, frame)
-    if t is None:
-        frames = sorted({p for p, _, _ in edges} | {c for _, c, _ in edges})
-        problems.append(f"{STATIC_TF_TOPIC} does not connect {base} to the clouds' frame "
-                        f"{frame} (frames: {', '.join(frames)})")
+    bases = list(dict.fromkeys(b for b in (odom_child, base) if b))
+    # /tf_static alone first; then through the robot's joints on /tf as well (a camera on
+    # a head), at their first values.
+    source = "tf_static"
+    joint_edges = [(p, c, j.first) for (p, c), j in joints.items()]
+    found_chain = _chain_from(edges, bases, frame)
+    if found_chain is None and joint_edges:
+        found_chain = _chain_from(edges + joint_edges, bases, frame)
+        source = "tf"
+    if found_chain is None:
+        frames = sorted({p for p, _, _ in edges} | {c for _, c, _ in edges}
+                        | {f for pair in joints for f in pair})
+        problems.append(f"{STATIC_TF_TOPIC} and {TF_TOPIC} do not connect {base} to the "
+                        f"clouds' frame {frame} (frames: {', '.join(frames)})")
         return None, problems
+    t, base = found_chain
+    if source == "tf":
+        # The joints on the chain (without one of them the frames part), and how they moved.
+        moving = []
+        for k, ((p, c), j) in enumerate(joints.items()):
+            if j.moved_m <= JOINT_MOVED_M and j.turned_rad <= JOINT_TURNED_RAD:
+                continue
+            if _chain_from(edges + joint_edges[:k] + joint_edges[k + 1:], [base],
+                           frame) is None:
+                moving.append(f"{p} -> {c} {j.moved_m:.3f} m, "
+                              f"{math.degrees(j.turned_rad):.1f} deg")
+        if moving:
+            problems.append(f"warning: the camera moves on the robot in the first {TF_TOPIC} "
+                            f"messages ({'; '.join(moving)}); its first pose is used for "
+                            "the whole recording")
     frame_xyz, frame_rpy = camera_mount_from_transform(t)
     found = _resolve_axes(bag, cloud_topic, axes)
     xyz, rpy = camera_mount_from_transform(found.optical_pose(t))
     # To the nanometre and nanoradian: the mount a recording was made with comes back as the
     # very numbers of its parameters (the same voxels to the bit), not 1e-16 beside them.
     return RecordedMount(_nano(xyz), _nano(rpy), base, frame, found,
-                         _nano(frame_xyz), _nano(frame_rpy)), problems
+                         _nano(frame_xyz), _nano(frame_rpy), source), problems
+
+
+def _chain_from(edges: list[tuple[str, str, NDArray[np.float64]]], bases: list[str],
+                frame: str) -> tuple[NDArray[np.float64], str] | None:
+    """``(T_base_frame, base)`` for the first of ``bases`` the ``edges`` connect to
+    ``frame``; None if none."""
+    for b in bases:
+        t = chain_transform(edges, b, frame)
+        if t is not None:
+            return t, b
+    return None
 
 
 def _odometry_child(bag: str | Path, topic: str) -> str | None:
