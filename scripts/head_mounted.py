@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from chair_perception.core.geometry import invert_transform, pose_to_transform, rpy_to_matrix
-from chair_perception.errors import BagError
+from chair_perception.errors import BagError, OdometryError
 from chair_perception.io.bags import ODOM_TYPE, BagReader, BagWriter
 from chair_perception.io.messages import odometry_to_pose
 from chair_perception.io.tf_static import (
@@ -56,13 +56,18 @@ def main(argv: list[str] | None = None) -> int:
                 BagWriter(args.output) as writer:
             for m in reader.messages():
                 if m.topic == STATIC_TF_TOPIC:
-                    writer.write_raw(m.topic, m.type_name, tf_message_cdr(
-                        [("base_link", "head_pan", t_base_pan),
-                         ("head_tilt", camera, t_tilt_camera)], m.stamp_ns), m.stamp_ns)
+                    kept = [(p, c, t) for p, c, t in edges if (p, c) != ("base_link", camera)]
+                    head = [("base_link", "head_pan", t_base_pan),
+                            ("head_tilt", camera, t_tilt_camera)]
+                    writer.write_raw(m.topic, m.type_name,
+                                     tf_message_cdr([*kept, *head], m.stamp_ns), m.stamp_ns)
                     continue
                 writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
                 if m.type_name == ODOM_TYPE:
-                    stamp_ns = round(odometry_to_pose(reader.deserialize(m))[0] * 1e9)
+                    try:
+                        stamp_ns = round(odometry_to_pose(reader.deserialize(m))[0] * 1e9)
+                    except OdometryError:
+                        continue  # a bad odometry message: no head joint beside it
                     writer.write_raw(TF_TOPIC, TF_TYPE, tf_message_cdr(
                         [("head_pan", "head_tilt", t_pan_tilt)], stamp_ns), m.stamp_ns)
     except BagError as exc:

@@ -305,3 +305,46 @@ def test_odometry_made_from_tf(tmp_path: Path, listener: Listener) -> None:
         w.write("/odom", pose_to_odometry(1.0, [0, 0, 0], [0, 0, 0, 1]), S)
     code, err = stop(start("bag_player", f"bag:={bare}", "odom_from_tf:=/odom"))
     assert code == 1 and "no /tf" in err
+
+
+def test_clouds_made_from_depth_images(tmp_path: Path, listener: Listener) -> None:
+    """cloud_from_depth: each recorded depth image becomes an organised PointCloud2 on
+    /camera/points with the image's stamp and frame, through the newest camera_info; an
+    image before any camera_info is left out."""
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from chair_perception.io.pointcloud import read_xyz
+
+    path = tmp_path / "depth"
+    with BagWriter(path) as w:
+        for i in range(11):
+            ns = START_NS + i * S // 10
+            stamp = Time(sec=ns // S, nanosec=ns % S)
+            if i > 0:
+                info = CameraInfo(width=4, height=3, k=[100.0, 0, 1.5, 0, 100.0, 1.0, 0, 0, 1])
+                info.header.stamp = stamp
+                w.write("/cam/depth/camera_info", info, ns)
+            depth = np.full((3, 4), 1000 + i, dtype="<u2")
+            img = Image(height=3, width=4, encoding="16UC1", step=8, data=depth.tobytes())
+            img.header.stamp, img.header.frame_id = stamp, "cam_depth_optical_frame"
+            w.write("/cam/depth/image_rect_raw", img, ns)
+    got: list[tuple[int, str, np.ndarray]] = []
+    listener.node.create_subscription(
+        PointCloud2, "/depth_clouds", lambda m: got.append((
+            m.header.stamp.sec * S + m.header.stamp.nanosec, m.header.frame_id, read_xyz(m))),
+        qos_profile_sensor_data)
+    proc = start("bag_player", f"bag:={path}", "cloud_from_depth:=/cam/depth/image_rect_raw",
+                 "cloud_from_depth_topic:=/depth_clouds", "wait_for_subscribers_s:=15.0",
+                 "wait_for_every_topic:=false", "wait_for_topics:=[/depth_clouds]")
+    listener.spin_while(proc, 30.0)
+    code, err = stop(proc)
+    assert code == 0, err
+    assert len(got) >= 8 and START_NS not in {g[0] for g in got}  # the first had no info
+    for ns, frame, xyz in got:
+        i = round((ns - START_NS) * 10 / S)
+        assert frame == "cam_depth_optical_frame" and xyz.shape == (3, 4, 3)
+        np.testing.assert_allclose(xyz[..., 2], (1000 + i) / 1000.0, rtol=1e-6)
+        np.testing.assert_allclose(xyz[0, 0, 0], -1.5 / 100.0 * (1000 + i) / 1000.0,
+                                   rtol=1e-5)
+    code, err = stop(start("bag_player", f"bag:={path}", "cloud_from_depth:=/nothing"))
+    assert code == 1 and "not an Image topic" in err

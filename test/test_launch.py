@@ -145,6 +145,15 @@ def test_a_recording_with_odometry_only_on_tf_has_the_player_make_it(tmp_path):
     c = launch.plan(_args(bag=str(tmp_path / "a"), camera_mount="parameters",
                           odom_topic="/tf"))[0].command()
     assert "odom_from_tf:=/odom" in c
+    # Depth images, no cloud: the player makes /camera/points from them.
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import as_depth_images
+
+    sample = Path(__file__).resolve().parents[1] / "bags" / "single_chair_short"
+    assert as_depth_images.main([str(sample), str(tmp_path / "d")]) == 0
+    d = launch.plan(_args(bag=str(tmp_path / "d"), camera_mount="parameters"))[0].command()
+    assert "cloud_from_depth:=/camera/depth/image_rect_raw" in d
+    assert "cloud_from_depth_topic:=/camera/points" in d and "odom_from_tf:=/odom" not in d
     with pytest.raises(ConfigError, match="live graph takes nav_msgs/Odometry"):
         launch.plan(_args(live=True, odom_topic="/tf"))
 

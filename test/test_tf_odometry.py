@@ -10,7 +10,8 @@ import pytest
 
 from chair_perception.core.geometry import pose_to_transform
 from chair_perception.io.bags import BagReader, BagWriter, input_topics
-from chair_perception.io.messages import pose_to_odometry
+from chair_perception.io.messages import make_header, pose_to_odometry
+from chair_perception.io.pointcloud import make_cloud
 from chair_perception.io.tf_odometry import TfOdometry, first_tf_pose
 from chair_perception.io.tf_static import TF_TYPE, tf_message_cdr
 
@@ -75,9 +76,6 @@ def tf_recording(path: Path, *, odometry: bool = False, other_odom: bool = False
     """A little recording: /tf odom -> base_footprint and a 4-point /camera/points at 10 Hz
     (and an Odometry /wheel_odom, or a /odom of another type)."""
     from std_msgs.msg import String
-
-    from chair_perception.io.messages import make_header
-    from chair_perception.io.pointcloud import make_cloud
 
     with BagWriter(path) as w:
         if mount:  # base_footprint -> base_link 0.1 m up -> the camera 1 m over base_link
@@ -183,3 +181,66 @@ def test_a_camera_on_a_head_is_mounted_through_its_joints_on_tf(tmp_path: Path) 
     assert moved is not None and moved.rpy == mount.rpy
     assert len(notes) == 1 and "the camera moves on the robot" in notes[0]
     assert "head_pan -> head_tilt" in notes[0] and "11.5 deg" in notes[0]
+
+
+def test_a_whole_tf_static_chain_is_not_bent_by_tf(tmp_path: Path) -> None:
+    """/tf_static reaches the camera: the mount is its own (not read through /tf), and a /tf
+    edge to a frame /tf_static places (a drifting duplicate) is never taken."""
+    from chair_perception.io.tf_static import mount_from_recording
+
+    path = tmp_path / "both"
+    optical = [-0.5, 0.5, -0.5, 0.5]
+    with BagWriter(path) as w:
+        w.write_raw("/tf_static", TF_TYPE, tf_message_cdr([
+            ("base_link", "camera_optical_frame", pose_to_transform([0, 0, 1.1], optical))],
+            1_000_000_000), 1_000_000_000)
+        for i in range(5):
+            ns = 1_000_000_000 + i * 100_000_000
+            w.write_raw("/tf", TF_TYPE, tf_message_cdr([
+                ("odom", "base_link", pose_to_transform([0.1 * i, 0, 0], [0, 0, 0, 1])),
+                ("head", "camera_optical_frame", pose_to_transform([0.05 * i, 0, 0.3],
+                                                                   optical)),
+                ("base_link", "head", pose_to_transform([0, 0, 0.5], [0, 0, 0, 1]))], ns), ns)
+            w.write("/camera/points", make_cloud(
+                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
+                make_header("camera_optical_frame", ns * 1e-9)), ns)
+    mount, notes = mount_from_recording(path, "base_link", "camera_optical_frame",
+                                        odom_topic="/tf", axes="optical")
+    assert mount is not None and notes == [] and mount.source == "tf_static"
+    np.testing.assert_allclose(mount.xyz, [0.0, 0.0, 1.1], atol=1e-9)
+
+
+def test_odometry_topics_of_no_use_are_refused_in_one_line(tmp_path: Path) -> None:
+    """A /tf without an odom -> robot transform, or an odometry topic of another type:
+    detect and launch --bag say so and stop (exit 2), nothing is run on no odometry."""
+    import subprocess
+    import sys
+
+    from chair_perception.errors import ConfigError
+    from chair_perception.tools import launch
+
+    path = tmp_path / "world"
+    with BagWriter(path) as w:
+        for i in range(5):
+            ns = 1_000_000_000 + i * 100_000_000
+            w.write_raw("/tf", TF_TYPE, tf_message_cdr(
+                [("world", "robot", pose_to_transform([0, 0, 0], [0, 0, 0, 1]))], ns), ns)
+            w.write("/camera/points", make_cloud(
+                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
+                make_header("camera_optical_frame", ns * 1e-9)), ns)
+
+    def detect(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "chair_perception.tools.cli", "detect",
+                               *args, "-o", str(tmp_path / "x.jsonl"), "--threads", "1"],
+                              capture_output=True, text=True, timeout=120)
+
+    res = detect(str(path))
+    assert res.returncode == 2 and "/tf has no odom -> robot frame transform" in res.stderr
+    res = detect(str(path), "--odom-topic", "/camera/points", "--camera-mount", "parameters")
+    assert res.returncode == 2 and "holds sensor_msgs/msg/PointCloud2, not" in res.stderr
+    assert "Traceback" not in res.stderr
+    parser = launch.argparse.ArgumentParser()
+    launch.add_arguments(parser)
+    args = parser.parse_args(["--bag", str(path), "--camera-mount", "parameters"])
+    with pytest.raises(ConfigError, match="no odom -> robot frame transform"):
+        launch.plan(args)

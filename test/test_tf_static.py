@@ -132,7 +132,7 @@ def test_bad_or_unconnected_transforms_give_no_mount_and_say_why(tmp_path):
                                         "base_link", "camera_optical_frame")
     assert mount is None
     assert any("not a finite rigid transform" in n for n in notes)
-    assert any("do not connect base_link" in n for n in notes)
+    assert any("/tf_static does not connect base_link" in n for n in notes)
     # A recording without /tf_static: no mount, nothing to say.
     assert mount_from_recording(BAG, "base_link", "camera_optical_frame") == (None, [])
 

@@ -41,7 +41,7 @@ from mcap.writer import Writer as McapWriter
 from rclpy.serialization import deserialize_message, serialize_message
 
 from chair_perception.errors import BagError
-from chair_perception.io.tf_static import TF_TOPIC, TF_TYPE
+from chair_perception.io.tf_names import TF_TOPIC, TF_TYPE
 
 __all__ = [
     "BagMessage",
@@ -911,7 +911,10 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
     A topic given is taken as it is (``BagReader`` then says when it is missing). Else the
     contract's name (``/camera/points``, ``/odom``) when the recording has it with that
     type, else the recording's only topic of that type (a robot's ``/rgbd_camera/points``),
-    said in a note. A recording with no Odometry topic at all but a ``/tf`` gets ``/tf``:
+    said in a note. A recording with no PointCloud2 topic at all gets its depth image topic
+    (:mod:`chair_perception.io.depth_image`: an Image of a depth encoding with a CameraInfo
+    beside it), when it has one. A recording with no Odometry topic at all but a ``/tf``
+    gets ``/tf``:
     its ``odom`` → robot transforms are the odometry (:mod:`chair_perception.io.tf_odometry`).
     A recording that cannot be read keeps the contract's names (reading it says why). Raises
     ``BagError`` naming the candidates when the recording has several topics of a type and
@@ -931,6 +934,19 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
         if chosen[k]:
             continue
         of_type = sorted(t for t, ty in recorded.items() if ty == type_name)
+        if type_name == CLOUD_TYPE and not of_type:
+            from chair_perception.io.depth_image import camera_info_topic, depth_image_topics
+
+            depth = depth_image_topics(path, recorded)
+            if len(depth) > 1:
+                raise BagError(f"{path}: no {type_name} topic and several depth image topics "
+                               f"({', '.join(depth)}); choose one with {flag}")
+            if depth:
+                chosen[k] = depth[0]
+                notes.append(f"clouds from the depth images on {depth[0]} with "
+                             f"{camera_info_topic(recorded, depth[0])} (the recording has no "
+                             f"{type_name} topic; {flag} chooses another)")
+                continue
         if type_name == ODOM_TYPE and not of_type and recorded.get(TF_TOPIC) == TF_TYPE:
             chosen[k] = TF_TOPIC
             notes.append(f"odometry from {TF_TOPIC}, its odom -> robot frame transforms (the "

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from chair_perception.errors import BagError, OdometryError
 from chair_perception.io.messages import checked_pose
-from chair_perception.io.tf_static import TF_TOPIC, TF_TYPE
+from chair_perception.io.tf_names import TF_TOPIC, TF_TYPE
 
 #: The odometry frame of the topic contract (the verifier's ``frame_id``).
 ODOM_FRAME = "odom"
@@ -76,27 +76,38 @@ class TfOdometry:
 
 
 def first_tf_pose(bag: str | Path, odom_frame: str = ODOM_FRAME,
-                  max_messages: int = 200) -> tuple[str, Pose] | None:
+                  max_messages: int = 5000, topic: str = TF_TOPIC) -> tuple[str, Pose] | None:
     """The robot frame of a recording's ``/tf`` odometry (the first child of ``odom_frame``
-    among its first ``max_messages`` messages) and its first valid pose; None when there is
-    none or ``/tf`` cannot be read."""
+    among the first ``max_messages`` messages of ``topic``) and its first valid pose; None
+    when there is none or the topic cannot be read."""
     tf = TfOdometry(odom_frame)
-    for msg in _tf_messages(bag, max_messages):
+    for msg in _tf_messages(bag, max_messages, topic):
         poses, _ = tf.poses(msg)
         if poses and tf.robot_frame is not None:
             return tf.robot_frame, poses[0]
     return None
 
 
-def _tf_messages(bag: str | Path, limit: int) -> Iterable[Any]:
+def is_tf_topic(bag: str | Path, topic: str) -> bool:
+    """True when the recording holds ``topic`` as ``tf2_msgs/TFMessage``."""
     from chair_perception.io.bags import BagReader
 
     try:
-        reader = BagReader(bag, topics=[TF_TOPIC], typestore_types=True)
+        with BagReader(bag, topics=[topic], typestore_types=True) as reader:
+            return reader.topics.get(topic) == TF_TYPE
+    except BagError:
+        return False
+
+
+def _tf_messages(bag: str | Path, limit: int, topic: str = TF_TOPIC) -> Iterable[Any]:
+    from chair_perception.io.bags import BagReader
+
+    try:
+        reader = BagReader(bag, topics=[topic], typestore_types=True)
     except BagError:
         return
     with reader:
-        if reader.topics.get(TF_TOPIC) != TF_TYPE:
+        if reader.topics.get(topic) != TF_TYPE:
             return
         for seen, m in enumerate(reader.messages()):
             if seen >= limit:

@@ -43,15 +43,13 @@ from chair_perception.core.geometry import (
     pose_to_transform,
 )
 from chair_perception.errors import BagError, CloudFormatError
+from chair_perception.io.tf_names import STATIC_TF_TOPIC, TF_TOPIC, TF_TYPE
 
 #: A joint on the mount's chain that moves more than this in the first ``/tf`` messages
 #: is warned of (the mount is taken as it first was).
 JOINT_MOVED_M = 0.02
 JOINT_TURNED_RAD = math.radians(1.0)
 
-STATIC_TF_TOPIC = "/tf_static"
-TF_TOPIC = "/tf"
-TF_TYPE = "tf2_msgs/msg/TFMessage"
 #: Offered QoS of the two, as tf2's broadcasters offer them (rosbag2 names).
 STATIC_TF_QOS_DICT = {"history": "keep_last", "depth": 1, "reliability": "reliable",
                       "durability": "transient_local"}
@@ -74,7 +72,8 @@ class RecordedMount:
     frame_xyz: tuple[float, float, float] | None = None
     frame_rpy: tuple[float, float, float] | None = None
     #: Where the mount was read: ``tf_static``; ``tf`` (through the robot's joints on
-    #: ``/tf`` too); or ``floor`` (:func:`choose_mount`).
+    #: ``/tf`` too); ``tf only`` (a recording with no ``/tf_static``); or ``floor``
+    #: (:func:`choose_mount`).
     source: str = "tf_static"
 
     def describe(self) -> str:
@@ -82,7 +81,8 @@ class RecordedMount:
         xyz = ", ".join(f"{v:.3f}" for v in self.xyz)
         axes = "" if self.axes.is_optical else (
             f"; the clouds' frame has axes {self.axes.describe()}, turned to optical")
-        where = STATIC_TF_TOPIC if self.source != "tf" else f"{STATIC_TF_TOPIC} and {TF_TOPIC}"
+        where = {"tf": f"{STATIC_TF_TOPIC} and {TF_TOPIC}", "tf only": TF_TOPIC}.get(
+            self.source, STATIC_TF_TOPIC)
         return (f"camera mount from {where} ({self.base_frame} -> "
                 f"{self.camera_frame}): xyz [{xyz}] m, rpy [{deg}] deg{axes}")
 
@@ -207,9 +207,9 @@ def body_transforms(bag: str | Path, max_messages: int = BODY_TF_MESSAGES
                     ) -> dict[tuple[str, str], BodyTransform]:
     """The robot's joints on ``/tf`` (a head's pan and tilt, a torso's lift): every
     (parent, child) pair of the first ``max_messages`` messages whose parent is not one of
-    :data:`WORLD_FRAMES` and whose child is not the robot's base in them (the odometry),
-    with its first finite rigid transform and how far it moved after. Empty without a
-    readable ``/tf``."""
+    :data:`WORLD_FRAMES` (those are the robot's motion: the odometry, a localisation), with
+    its first finite rigid transform and how far it moved after. Empty without a readable
+    ``/tf``."""
     from chair_perception.io.bags import BagReader
 
     out: dict[tuple[str, str], BodyTransform] = {}
@@ -269,7 +269,10 @@ def _first_frame(bag: str | Path, topic: str, child: bool = False) -> str | None
     """``header.frame_id`` (``child_frame_id`` with ``child``) of the first readable message
     on ``topic`` (None if none, or empty)."""
     for msg in _first_messages(bag, topic):
-        name = msg.child_frame_id if child else msg.header.frame_id
+        try:
+            name = msg.child_frame_id if child else msg.header.frame_id
+        except AttributeError:  # a topic of another type names no such frame
+            return None
         return str(name).lstrip("/") or None
     return None
 
@@ -278,13 +281,40 @@ def first_clouds(bag: str | Path, topic: str, max_clouds: int = 30
                  ) -> Iterator[NDArray[np.float32]]:
     """The points of the readable clouds among the first ``max_clouds`` messages on
     ``topic`` (nothing when the recording cannot be read; an unreadable cloud is passed)."""
+    from chair_perception.io.bags import BagReader
+    from chair_perception.io.depth_image import depth_source
     from chair_perception.io.pointcloud import read_xyz
 
-    for msg in _first_messages(bag, topic, max_clouds):
-        try:
-            yield read_xyz(msg)
-        except CloudFormatError:  # an unreadable cloud tells nothing
-            continue
+    try:
+        depth = depth_source(bag, topic)
+    except BagError:
+        return
+    if depth is None:
+        for msg in _first_messages(bag, topic, max_clouds):
+            try:
+                yield read_xyz(msg)
+            except CloudFormatError:  # an unreadable cloud tells nothing
+                continue
+        return
+    clouds, info = depth
+    with BagReader(bag, topics=[topic, info]) as reader:
+        seen = 0
+        for m in reader.messages():
+            if seen >= max_clouds:
+                break
+            try:
+                msg = reader.deserialize(m)
+            except BagError:
+                continue
+            try:
+                if m.topic == info:
+                    clouds.add_info(msg)
+                    continue
+                seen += 1
+                points = clouds.points(msg)
+            except CloudFormatError:  # an unusable image or camera_info tells nothing
+                continue
+            yield points
 
 
 def clouds_axes(bag: str | Path, topic: str, max_clouds: int = 30) -> CloudAxes | None:
@@ -322,36 +352,44 @@ def mount_from_recording(bag: str | Path, base_frame: str, camera_frame: str,
     warned of. (None, notes) when the recording
     has no such chain; notes say why, or what was ignored."""
     edges, problems = static_transforms(bag)
-    joints = body_transforms(bag)
-    if not edges and not joints:
-        return None, problems
     frame = _first_frame(bag, cloud_topic) or camera_frame
     base = base_frame.lstrip("/")
     odom_child = _odometry_child(bag, odom_topic)
     bases = list(dict.fromkeys(b for b in (odom_child, base) if b))
-    # /tf_static alone first; then through the robot's joints on /tf as well (a camera on
-    # a head), at their first values.
+    # /tf_static alone first; only then (it costs a read of /tf) through the robot's joints
+    # on /tf as well (a camera on a head), at their first values. A frame /tf_static places
+    # keeps its place: a /tf edge to it is not taken.
     source = "tf_static"
-    joint_edges = [(p, c, j.first) for (p, c), j in joints.items()]
-    found_chain = _chain_from(edges, bases, frame)
-    if found_chain is None and joint_edges:
-        found_chain = _chain_from(edges + joint_edges, bases, frame)
-        source = "tf"
+    found_chain = _chain_from(edges, bases, frame) if edges else None
+    joint_edges: list[tuple[str, str, NDArray[np.float64]]] = []
+    joints: dict[tuple[str, str], BodyTransform] = {}
     if found_chain is None:
+        placed = {c for _, c, _ in edges}
+        joints = {k: j for k, j in body_transforms(bag).items() if k[1] not in placed}
+        joint_edges = [(p, c, j.first) for (p, c), j in joints.items()]
+        if joint_edges:
+            found_chain = _chain_from(edges + joint_edges, bases, frame)
+            source = "tf" if edges else "tf only"
+    if found_chain is None:
+        if not edges and not joints:
+            return None, problems
+        sources = " and ".join(n for n, there in ((STATIC_TF_TOPIC, edges), (TF_TOPIC, joints))
+                               if there)
         frames = sorted({p for p, _, _ in edges} | {c for _, c, _ in edges}
                         | {f for pair in joints for f in pair})
-        problems.append(f"{STATIC_TF_TOPIC} and {TF_TOPIC} do not connect {base} to the "
-                        f"clouds' frame {frame} (frames: {', '.join(frames)})")
+        problems.append(f"{sources} {'do' if edges and joints else 'does'} not connect "
+                        f"{base} to the clouds' frame {frame} (frames: {', '.join(frames)})")
         return None, problems
     t, base = found_chain
-    if source == "tf":
-        # The joints on the chain (without one of them the frames part), and how they moved.
+    if joint_edges:
+        # The joints on the chain (without one of them the chain parts or changes), and how
+        # far they moved.
         moving = []
         for k, ((p, c), j) in enumerate(joints.items()):
             if j.moved_m <= JOINT_MOVED_M and j.turned_rad <= JOINT_TURNED_RAD:
                 continue
-            if _chain_from(edges + joint_edges[:k] + joint_edges[k + 1:], [base],
-                           frame) is None:
+            without = _chain_from(edges + joint_edges[:k] + joint_edges[k + 1:], [base], frame)
+            if without is None or not np.allclose(without[0], t, atol=1e-9):
                 moving.append(f"{p} -> {c} {j.moved_m:.3f} m, "
                               f"{math.degrees(j.turned_rad):.1f} deg")
         if moving:
@@ -381,10 +419,10 @@ def _chain_from(edges: list[tuple[str, str, NDArray[np.float64]]], bases: list[s
 def _odometry_child(bag: str | Path, topic: str) -> str | None:
     """The frame whose pose the odometry gives: an Odometry topic's ``child_frame_id``, or
     the robot frame of odometry taken from ``/tf``."""
-    if topic == TF_TOPIC:
-        from chair_perception.io.tf_odometry import first_tf_pose
+    from chair_perception.io.tf_odometry import first_tf_pose, is_tf_topic
 
-        first = first_tf_pose(bag)
+    if is_tf_topic(bag, topic):
+        first = first_tf_pose(bag, topic=topic)
         return None if first is None else first[0]
     return _first_frame(bag, topic, child=True)
 
@@ -393,16 +431,15 @@ def _first_odometry_z(bag: str | Path, topic: str) -> float:
     """The z of the first readable odometry pose (0.0 when there is none)."""
     from chair_perception.errors import OdometryError
     from chair_perception.io.messages import odometry_to_pose
+    from chair_perception.io.tf_odometry import first_tf_pose, is_tf_topic
 
-    if topic == TF_TOPIC:
-        from chair_perception.io.tf_odometry import first_tf_pose
-
-        first = first_tf_pose(bag)
+    if is_tf_topic(bag, topic):
+        first = first_tf_pose(bag, topic=topic)
         return 0.0 if first is None else float(first[1][1][2])
     for msg in _first_messages(bag, topic):
         try:
             return float(odometry_to_pose(msg)[1][2])
-        except OdometryError:
+        except (OdometryError, AttributeError):  # (a topic of another type: none)
             continue
     return 0.0
 

@@ -30,13 +30,16 @@ from rclpy.node import Node, NodeNameNonExistentError
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import PointCloud2
 
 from chair_perception.core.config import param, validate
-from chair_perception.errors import BagError, ConfigError
+from chair_perception.errors import BagError, CloudFormatError, ConfigError
 from chair_perception.io.bags import BagMessage, BagReader, QosDict, message_class
+from chair_perception.io.depth_image import DepthClouds, depth_source
 from chair_perception.io.messages import pose_to_odometry
+from chair_perception.io.pointcloud import make_cloud
+from chair_perception.io.tf_names import TF_TOPIC, TF_TYPE
 from chair_perception.io.tf_odometry import TfOdometry
-from chair_perception.io.tf_static import TF_TOPIC, TF_TYPE
 from chair_perception.nodes.common import (
     SENSOR_QOS,
     Diagnostics,
@@ -97,6 +100,13 @@ class BagPlayerConfig:
         "nobody takes do not hold it back)", read_only=True,
     )
     exit_on_end: bool = param(True, "exit (code 0) when the recording ends and loop is off")
+    cloud_from_depth: str = param(
+        "", "a recorded topic of depth images (sensor_msgs/Image, 16UC1 or 32FC1, with its "
+        "camera_info beside it) to also publish as organised PointCloud2 on "
+        "cloud_from_depth_topic; empty = off", read_only=True,
+    )
+    cloud_from_depth_topic: str = param("/camera/points", "where cloud_from_depth publishes",
+                                        read_only=True)
     odom_from_tf: str = param(
         "", "also publish the recorded /tf's odom -> robot frame transforms as "
         "nav_msgs/Odometry on this topic (a recording without odometry); empty = off",
@@ -172,10 +182,24 @@ class BagPlayer(Node):
                 continue
             try:
                 cls = message_class(type_name)
-            except BagError:  # read for odom_from_tf only (tf2_msgs is not installed)
+            except BagError as exc:  # read for odom_from_tf only (tf2_msgs is not installed)
+                if not (cfg.odom_from_tf and topic == TF_TOPIC):
+                    self.get_logger().warning(f"skipped {topic}: {exc}")
                 continue
             qos = qos_for(type_name, self.reader.offered_qos(topic))
             self._topic_pubs[topic] = self.create_publisher(cls, name, qos)
+        self._depth: tuple[DepthClouds, str] | None = None
+        self._cloud_pub: Publisher | None = None
+        if cfg.cloud_from_depth:
+            self._depth = depth_source(cfg.bag, cfg.cloud_from_depth)
+            if self._depth is None:
+                raise BagError(f"{cfg.bag}: cloud_from_depth names {cfg.cloud_from_depth}, "
+                               f"not an Image topic of the recording")
+            if self._depth[1] not in self.reader.topics:
+                raise BagError(f"{cfg.bag}: cloud_from_depth needs {self._depth[1]} played "
+                               "too (it is not among the selected topics)")
+            self._cloud_pub = self.create_publisher(PointCloud2, cfg.cloud_from_depth_topic,
+                                                    SENSOR_QOS)
         self._tf: TfOdometry | None = None
         self._odom_pub: Publisher | None = None
         if cfg.odom_from_tf:
@@ -300,6 +324,9 @@ class BagPlayer(Node):
                 self.diagnostics.tick(m.topic)
             if self._tf is not None and m.topic == TF_TOPIC:
                 self._publish_tf_odometry(m)
+            if self._depth is not None and m.topic in (self.config.cloud_from_depth,
+                                                       self._depth[1]):
+                self._publish_depth_cloud(m)
             self._next = next(self._iter, None) if self._iter is not None else None
             if time.monotonic() > deadline:
                 self.diagnostics.count("late_ticks")
@@ -312,6 +339,28 @@ class BagPlayer(Node):
         if self._next is None:
             self._publish_clock(self.reader.end_ns)
             self._at_end()
+
+    def _publish_depth_cloud(self, m: BagMessage) -> None:
+        """``cloud_from_depth``: a camera_info gives the intrinsics; a depth image is
+        published as the organised cloud it makes (an unusable one is counted and warned of,
+        never published)."""
+        assert self._depth is not None and self._cloud_pub is not None
+        clouds, info = self._depth
+        try:
+            msg: Any = self.reader.deserialize(m)
+            if m.topic == info:
+                clouds.add_info(msg)
+                return
+            points = clouds.points(msg)
+        except (BagError, CloudFormatError) as exc:
+            self.diagnostics.warn(f"{m.topic}: {exc}")
+            self.diagnostics.count("bad_depth_image")
+            return
+        self._cloud_pub.publish(make_cloud(
+            {"x": points[..., 0], "y": points[..., 1], "z": points[..., 2]}, msg.header,
+            organised_shape=points.shape[:2]))
+        self._published += 1
+        self.diagnostics.tick(self.config.cloud_from_depth_topic)
 
     def _publish_tf_odometry(self, m: BagMessage) -> None:
         """``odom_from_tf``: the odom -> robot transforms of one recorded ``/tf`` message as

@@ -189,11 +189,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config-dir", type=Path, default=None,
                         help="folder of the nodes' parameter files (default: the package's)")
     parser.add_argument("--cloud-topic", default=None, metavar="TOPIC",
-                        help="the recording's PointCloud2 topic (default /camera/points, or "
-                             "the recording's only PointCloud2 topic)")
+                        help="the recording's PointCloud2 topic, or depth Image topic "
+                             "(default /camera/points, or the recording's only PointCloud2 "
+                             "topic, or without one its only depth image topic)")
     parser.add_argument("--odom-topic", default=None, metavar="TOPIC",
-                        help="the recording's Odometry topic (default /odom, or the "
-                             "recording's only Odometry topic)")
+                        help="the recording's Odometry topic, or /tf (default /odom, or the "
+                             "recording's only Odometry topic, or without one /tf's odom -> "
+                             "robot transforms)")
     add_camera_mount_argument(parser)
     parser.add_argument("--static-base", action="store_true",
                         help="a recording without odometry of a camera standing still (on a "

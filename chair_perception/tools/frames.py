@@ -84,11 +84,12 @@ class FrameRunner:
 
     def __iter__(self) -> Iterator[tuple[Any, FrameExtras]]:
         from chair_perception.core.pipeline import CloudRegistrar
-        from chair_perception.io.bags import BagReader
+        from chair_perception.io.bags import ODOM_TYPE, BagReader
+        from chair_perception.io.depth_image import depth_source
         from chair_perception.io.messages import odometry_to_pose
         from chair_perception.io.pointcloud import read_xyz
-        from chair_perception.io.tf_odometry import TfOdometry, first_tf_pose
-        from chair_perception.io.tf_static import TF_TYPE
+        from chair_perception.io.tf_names import TF_TYPE
+        from chair_perception.io.tf_odometry import TfOdometry
 
         pipeline = self.pipeline
         registrar = CloudRegistrar(self.config.preprocessor)
@@ -98,7 +99,11 @@ class FrameRunner:
         cloud_topic, odom_topic = self.cloud_topic, self.odom_topic
         static = self.config.preprocessor.static_base
         wanted = [cloud_topic] if static else [cloud_topic, odom_topic]
-        with BagReader(self.bag, topics=wanted, typestore_types=True) as reader:
+        # Depth images as the clouds: their camera_info is read too.
+        depth = depth_source(self.bag, cloud_topic)
+        info_topic = depth[1] if depth is not None else None
+        with BagReader(self.bag, topics=wanted + ([info_topic] if info_topic else []),
+                       typestore_types=True) as reader:
             topics = reader.topics
             for needed in wanted:
                 if needed not in topics:
@@ -107,10 +112,9 @@ class FrameRunner:
                     )
             # /tf as the odometry: its odom -> robot transforms (tf2_msgs: rosbags decodes).
             tf = TfOdometry() if not static and topics[odom_topic] == TF_TYPE else None
-            if tf is not None and first_tf_pose(self.bag, tf.odom_frame) is None:
-                raise BagError(f"{self.bag}: {odom_topic} has no {tf.odom_frame} -> robot "
-                               "frame transform in its first messages to take the odometry "
-                               "from")
+            if not static and tf is None and topics[odom_topic] != ODOM_TYPE:
+                raise BagError(f"{self.bag}: {odom_topic} holds {topics[odom_topic]}, not "
+                               f"{ODOM_TYPE} (or {TF_TYPE} to take the odometry from)")
             last_cloud_s: float | None = None
             for m in reader.messages():
                 receive_s = m.stamp_ns * 1e-9
@@ -119,6 +123,12 @@ class FrameRunner:
                                 and m.topic == odom_topic else reader.deserialize(m))
                 except BagError:
                     self._drop("undecodable")
+                    continue
+                if m.topic == info_topic:
+                    try:
+                        depth[0].add_info(msg)  # type: ignore[index]
+                    except (CloudFormatError, AttributeError):
+                        self._drop("bad_camera_info")
                     continue
                 if m.topic == odom_topic:
                     try:
@@ -131,7 +141,7 @@ class FrameRunner:
                         ready = []
                         for stamp_s, position, quat in poses:
                             ready += registrar.add_odometry(stamp_s, position, quat, receive_s)
-                    except (OdometryError, AttributeError):
+                    except OdometryError:
                         self._drop("bad_odometry")
                         continue
                 else:
@@ -143,7 +153,7 @@ class FrameRunner:
                         registrar = CloudRegistrar(self.config.preprocessor)
                     last_cloud_s = stamp_s
                     try:
-                        points = read_xyz(msg)
+                        points = read_xyz(msg) if depth is None else depth[0].points(msg)
                     except CloudFormatError:
                         self._drop("bad_cloud")
                         continue
@@ -169,6 +179,9 @@ class FrameRunner:
                     break
             registrar.finish()
             self.problems = list(reader.problems)
+            if tf is not None and tf.robot_frame is None:
+                raise BagError(f"{self.bag}: {odom_topic} has no {tf.odom_frame} -> robot "
+                               "frame transform to take the odometry from")
         for k, v in registrar.dropped.items():
             self.drops[k] = self.drops.get(k, 0) + v
 

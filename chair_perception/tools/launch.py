@@ -39,7 +39,7 @@ from typing import Any, TextIO
 import yaml
 
 from chair_perception.errors import ChairPerceptionError, ConfigError
-from chair_perception.io.tf_static import TF_TOPIC, TF_TYPE
+from chair_perception.io.tf_names import TF_TOPIC, TF_TYPE
 
 PACKAGE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 _STOP_GRACE_S = 10.0
@@ -144,8 +144,7 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         remap = _input_remaps(bag, *inputs)
         if remap:
             extra += ["-p", f"remap:=[{','.join(repr(r) for r in remap)}]"]
-        if inputs[1] == TF_TOPIC:  # no odometry recorded: the player makes it from /tf
-            extra += ["-p", f"odom_from_tf:={ODOM_TOPIC}"]
+        extra += _made_inputs(bag, *inputs)  # depth images as clouds, /tf as odometry
         nodes = [s.name for s in specs]  # the player waits for these, and the recorder
         # ... and for a subscriber on the graph's inputs, not on every recorded topic (a
         # recording of another robot has topics no node takes, and on a full ROS install
@@ -277,33 +276,31 @@ def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
     """The player's ``remap`` entries that play a recording's clouds and odometry on the
     graph's input topics: ``cloud_topic:=/camera/points`` and ``odom_topic:=/odom`` where
     they differ, and a recorded topic of the graph's input name that is not the input moves
-    aside to ``/recorded/<name>`` (two streams never share a topic). Odometry from ``/tf``
-    (``odom_topic`` ``/tf``: the player's ``odom_from_tf``) is not remapped. Raises
-    ``ConfigError`` when the recording lacks either topic or holds it with another type."""
+    aside to ``/recorded/<name>`` (two streams never share a topic). An input the player
+    makes (depth images as clouds, :func:`_made_inputs`; ``/tf`` as odometry) is not
+    remapped. Raises ``ConfigError`` when the recording lacks either topic or holds it with
+    another type."""
     from chair_perception.io.bags import BagReader
+    from chair_perception.io.depth_image import IMAGE_TYPE
 
-    wanted = [(cloud_topic, CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2"),
-              (odom_topic, ODOM_TOPIC, "nav_msgs/msg/Odometry")]
-    from_tf = odom_topic == TF_TOPIC
-    if from_tf:
-        wanted.pop()
-    if not from_tf and all(src == dst for src, dst, _ in wanted):
+    wanted = ((cloud_topic, CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2", IMAGE_TYPE),
+              (odom_topic, ODOM_TOPIC, "nav_msgs/msg/Odometry", TF_TYPE))
+    if all(src == dst for src, dst, _, _ in wanted):
         return []
     try:
-        with BagReader(bag, typestore_types=from_tf) as reader:
+        with BagReader(bag, typestore_types=True) as reader:
             recorded = dict(reader.topics)
     except ChairPerceptionError as exc:
         raise ConfigError(f"cannot read the topics of {bag}: {exc}") from exc
     remap = []
-    if from_tf:
-        if recorded.get(TF_TOPIC) != TF_TYPE:
-            raise ConfigError(f"{bag}: no {TF_TOPIC} topic of type {TF_TYPE} to take the "
-                              "odometry from")
-        if ODOM_TOPIC in recorded:  # not Odometry (it would have been chosen): aside
-            remap.append(f"{ODOM_TOPIC}:=/recorded{ODOM_TOPIC}")
-    for src, dst, type_name in wanted:
+    for src, dst, type_name, made_from in wanted:
         if src not in recorded:
             raise ConfigError(f"{bag}: no {src} topic (has {', '.join(sorted(recorded))})")
+        if recorded[src] == made_from and (made_from != TF_TYPE or src == TF_TOPIC):
+            # the player makes the input from it (odometry from /tf alone, not /tf_static)
+            if dst in recorded:
+                remap.append(f"{dst}:=/recorded{dst}")
+            continue
         if recorded[src] != type_name:
             raise ConfigError(f"{bag}: {src} holds {recorded[src]}, not {type_name}")
         if src != dst:
@@ -311,6 +308,30 @@ def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
             if dst in recorded:
                 remap.append(f"{dst}:=/recorded{dst}")
     return remap
+
+
+def _made_inputs(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
+    """The player's parameters that make the graph's inputs from what the recording has
+    instead: its depth images as ``/camera/points`` (``cloud_from_depth``), its ``/tf`` as
+    ``/odom`` (``odom_from_tf``)."""
+    from chair_perception.io.depth_image import depth_source
+
+    out = []
+    try:
+        depth = depth_source(bag, cloud_topic)
+    except ChairPerceptionError as exc:
+        raise ConfigError(" ".join(str(exc).split())) from exc
+    if depth is not None:
+        out += ["-p", f"cloud_from_depth:={cloud_topic}",
+                "-p", f"cloud_from_depth_topic:={CLOUD_TOPIC}"]
+    if odom_topic == TF_TOPIC:
+        from chair_perception.io.tf_odometry import first_tf_pose
+
+        if first_tf_pose(bag) is None:
+            raise ConfigError(f"{bag}: {TF_TOPIC} has no odom -> robot frame transform to "
+                              "take the odometry from")
+        out += ["-p", f"odom_from_tf:={ODOM_TOPIC}"]
+    return out
 
 
 def _check_override_names(overrides: list[Path], specs: list[NodeSpec]) -> None:
@@ -561,13 +582,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "or the floor's height and tilt where the floor disagrees with "
                              "them), the floor's, or the parameter files'")
     parser.add_argument("--cloud-topic", metavar="TOPIC", default=None,
-                        help="with --bag: the recording's PointCloud2 topic, played as "
-                             f"{CLOUD_TOPIC} (default {CLOUD_TOPIC}, or the recording's "
-                             "only PointCloud2 topic); with --live: the robot's, remapped")
+                        help="with --bag: the recording's PointCloud2 topic (or depth "
+                             f"Image topic), played as {CLOUD_TOPIC} (default {CLOUD_TOPIC}, "
+                             "or the recording's only PointCloud2 topic, or without one its "
+                             "only depth image topic); with --live: the robot's, remapped")
     parser.add_argument("--odom-topic", metavar="TOPIC", default=None,
-                        help=f"with --bag: the recording's Odometry topic, played as "
-                             f"{ODOM_TOPIC} (default {ODOM_TOPIC}, or the recording's only "
-                             "Odometry topic); with --live: the robot's, remapped")
+                        help=f"with --bag: the recording's Odometry topic (or /tf), played "
+                             f"as {ODOM_TOPIC} (default {ODOM_TOPIC}, or the recording's only "
+                             "Odometry topic, or without one /tf's odom -> robot transforms); "
+                             "with --live: the robot's, remapped")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,0 +1,184 @@
+"""Organised clouds from depth images, for recordings that carry no PointCloud2.
+
+A RealSense driver publishes no cloud by default (its pointcloud filter is off), only depth
+images (``sensor_msgs/Image``, ``16UC1`` millimetres or ``32FC1`` metres) and their
+``sensor_msgs/CameraInfo``. :class:`DepthClouds` turns each image into the organised cloud a
+cloud driver would have published, in the image's (optical) frame: a pixel (u, v) of depth z
+is the point ((u - cx) / fx · z, (v - cy) / fy · z, z). The images are taken as rectified
+(``image_rect_raw``; a distortion model's coefficients are not applied), the intrinsics from
+the newest CameraInfo (scaled when it is of another size than the image: a decimated
+stream). A depth of 0, NaN or Inf is no return (NaN in the cloud).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from chair_perception.errors import CloudFormatError
+
+IMAGE_TYPE = "sensor_msgs/msg/Image"
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+
+#: Depth encodings read, with the factor from their unit to metres.
+DEPTH_ENCODINGS: dict[str, tuple[str, float]] = {
+    "16UC1": ("u2", 1e-3), "mono16": ("u2", 1e-3), "32FC1": ("f4", 1.0), "64FC1": ("f8", 1.0),
+}
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of a camera of ``width`` × ``height`` pixels."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        values = (self.fx, self.fy, self.cx, self.cy)
+        if not all(math.isfinite(v) for v in values) or self.fx <= 0.0 or self.fy <= 0.0:
+            raise CloudFormatError(f"camera_info: focal lengths must be finite and > 0 (fx "
+                                   f"{self.fx}, fy {self.fy}, cx {self.cx}, cy {self.cy})")
+
+    @staticmethod
+    def from_camera_info(msg: Any) -> Intrinsics:
+        """From a ``sensor_msgs/CameraInfo`` (its ``k``, row-major 3 × 3)."""
+        k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
+        if k.size != 9:
+            raise CloudFormatError(f"camera_info: k has {k.size} values; allowed: 9")
+        return Intrinsics(float(k[0]), float(k[4]), float(k[2]), float(k[5]), int(msg.width),
+                          int(msg.height))
+
+    def for_size(self, width: int, height: int) -> Intrinsics:
+        """The same camera at ``width`` × ``height`` pixels (a binned or decimated image);
+        itself when the size is its own or unknown (0)."""
+        if (width, height) == (self.width, self.height) or not self.width or not self.height:
+            return self
+        sx, sy = width / self.width, height / self.height
+        return Intrinsics(self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
+                          (self.cy + 0.5) * sy - 0.5, width, height)
+
+
+def depth_to_points(depth_m: NDArray[Any], k: Intrinsics) -> NDArray[np.float32]:
+    """Optical-frame points (H, W, 3) float32 of a depth image (H, W) in metres; NaN where
+    the depth is 0 or not finite."""
+    z = np.asarray(depth_m, dtype=np.float64)
+    if z.ndim != 2:
+        raise CloudFormatError(f"depth image must be 2-D, got shape {z.shape}")
+    h, w = z.shape
+    z = np.where(np.isfinite(z) & (z > 0.0), z, np.nan)
+    u = (np.arange(w, dtype=np.float64) - k.cx) / k.fx
+    v = (np.arange(h, dtype=np.float64) - k.cy) / k.fy
+    out = np.empty((h, w, 3), dtype=np.float32)
+    out[..., 0] = u[None, :] * z
+    out[..., 1] = v[:, None] * z
+    out[..., 2] = z
+    return out
+
+
+def read_depth(msg: Any) -> NDArray[np.float64]:
+    """The depth (H, W) in metres of a ``sensor_msgs/Image``; ``CloudFormatError`` for an
+    encoding that is not a depth (see :data:`DEPTH_ENCODINGS`) or a malformed message."""
+    encoding = str(msg.encoding)
+    if encoding not in DEPTH_ENCODINGS:
+        raise CloudFormatError(f"image encoding {encoding!r} is not a depth; allowed: "
+                               f"{', '.join(DEPTH_ENCODINGS)}")
+    code, scale = DEPTH_ENCODINGS[encoding]
+    dtype = np.dtype(code).newbyteorder(">" if msg.is_bigendian else "<")
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    data = bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray, memoryview)) \
+        else msg.data
+    if h <= 0 or w <= 0:
+        raise CloudFormatError(f"depth image is {w} x {h} pixels")
+    if step < w * dtype.itemsize or len(data) < step * h:
+        raise CloudFormatError(f"depth image data is {len(data)} bytes, step {step}; a "
+                               f"{w} x {h} {encoding} image needs {w * dtype.itemsize * h}")
+    rows = np.frombuffer(data, dtype=np.uint8, count=step * h).reshape(h, step)
+    depth = rows[:, :w * dtype.itemsize].copy().view(dtype).reshape(h, w)
+    return depth.astype(np.float64) * scale
+
+
+class DepthClouds:
+    """Depth images to organised clouds, with the newest camera_info's intrinsics."""
+
+    def __init__(self) -> None:
+        self.intrinsics: Intrinsics | None = None
+
+    def add_info(self, msg: Any) -> None:
+        """A ``CameraInfo``; ``CloudFormatError`` (the old intrinsics kept) if unusable."""
+        self.intrinsics = Intrinsics.from_camera_info(msg)
+
+    def points(self, msg: Any) -> NDArray[np.float32]:
+        """The cloud (H, W, 3) of one depth image; ``CloudFormatError`` before any
+        camera_info or for a malformed image."""
+        if self.intrinsics is None:
+            raise CloudFormatError("a depth image before any camera_info")
+        depth = read_depth(msg)
+        return depth_to_points(depth, self.intrinsics.for_size(depth.shape[1],
+                                                               depth.shape[0]))
+
+
+def camera_info_topic(topics: dict[str, str], image_topic: str) -> str | None:
+    """The CameraInfo topic of ``image_topic`` among a recording's ``topics`` (name ->
+    type): ``<namespace>/camera_info`` beside it, else the recording's only CameraInfo
+    topic; None when neither is there."""
+    ns = image_topic.rsplit("/", 1)[0]
+    beside = f"{ns}/camera_info"
+    if topics.get(beside) == CAMERA_INFO_TYPE:
+        return beside
+    infos = [t for t, ty in topics.items() if ty == CAMERA_INFO_TYPE]
+    return infos[0] if len(infos) == 1 else None
+
+
+def depth_image_topics(bag: Any, topics: dict[str, str]) -> list[str]:
+    """The recording's Image topics that hold depth (their first readable message of a
+    depth encoding) and have a CameraInfo topic (:func:`camera_info_topic`), sorted."""
+    from chair_perception.errors import BagError
+    from chair_perception.io.bags import BagReader
+
+    out = []
+    for topic in sorted(t for t, ty in topics.items() if ty == IMAGE_TYPE):
+        if camera_info_topic(topics, topic) is None:
+            continue
+        try:
+            with BagReader(bag, topics=[topic]) as reader:
+                for m in reader.messages():
+                    try:
+                        msg: Any = reader.deserialize(m)
+                    except BagError:
+                        continue
+                    if str(msg.encoding) in DEPTH_ENCODINGS:
+                        out.append(topic)
+                    break
+        except BagError:
+            continue
+    return out
+
+
+def depth_source(bag: Any, topic: str) -> tuple[DepthClouds, str] | None:
+    """For a recording whose cloud topic ``topic`` is an Image topic: a fresh
+    :class:`DepthClouds` and the CameraInfo topic to feed it; None for any other topic.
+    ``BagError`` when the images have no CameraInfo topic."""
+    from chair_perception.errors import BagError
+    from chair_perception.io.bags import BagReader
+
+    try:
+        with BagReader(bag) as reader:
+            topics = dict(reader.topics)
+    except BagError:
+        return None  # (what reads it next says why)
+    if topics.get(topic) != IMAGE_TYPE:
+        return None
+    info = camera_info_topic(topics, topic)
+    if info is None:
+        raise BagError(f"{bag}: {topic} holds images but the recording has no "
+                       f"{CAMERA_INFO_TYPE} topic beside it (or a single one) for their "
+                       "intrinsics")
+    return DepthClouds(), info
