@@ -39,6 +39,8 @@
     max_extrapolation_s: 0.02
     max_pending_clouds: 3
     static_base: false                    # true: no /odom, the camera stands still at the origin
+    depth_images: false                   # true: depth images (camera/depth/image + camera_info)
+                                          #   in place of PointCloud2 on camera/points
     shape_factor_threads: 1
     publish_markers: true
     odom_frame: odom

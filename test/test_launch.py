@@ -158,6 +158,29 @@ def test_a_recording_with_odometry_only_on_tf_has_the_player_make_it(tmp_path):
         launch.plan(_args(live=True, odom_topic="/tf"))
 
 
+def test_a_robots_depth_images_feed_the_live_preprocessor():
+    """launch --live --depth-topic: the preprocessor takes the images and the camera_info
+    beside them; the recorder keeps them in place of the clouds; refused with --bag or
+    with --cloud-topic."""
+    specs = launch.plan(_args(live=True, depth_topic="/cam/depth/image_rect_raw"))
+    pre = next(s for s in specs if s.executable == "voxel_preprocessor").command()
+    assert "depth_images:=true" in pre
+    assert "/camera/depth/image:=/cam/depth/image_rect_raw" in pre
+    assert "/camera/depth/camera_info:=/cam/depth/camera_info" in pre
+    others = [s.command() for s in specs if s.executable == "part_filter"]
+    assert others and not any("depth_images:=true" in c for c in others)
+    rec = launch.plan(_args(live=True, depth_topic="/cam/depth/image_rect_raw",
+                            record="runs/x"))
+    topics = next(a for a in next(s for s in rec if s.name == "recorder").command()
+                  if a.startswith("topics:="))
+    assert "/cam/depth/image_rect_raw" in topics and "/camera/points" not in topics
+    with pytest.raises(ConfigError, match="one of them"):
+        launch.plan(_args(live=True, depth_topic="/d/image", cloud_topic="/pts"))
+    with pytest.raises(ConfigError, match="is for a robot"):
+        launch.plan(_args(bag=str(Path(__file__).resolve().parents[1] / "bags" /
+                                  "single_chair_short"), depth_topic="/d/image"))
+
+
 def test_the_paper_file_is_taken_by_every_node_of_the_graph():
     paper = launch.config_dir() / "paper.yaml"
     specs = launch.plan(_args(params=[str(paper)]))  # its names are checked against the graph's

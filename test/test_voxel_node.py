@@ -207,3 +207,47 @@ def test_a_node_with_static_base_needs_no_odometry(ros_domain):
         code = proc.stop()
     assert code == 0, proc.output
     assert "no odometry" not in proc.output
+
+
+def test_a_node_takes_depth_images_with_their_camera_info(ros_domain):
+    """depth_images: 16UC1 images and camera_info on camera/depth/... make the clouds (a
+    wall 3 m ahead, its lower half 2 m ahead, comes out there), an image before any
+    camera_info passing without harm."""
+    from rostest_utils import CONFIG, NodeProcess, Probe
+    from sensor_msgs.msg import CameraInfo, Image
+
+    proc = NodeProcess("voxel_preprocessor", ros_domain,
+                       params_files=[CONFIG / "voxel_preprocessor.yaml"],
+                       params={"accumulate_clouds": 1, "min_points_per_voxel": 1,
+                               "window_voxels": [11, 11, 3], "static_base": True,
+                               "depth_images": True})
+    probe = Probe(ros_domain, "voxel_depth_test")
+    try:
+        image_pub = probe.publisher(Image, "camera/depth/image", SENSOR_QOS)
+        info_pub = probe.publisher(CameraInfo, "camera/depth/camera_info", SENSOR_QOS)
+        received = probe.collect(PointCloud2, "voxels", OUTPUT_QOS)
+        assert probe.wait_connected([image_pub, info_pub]), proc.output
+        h, w = 36, 44
+        depth = np.full((h, w), 3000, dtype="<u2")
+        depth[h // 2:, :] = 2000  # the lower half 2 m ahead
+
+        def image(stamp):
+            return Image(header=make_header("camera_optical_frame", stamp), height=h,
+                         width=w, encoding="16UC1", step=2 * w, data=depth.tobytes())
+
+        image_pub.publish(image(9.9))  # no camera_info yet: dropped
+        info = CameraInfo(header=make_header("camera_optical_frame", 10.0), height=h,
+                          width=w, k=[50.0, 0, (w - 1) / 2, 0, 50.0, (h - 1) / 2, 0, 0, 1])
+        for k in range(20):
+            info_pub.publish(info)
+            image_pub.publish(image(10.0 + 0.1 * k))
+            if probe.wait_for(lambda: bool(received), 0.5):
+                break
+        assert received, "no /voxels from depth images"
+        table = read_table(received[0], FIELDS)
+        assert 1.7 < np.min(table["x"]) and np.max(table["x"]) < 3.3
+        assert abs(np.median(table["y"])) < 0.5
+    finally:
+        probe.close()
+        code = proc.stop()
+    assert code == 0, proc.output

@@ -29,6 +29,7 @@ def graph_parameter_names(part_types: Sequence[str]) -> dict[str, frozenset[str]
     from chair_perception.nodes.camera_sim import CameraSimConfig
     from chair_perception.nodes.recorder import RecorderConfig
     from chair_perception.nodes.structure_verifier import VerifierNodeConfig
+    from chair_perception.nodes.voxel_preprocessor import PreprocessorNodeConfig
 
     def names(*classes: Any, prefix: str = "") -> frozenset[str]:
         return frozenset(prefix + f.name for c in classes for f in dataclasses.fields(c))
@@ -38,7 +39,7 @@ def graph_parameter_names(part_types: Sequence[str]) -> dict[str, frozenset[str]
         | names(RobotConfig, prefix="robot."),
         "bag_player": names(BagPlayerConfig),
         "recorder": names(RecorderConfig),
-        PREPROCESSOR_NODE: names(PreprocessorConfig),
+        PREPROCESSOR_NODE: names(PreprocessorConfig, PreprocessorNodeConfig),
         VERIFIER_NODE: names(VerifierConfig, ChairMapConfig, VerifierNodeConfig),
     }
     out.update({part_filter_node(t): names(PartFilterConfig) for t in part_types})

@@ -10,6 +10,11 @@ height and tilt is warned about, with the floor's numbers. Drops are counted by 
 ``/diagnostics``: ``no_odometry``, ``stale``,
 ``bad_cloud``, ``bad_odometry``, ``overrun``, ``old_stamp``. A backward time jump on either
 input (a looping bag) clears the odometry, the pending clouds and the accumulated voxels.
+
+With ``depth_images`` the clouds are made from depth images (``camera/depth/image``,
+sensor_msgs/Image ``16UC1`` or ``32FC1``, with ``camera/depth/camera_info``; a RealSense
+driver's default output) as :mod:`chair_perception.io.depth_image` makes them from a
+recording; an image before any camera_info is dropped (``no_camera_info``).
 """
 
 from __future__ import annotations
@@ -26,16 +31,18 @@ from builtin_interfaces.msg import Time as TimeMsg
 from nav_msgs.msg import Odometry
 from numpy.typing import NDArray
 from rclpy.node import Node
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
 from chair_perception.core.cloud_axes import CloudAxes
+from chair_perception.core.config import param
 from chair_perception.core.floor import FloorFit, fit_floor, floor_disagrees, mount_from_floor
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig, warmup
 from chair_perception.core.voxels import VoxelFrame
 from chair_perception.errors import CloudFormatError
+from chair_perception.io.depth_image import DepthClouds
 from chair_perception.io.messages import (
     cube_list_marker,
     make_header,
@@ -61,6 +68,17 @@ _ODOM_FIELDS = ("odom_buffer_s", "max_interpolation_gap_s", "max_extrapolation_s
 FLOOR_CLOUDS = 30
 
 
+@dataclass(frozen=True)
+class PreprocessorNodeConfig:
+    """Plumbing parameters of the node (the algorithm's are PreprocessorConfig)."""
+
+    depth_images: bool = param(
+        False, "take depth images (sensor_msgs/Image on camera/depth/image, with "
+        "camera/depth/camera_info) in place of PointCloud2 on camera/points",
+        read_only=True,
+    )
+
+
 @dataclass
 class _Pending:
     stamp_s: float
@@ -76,6 +94,8 @@ class VoxelPreprocessorNode(Node):
     def __init__(self, node_name: str = "voxel_preprocessor") -> None:
         super().__init__(node_name)
         self._config = declare_config(self, PreprocessorConfig)
+        self._node_config = declare_config(self, PreprocessorNodeConfig)
+        self._depth = DepthClouds()
         self._pre = Preprocessor(self._config)
         self._axes_reported: CloudAxes | None = None
         self._floor_rng = np.random.default_rng(0)
@@ -90,7 +110,12 @@ class VoxelPreprocessorNode(Node):
         warmup(self._config.shape_factor_threads)
         self._voxel_pub = self.create_publisher(PointCloud2, "voxels", OUTPUT_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, "voxels/markers", OUTPUT_QOS)
-        self.create_subscription(PointCloud2, "camera/points", self._on_cloud, SENSOR_QOS)
+        if self._node_config.depth_images:
+            self.create_subscription(Image, "camera/depth/image", self._on_depth, SENSOR_QOS)
+            self.create_subscription(CameraInfo, "camera/depth/camera_info", self._on_info,
+                                     SENSOR_QOS)
+        else:
+            self.create_subscription(PointCloud2, "camera/points", self._on_cloud, SENSOR_QOS)
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         self.create_timer(0.05, self._expire)
         watch_config(self, lambda: self._config, self._set_config)
@@ -140,6 +165,28 @@ class VoxelPreprocessorNode(Node):
         self._cloud_guard.reset()
         self._reset("odometry time jumped back")
 
+    def _on_info(self, msg: CameraInfo) -> None:
+        try:
+            self._depth.add_info(msg)
+        except CloudFormatError as exc:  # the last good intrinsics are kept
+            self._diag.count("bad_camera_info")
+            self._diag.warn(f"camera_info ignored: {exc}", key="bad_camera_info")
+
+    def _on_depth(self, msg: Image) -> None:
+        self._diag.tick("camera/depth/image")
+        if self._depth.intrinsics is None:
+            self._diag.count("no_camera_info")
+            self._diag.warn("depth image before any camera_info dropped",
+                            key="no_camera_info")
+            return
+        try:
+            points = self._depth.points(msg)
+        except CloudFormatError as exc:
+            self._diag.count("bad_cloud")
+            self._diag.warn(f"malformed depth image dropped: {exc}", key="bad_cloud")
+            return
+        self._take(points, msg.header)
+
     def _on_cloud(self, msg: PointCloud2) -> None:
         self._diag.tick("camera/points")
         try:
@@ -148,13 +195,17 @@ class VoxelPreprocessorNode(Node):
             self._diag.count("bad_cloud")
             self._diag.warn(f"malformed cloud dropped: {exc}", key="bad_cloud")
             return
+        self._take(points, msg.header)
+
+    def _take(self, points: NDArray[np.float32], header: Header) -> None:
+        """A cloud of ``header``'s stamp and frame: queued until odometry covers it."""
         cfg = self._config
-        if msg.header.frame_id and msg.header.frame_id != cfg.camera_frame:
+        if header.frame_id and header.frame_id != cfg.camera_frame:
             self._diag.warn(
-                f"cloud in frame '{msg.header.frame_id}', expected '{cfg.camera_frame}'; "
+                f"cloud in frame '{header.frame_id}', expected '{cfg.camera_frame}'; "
                 "using the configured camera mount", key="frame",
             )
-        stamp_s = stamp_to_seconds(msg.header.stamp)
+        stamp_s = stamp_to_seconds(header.stamp)
         if stamp_s <= 0.0:
             # An unset stamp cannot be registered; it is not a backward time jump either.
             self._diag.count("zero_stamp")
@@ -169,8 +220,8 @@ class VoxelPreprocessorNode(Node):
             self._reset("cloud time jumped back")
         if cfg.static_base:  # the robot stands still: the identity at every cloud's stamp
             self._odom.add(stamp_s, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
-        self._pending.append(_Pending(stamp_s, msg.header.stamp, points, self._now_s(),
-                                      msg.header.frame_id))
+        self._pending.append(_Pending(stamp_s, header.stamp, points, self._now_s(),
+                                      header.frame_id))
         while len(self._pending) > cfg.max_pending_clouds:
             self._pending.pop(0)
             self._diag.count("overrun")

@@ -128,6 +128,9 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
     sim_time = ["-p", "use_sim_time:=true"]
     inputs = (CLOUD_TOPIC, ODOM_TOPIC)  # the recording's cloud and odometry topics
     if args.bag:
+        if getattr(args, "depth_topic", None):
+            raise ConfigError("--depth-topic is for a robot (--live); a recording's depth "
+                              "images are found without it, or named with --cloud-topic")
         bag = Path(args.bag)
         if not bag.exists():
             raise ConfigError(f"bag {bag} does not exist")
@@ -175,8 +178,10 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         specs = [s for s in specs if not s.source]  # the mount: the parameter files'
         for s in specs:
             s.extra += _live_remaps(args)
+            if s.executable == "voxel_preprocessor":
+                s.extra += _live_depth(args)
     else:
-        for name in ("cloud_topic", "odom_topic"):
+        for name in ("cloud_topic", "odom_topic", "depth_topic"):
             if getattr(args, name, None):
                 raise ConfigError(f"--{name.replace('_', '-')} is for a recording (--bag) "
                                   "or a robot (--live); the simulator publishes the graph's "
@@ -242,6 +247,26 @@ def _live_remaps(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _depth_topics(args: argparse.Namespace) -> tuple[str, str] | None:
+    """``--depth-topic``: the robot's depth image topic and its camera_info beside it."""
+    if not getattr(args, "depth_topic", None):
+        return None
+    if getattr(args, "cloud_topic", None):
+        raise ConfigError("--depth-topic and --cloud-topic: the clouds come from one of them")
+    image = _topic(args, "depth_topic", "")
+    return image, image.rsplit("/", 1)[0] + "/camera_info"
+
+
+def _live_depth(args: argparse.Namespace) -> list[str]:
+    """The preprocessor's parameter and remaps for the robot's depth images (none without
+    ``--depth-topic``)."""
+    depth = _depth_topics(args)
+    if depth is None:
+        return []
+    return ["-p", "depth_images:=true", "-r", f"/camera/depth/image:={depth[0]}",
+            "-r", f"/camera/depth/camera_info:={depth[1]}"]
+
+
 def _live_recorder_topics(args: argparse.Namespace) -> list[str]:
     """The recorder's ``topics`` (and ``odom_topic``) with the robot's input topics in place
     of the graph's: it records what it finds on the graph under the names it has there."""
@@ -249,9 +274,12 @@ def _live_recorder_topics(args: argparse.Namespace) -> list[str]:
 
     names = {CLOUD_TOPIC: _topic(args, "cloud_topic", CLOUD_TOPIC),
              ODOM_TOPIC: _topic(args, "odom_topic", ODOM_TOPIC)}
-    if all(k == v for k, v in names.items()):
+    depth = _depth_topics(args)
+    if all(k == v for k, v in names.items()) and depth is None:
         return []
     topics = [names.get(t, t) for t in DEFAULT_TOPICS]
+    if depth is not None:  # the robot's images in place of the clouds it does not publish
+        topics = [t for t in topics if t != CLOUD_TOPIC] + list(depth)
     return ["-p", f"topics:=[{','.join(topics)}]", "-p", f"odom_topic:={names[ODOM_TOPIC]}"]
 
 
@@ -586,6 +614,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"Image topic), played as {CLOUD_TOPIC} (default {CLOUD_TOPIC}, "
                              "or the recording's only PointCloud2 topic, or without one its "
                              "only depth image topic); with --live: the robot's, remapped")
+    parser.add_argument("--depth-topic", metavar="TOPIC", default=None,
+                        help="with --live: the robot's depth image topic (sensor_msgs/Image "
+                             "16UC1 or 32FC1, its camera_info beside it), taken in place of "
+                             "a PointCloud2 topic")
     parser.add_argument("--odom-topic", metavar="TOPIC", default=None,
                         help=f"with --bag: the recording's Odometry topic (or /tf), played "
                              f"as {ODOM_TOPIC} (default {ODOM_TOPIC}, or the recording's only "
