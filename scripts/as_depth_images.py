@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                               is_bigendian=0)
                 if args.encoding == "16UC1":
                     mm = np.where(np.isfinite(z), np.rint(z * 1e3), 0.0)
-                    data = np.clip(mm, 0, 65535).astype("<u2")
+                    data = np.where(mm <= 65535, mm, 0.0).astype("<u2")  # beyond: none
                 else:
                     data = np.where(np.isfinite(z), z, np.nan).astype("<f4")
                 image.step = w * data.itemsize

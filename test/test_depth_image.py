@@ -76,9 +76,10 @@ def test_bad_images_and_camera_infos_are_refused_in_words() -> None:
 
 
 def test_a_decimated_image_scales_its_camera_info() -> None:
-    half = K.for_size(2, 1)  # pixel (0, 0) of the half image covers pixels 0-1 of the full
-    assert half.fx == pytest.approx(50.0) and half.fy == pytest.approx(40.0)
-    assert half.cx == pytest.approx(0.5) and half.cy == pytest.approx(0.0)
+    full = Intrinsics(fx=100.0, fy=120.0, cx=3.5, cy=2.5, width=8, height=6)
+    half = full.for_size(4, 3)  # pixel (0, 0) of the half image covers pixels 0-1 of the full
+    assert half.fx == pytest.approx(50.0) and half.fy == pytest.approx(60.0)
+    assert half.cx == pytest.approx(1.5) and half.cy == pytest.approx(1.0)
     assert K.for_size(4, 3) is K
 
 
@@ -133,3 +134,64 @@ def test_detect_on_depth_images_finds_the_clouds_chairs(tmp_path: Path) -> None:
     for g, w in both:
         d = np.subtract(g["chairs"][0]["position"], w["chairs"][0]["position"])
         assert float(np.hypot(d[0], d[1])) < 0.05
+
+
+def test_camera_infos_of_binned_cropped_or_other_cameras() -> None:
+    """binning and roi make the intrinsics of the image they give; a camera_info whose size
+    scales x and y differently (another camera's) is refused; k all zero is said to be an
+    uncalibrated camera."""
+    roi = SimpleNamespace(x_offset=10, y_offset=20, width=40, height=30)
+    k = [100.0, 0, 50.0, 0, 100.0, 40.0, 0, 0, 1]
+    info = SimpleNamespace(k=k, width=100, height=80, binning_x=2, binning_y=2, roi=roi)
+    got = Intrinsics.from_camera_info(info)
+    assert (got.width, got.height) == (20, 15)
+    assert got.fx == pytest.approx(50.0) and got.cx == pytest.approx((40.0 + 0.5) / 2 - 0.5)
+    assert got.cy == pytest.approx((20.0 + 0.5) / 2 - 0.5)
+    colour = Intrinsics(fx=900, fy=900, cx=639.5, cy=359.5, width=1280, height=720)
+    with pytest.raises(CloudFormatError, match="not the same camera"):
+        colour.for_size(848, 480)
+    with pytest.raises(CloudFormatError, match="uncalibrated"):
+        Intrinsics.from_camera_info(SimpleNamespace(k=[0.0] * 9, width=4, height=3))
+
+
+def test_infrared_is_not_taken_for_depth_unless_named(tmp_path: Path) -> None:
+    """A mono16 stream (a RealSense's infrared) is not found as the depth topic; a 16UC1 one
+    beside it is."""
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.io.depth_image import depth_image_topics
+
+    path = tmp_path / "ir"
+    with BagWriter(path) as w:
+        for enc, ns in (("mono16", "/cam/infra1"), ("16UC1", "/cam/depth")):
+            w.write(f"{ns}/image_rect_raw", Image(height=1, width=1, encoding=enc, step=2,
+                                                  data=bytes(2)), 1)
+            w.write(f"{ns}/camera_info", CameraInfo(), 1)
+    with BagReader(path) as r:
+        topics = dict(r.topics)
+    assert depth_image_topics(path, topics) == ["/cam/depth/image_rect_raw"]
+
+
+def test_an_image_before_its_camera_info_is_counted_as_such(tmp_path: Path) -> None:
+    """detect on depth images whose first camera_info comes after the first image: that
+    image is dropped as no_camera_info, not as a bad cloud."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    import as_depth_images
+
+    from chair_perception.io.bags import BagReader, BagWriter
+
+    sample = REPO / "bags" / "single_chair_short"
+    depth = tmp_path / "depth"
+    assert as_depth_images.main([str(sample), str(depth)]) == 0
+    late = tmp_path / "late"
+    first_info = True
+    with BagReader(depth) as reader, BagWriter(late) as writer:
+        for m in reader.messages():
+            if m.topic == "/camera/depth/camera_info" and first_info:
+                first_info = False
+                continue
+            writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    res = run_detect(str(late), "-o", str(tmp_path / "x.jsonl"), "--threads", "1")
+    assert res.returncode == 0, res.stderr
+    assert "no_camera_info 1" in res.stderr and "bad_cloud" not in res.stderr

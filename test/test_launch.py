@@ -154,6 +154,18 @@ def test_a_recording_with_odometry_only_on_tf_has_the_player_make_it(tmp_path):
     d = launch.plan(_args(bag=str(tmp_path / "d"), camera_mount="parameters"))[0].command()
     assert "cloud_from_depth:=/camera/depth/image_rect_raw" in d
     assert "cloud_from_depth_topic:=/camera/points" in d and "odom_from_tf:=/odom" not in d
+    # ... also when the recording has its depth images on /camera/points: moved aside.
+    from chair_perception.io.bags import BagReader, BagWriter
+
+    with BagReader(tmp_path / "d") as reader, BagWriter(tmp_path / "on_points") as writer:
+        for m in reader.messages():
+            topic = {"/camera/depth/image_rect_raw": "/camera/points",
+                     "/camera/depth/camera_info": "/camera/camera_info"}.get(m.topic, m.topic)
+            writer.write_raw(topic, m.type_name, m.data, m.stamp_ns)
+    e = launch.plan(_args(bag=str(tmp_path / "on_points"),
+                          camera_mount="parameters"))[0].command()
+    assert "cloud_from_depth:=/camera/points" in e
+    assert "remap:=['/camera/points:=/recorded/camera/points']" in e
     with pytest.raises(ConfigError, match="live graph takes nav_msgs/Odometry"):
         launch.plan(_args(live=True, odom_topic="/tf"))
 

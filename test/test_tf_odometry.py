@@ -244,3 +244,33 @@ def test_odometry_topics_of_no_use_are_refused_in_one_line(tmp_path: Path) -> No
     args = parser.parse_args(["--bag", str(path), "--camera-mount", "parameters"])
     with pytest.raises(ConfigError, match="no odom -> robot frame transform"):
         launch.plan(args)
+
+
+def test_a_frame_placed_on_tf_static_is_not_moved_by_tf(tmp_path: Path) -> None:
+    """/tf_static: camera_link -> camera_optical_frame; /tf: base_link -> head -> camera_link
+    and a stray head -> camera_optical_frame. The chain goes through camera_link, as
+    /tf_static places the optical frame there; the stray edge is not taken."""
+    from chair_perception.io.tf_static import mount_from_recording
+
+    path = tmp_path / "stray"
+    optical = [-0.5, 0.5, -0.5, 0.5]
+    one = [0.0, 0.0, 0.0, 1.0]
+    with BagWriter(path) as w:
+        w.write_raw("/tf_static", TF_TYPE, tf_message_cdr([
+            ("camera_link", "camera_optical_frame", pose_to_transform([0, 0, 0], optical))],
+            1_000_000_000), 1_000_000_000)
+        for i in range(3):
+            ns = 1_000_000_000 + i * 100_000_000
+            w.write_raw("/tf", TF_TYPE, tf_message_cdr([
+                ("odom", "base_link", pose_to_transform([0.1 * i, 0, 0], one)),
+                ("base_link", "head", pose_to_transform([0, 0, 1.0], one)),
+                ("head", "camera_link", pose_to_transform([0, 0, 0.1], one)),
+                ("head", "camera_optical_frame", pose_to_transform([0.5, 0, 0.3], optical)),
+            ], ns), ns)
+            w.write("/camera/points", make_cloud(
+                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
+                make_header("camera_optical_frame", ns * 1e-9)), ns)
+    mount, notes = mount_from_recording(path, "base_link", "camera_optical_frame",
+                                        odom_topic="/tf", axes="optical")
+    assert mount is not None and notes == [] and mount.source == "tf"
+    np.testing.assert_allclose(mount.xyz, [0.0, 0.0, 1.1], atol=1e-9)

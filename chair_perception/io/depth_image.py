@@ -28,6 +28,13 @@ CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 DEPTH_ENCODINGS: dict[str, tuple[str, float]] = {
     "16UC1": ("u2", 1e-3), "mono16": ("u2", 1e-3), "32FC1": ("f4", 1.0), "64FC1": ("f8", 1.0),
 }
+#: The encodings a depth topic is found by (``mono16`` is also a RealSense's infrared: read
+#: as depth only on a topic named for it).
+FOUND_DEPTH_ENCODINGS = frozenset({"16UC1", "32FC1", "64FC1"})
+#: A camera_info of another size is taken for a scaled image only when its scale is the same
+#: along x and y to this fraction (a decimation by 3 of 1280 x 720 is 427 x 240: 0.08 %;
+#: a colour camera's 1280 x 720 for an 848 x 480 depth image: 0.6 %, another camera).
+SCALE_TOLERANCE = 0.003
 
 
 @dataclass(frozen=True)
@@ -44,24 +51,41 @@ class Intrinsics:
     def __post_init__(self) -> None:
         values = (self.fx, self.fy, self.cx, self.cy)
         if not all(math.isfinite(v) for v in values) or self.fx <= 0.0 or self.fy <= 0.0:
+            what = " (an uncalibrated camera: k all zero)" if not any(values) else ""
             raise CloudFormatError(f"camera_info: focal lengths must be finite and > 0 (fx "
-                                   f"{self.fx}, fy {self.fy}, cx {self.cx}, cy {self.cy})")
+                                   f"{self.fx}, fy {self.fy}, cx {self.cx}, cy {self.cy})"
+                                   f"{what}")
 
     @staticmethod
     def from_camera_info(msg: Any) -> Intrinsics:
-        """From a ``sensor_msgs/CameraInfo`` (its ``k``, row-major 3 × 3)."""
+        """From a ``sensor_msgs/CameraInfo``: its ``k`` (row-major 3 × 3), for the image its
+        ``binning_x/y`` and ``roi`` (when set) make of the full ``width`` × ``height``."""
         k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
         if k.size != 9:
             raise CloudFormatError(f"camera_info: k has {k.size} values; allowed: 9")
-        return Intrinsics(float(k[0]), float(k[4]), float(k[2]), float(k[5]), int(msg.width),
-                          int(msg.height))
+        fx, fy, cx, cy = float(k[0]), float(k[4]), float(k[2]), float(k[5])
+        width, height = int(msg.width), int(msg.height)
+        roi = getattr(msg, "roi", None)
+        if roi is not None and int(roi.width) > 0 and int(roi.height) > 0:
+            cx, cy = cx - int(roi.x_offset), cy - int(roi.y_offset)
+            width, height = int(roi.width), int(roi.height)
+        bx, by = max(1, int(getattr(msg, "binning_x", 0))), max(1, int(getattr(msg, "binning_y",
+                                                                                0)))
+        if bx > 1 or by > 1:
+            fx, cx, width = fx / bx, (cx + 0.5) / bx - 0.5, width // bx
+            fy, cy, height = fy / by, (cy + 0.5) / by - 0.5, height // by
+        return Intrinsics(fx, fy, cx, cy, width, height)
 
     def for_size(self, width: int, height: int) -> Intrinsics:
-        """The same camera at ``width`` × ``height`` pixels (a binned or decimated image);
-        itself when the size is its own or unknown (0)."""
+        """The same camera at ``width`` × ``height`` pixels (a decimated image); itself when
+        the size is its own or unknown (0). ``CloudFormatError`` when the scales along x and
+        y differ (another camera's intrinsics, not a decimation)."""
         if (width, height) == (self.width, self.height) or not self.width or not self.height:
             return self
         sx, sy = width / self.width, height / self.height
+        if abs(sx - sy) > SCALE_TOLERANCE * max(sx, sy):
+            raise CloudFormatError(f"camera_info of a {self.width} x {self.height} camera for "
+                                   f"a {width} x {height} depth image: not the same camera")
         return Intrinsics(self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
                           (self.cy + 0.5) * sy - 0.5, width, height)
 
@@ -73,7 +97,9 @@ def depth_to_points(depth_m: NDArray[Any], k: Intrinsics) -> NDArray[np.float32]
     if z.ndim != 2:
         raise CloudFormatError(f"depth image must be 2-D, got shape {z.shape}")
     h, w = z.shape
-    z = np.where(np.isfinite(z) & (z > 0.0), z, np.nan)
+    with np.errstate(invalid="ignore"):
+        z = np.where(z > 0.0, z, np.nan)  # 0, NaN, negative: no return
+    z[np.isinf(z)] = np.nan
     u = (np.arange(w, dtype=np.float64) - k.cx) / k.fx
     v = (np.arange(h, dtype=np.float64) - k.cy) / k.fy
     out = np.empty((h, w, 3), dtype=np.float32)
@@ -93,16 +119,17 @@ def read_depth(msg: Any) -> NDArray[np.float64]:
     code, scale = DEPTH_ENCODINGS[encoding]
     dtype = np.dtype(code).newbyteorder(">" if msg.is_bigendian else "<")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    data = bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray, memoryview)) \
-        else msg.data
+    data = np.frombuffer(msg.data, dtype=np.uint8)  # any buffer (rclpy: an array.array)
     if h <= 0 or w <= 0:
         raise CloudFormatError(f"depth image is {w} x {h} pixels")
-    if step < w * dtype.itemsize or len(data) < step * h:
-        raise CloudFormatError(f"depth image data is {len(data)} bytes, step {step}; a "
+    if step < w * dtype.itemsize or data.size < step * h:
+        raise CloudFormatError(f"depth image data is {data.size} bytes, step {step}; a "
                                f"{w} x {h} {encoding} image needs {w * dtype.itemsize * h}")
-    rows = np.frombuffer(data, dtype=np.uint8, count=step * h).reshape(h, step)
-    depth = rows[:, :w * dtype.itemsize].copy().view(dtype).reshape(h, w)
-    return depth.astype(np.float64) * scale
+    depth = np.ndarray((h, w), dtype=dtype, buffer=data, strides=(step, dtype.itemsize))
+    out = depth.astype(np.float64)
+    if scale != 1.0:
+        out *= scale
+    return out
 
 
 class DepthClouds:
@@ -139,7 +166,8 @@ def camera_info_topic(topics: dict[str, str], image_topic: str) -> str | None:
 
 def depth_image_topics(bag: Any, topics: dict[str, str]) -> list[str]:
     """The recording's Image topics that hold depth (their first readable message of a
-    depth encoding) and have a CameraInfo topic (:func:`camera_info_topic`), sorted."""
+    depth encoding of :data:`FOUND_DEPTH_ENCODINGS`) and have a CameraInfo topic
+    (:func:`camera_info_topic`), sorted."""
     from chair_perception.errors import BagError
     from chair_perception.io.bags import BagReader
 
@@ -154,7 +182,7 @@ def depth_image_topics(bag: Any, topics: dict[str, str]) -> list[str]:
                         msg: Any = reader.deserialize(m)
                     except BagError:
                         continue
-                    if str(msg.encoding) in DEPTH_ENCODINGS:
+                    if str(msg.encoding) in FOUND_DEPTH_ENCODINGS:
                         out.append(topic)
                     break
         except BagError:

@@ -297,7 +297,11 @@ def first_clouds(bag: str | Path, topic: str, max_clouds: int = 30
                 continue
         return
     clouds, info = depth
-    with BagReader(bag, topics=[topic, info]) as reader:
+    try:
+        reader = BagReader(bag, topics=[topic, info])
+    except BagError:
+        return
+    with reader:
         seen = 0
         for m in reader.messages():
             if seen >= max_clouds:

@@ -101,8 +101,8 @@ class BagPlayerConfig:
     )
     exit_on_end: bool = param(True, "exit (code 0) when the recording ends and loop is off")
     cloud_from_depth: str = param(
-        "", "a recorded topic of depth images (sensor_msgs/Image, 16UC1 or 32FC1, with its "
-        "camera_info beside it) to also publish as organised PointCloud2 on "
+        "", "a recorded topic of depth images (sensor_msgs/Image, 16UC1, mono16, 32FC1 or "
+        "64FC1, with its camera_info beside it) to also publish as organised PointCloud2 on "
         "cloud_from_depth_topic; empty = off", read_only=True,
     )
     cloud_from_depth_topic: str = param("/camera/points", "where cloud_from_depth publishes",
@@ -198,6 +198,11 @@ class BagPlayer(Node):
             if self._depth[1] not in self.reader.topics:
                 raise BagError(f"{cfg.bag}: cloud_from_depth needs {self._depth[1]} played "
                                "too (it is not among the selected topics)")
+            published = {remaps.get(t, t) for t in self._topic_pubs}
+            if cfg.cloud_from_depth_topic in published:
+                raise BagError(f"{cfg.bag}: cloud_from_depth_topic {cfg.cloud_from_depth_topic} "
+                               "is also a recorded topic played under that name; remap it "
+                               "aside (remap: ['<topic>:=/recorded<topic>'])")
             self._cloud_pub = self.create_publisher(PointCloud2, cfg.cloud_from_depth_topic,
                                                     SENSOR_QOS)
         self._tf: TfOdometry | None = None
@@ -351,10 +356,13 @@ class BagPlayer(Node):
             if m.topic == info:
                 clouds.add_info(msg)
                 return
+            if clouds.intrinsics is None:
+                self.diagnostics.count("no_camera_info")
+                return
             points = clouds.points(msg)
         except (BagError, CloudFormatError) as exc:
             self.diagnostics.warn(f"{m.topic}: {exc}")
-            self.diagnostics.count("bad_depth_image")
+            self.diagnostics.count("bad_camera_info" if m.topic == info else "bad_depth_image")
             return
         self._cloud_pub.publish(make_cloud(
             {"x": points[..., 0], "y": points[..., 1], "z": points[..., 2]}, msg.header,

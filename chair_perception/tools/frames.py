@@ -152,6 +152,9 @@ class FrameRunner:
                             pipeline.reset()  # time jumped back: a looped recording
                         registrar = CloudRegistrar(self.config.preprocessor)
                     last_cloud_s = stamp_s
+                    if depth is not None and depth[0].intrinsics is None:
+                        self._drop("no_camera_info")  # (none yet, or none usable)
+                        continue
                     try:
                         points = read_xyz(msg) if depth is None else depth[0].points(msg)
                     except CloudFormatError:

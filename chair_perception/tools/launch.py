@@ -313,12 +313,12 @@ def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
 
     wanted = ((cloud_topic, CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2", IMAGE_TYPE),
               (odom_topic, ODOM_TOPIC, "nav_msgs/msg/Odometry", TF_TYPE))
-    if all(src == dst for src, dst, _, _ in wanted):
-        return []
     try:
         with BagReader(bag, typestore_types=True) as reader:
             recorded = dict(reader.topics)
     except ChairPerceptionError as exc:
+        if all(src == dst for src, dst, _, _ in wanted):
+            return []  # the graph's own names: the player says what is wrong with it
         raise ConfigError(f"cannot read the topics of {bag}: {exc}") from exc
     remap = []
     for src, dst, type_name, made_from in wanted:
@@ -356,8 +356,8 @@ def _made_inputs(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
         from chair_perception.io.tf_odometry import first_tf_pose
 
         if first_tf_pose(bag) is None:
-            raise ConfigError(f"{bag}: {TF_TOPIC} has no odom -> robot frame transform to "
-                              "take the odometry from")
+            raise ConfigError(f"{bag}: {TF_TOPIC} has no odom -> robot frame transform in "
+                              "its first 5000 messages to take the odometry from")
         out += ["-p", f"odom_from_tf:={ODOM_TOPIC}"]
     return out
 
