@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -20,9 +19,12 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo, Image
 
 from chair_perception.core.camera import CameraModel
-from chair_perception.errors import BagError, CloudFormatError
-from chair_perception.io.bags import BagReader, BagWriter
+from chair_perception.errors import CloudFormatError
+from chair_perception.io.bags import BagMessage, BagReader, BagWriter
 from chair_perception.io.pointcloud import read_xyz
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from recording_copy import copy_as_is, copy_recording
 
 IMAGE_TOPIC = "/camera/depth/image_rect_raw"
 INFO_TOPIC = "/camera/depth/camera_info"
@@ -44,42 +46,34 @@ def main(argv: list[str] | None = None) -> int:
         print(f"as_depth_images: {truth}: no camera to take the intrinsics from ({exc})",
               file=sys.stderr)
         return 2
-    try:
-        with BagReader(args.recording, typestore_types=True) as reader, \
-                BagWriter(args.output) as writer:
-            for m in reader.messages():
-                if m.topic != args.cloud_topic:
-                    writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
-                    continue
-                cloud = reader.deserialize(m)
-                z = read_xyz(cloud)[..., 2].astype(np.float64)
-                h, w = z.shape
-                if (w, h) != (camera.width, camera.height):
-                    raise CloudFormatError(f"a {w} x {h} cloud from a {camera.width} x "
-                                           f"{camera.height} camera: not organised")
-                image = Image(header=cloud.header, height=h, width=w, encoding=args.encoding,
-                              is_bigendian=0)
-                if args.encoding == "16UC1":
-                    mm = np.where(np.isfinite(z), np.rint(z * 1e3), 0.0)
-                    data = np.where(mm <= 65535, mm, 0.0).astype("<u2")  # beyond: none
-                else:
-                    data = np.where(np.isfinite(z), z, np.nan).astype("<f4")
-                image.step = w * data.itemsize
-                image.data = data.tobytes()
-                info = CameraInfo(header=cloud.header, height=h, width=w,
-                                  distortion_model="plumb_bob", d=[0.0] * 5,
-                                  k=camera.intrinsics().reshape(-1).tolist(),
-                                  r=np.eye(3).reshape(-1).tolist(),
-                                  p=np.column_stack([camera.intrinsics(), np.zeros(3)])
-                                  .reshape(-1).tolist())
-                writer.write(INFO_TOPIC, info, m.stamp_ns)
-                writer.write(IMAGE_TOPIC, image, m.stamp_ns)
-    except (BagError, CloudFormatError) as exc:
-        print(f"as_depth_images: {exc}", file=sys.stderr)
-        return 2
-    shutil.copy(truth, args.output / "ground_truth.json")
-    return 0
+    def rewrite(reader: BagReader, writer: BagWriter, m: BagMessage) -> None:
+        if m.topic != args.cloud_topic:
+            copy_as_is(writer, m)
+            return
+        cloud = reader.deserialize(m)
+        z = read_xyz(cloud)[..., 2].astype(np.float64)
+        h, w = z.shape
+        if (w, h) != (camera.width, camera.height):
+            raise CloudFormatError(f"a {w} x {h} cloud from a {camera.width} x "
+                                   f"{camera.height} camera: not organised")
+        image = Image(header=cloud.header, height=h, width=w, encoding=args.encoding,
+                      is_bigendian=0)
+        if args.encoding == "16UC1":
+            mm = np.where(np.isfinite(z), np.rint(z * 1e3), 0.0)
+            data = np.where(mm <= 65535, mm, 0.0).astype("<u2")  # beyond: none
+        else:
+            data = np.where(np.isfinite(z), z, np.nan).astype("<f4")
+        image.step = w * data.itemsize
+        image.data = data.tobytes()
+        k = camera.intrinsics()
+        info = CameraInfo(header=cloud.header, height=h, width=w,
+                          distortion_model="plumb_bob", d=[0.0] * 5,
+                          k=k.reshape(-1).tolist(), r=np.eye(3).reshape(-1).tolist(),
+                          p=np.column_stack([k, np.zeros(3)]).reshape(-1).tolist())
+        writer.write(INFO_TOPIC, info, m.stamp_ns)
+        writer.write(IMAGE_TOPIC, image, m.stamp_ns)
 
+    return copy_recording(args.recording, args.output, rewrite, "as_depth_images")
 
 if __name__ == "__main__":
     sys.exit(main())

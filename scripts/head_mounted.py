@@ -13,15 +13,14 @@ Every other topic, and ``ground_truth.json``, is copied as it is.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from chair_perception.core.geometry import invert_transform, pose_to_transform, rpy_to_matrix
-from chair_perception.errors import BagError, OdometryError
-from chair_perception.io.bags import ODOM_TYPE, BagReader, BagWriter
+from chair_perception.errors import OdometryError
+from chair_perception.io.bags import ODOM_TYPE, BagMessage, BagReader, BagWriter
 from chair_perception.io.messages import odometry_to_pose
 from chair_perception.io.tf_static import (
     STATIC_TF_TOPIC,
@@ -30,6 +29,9 @@ from chair_perception.io.tf_static import (
     static_transforms,
     tf_message_cdr,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from recording_copy import copy_as_is, copy_recording
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,33 +53,24 @@ def main(argv: list[str] | None = None) -> int:
     t_pan_tilt = np.eye(4)
     t_pan_tilt[:3, :3] = rpy_to_matrix(0.0, args.tilt, 0.0)
     t_tilt_camera = invert_transform(t_base_pan @ t_pan_tilt) @ t_base_camera
-    try:
-        with BagReader(args.recording, typestore_types=True) as reader, \
-                BagWriter(args.output) as writer:
-            for m in reader.messages():
-                if m.topic == STATIC_TF_TOPIC:
-                    kept = [(p, c, t) for p, c, t in edges if (p, c) != ("base_link", camera)]
-                    head = [("base_link", "head_pan", t_base_pan),
-                            ("head_tilt", camera, t_tilt_camera)]
-                    writer.write_raw(m.topic, m.type_name,
-                                     tf_message_cdr([*kept, *head], m.stamp_ns), m.stamp_ns)
-                    continue
-                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
-                if m.type_name == ODOM_TYPE:
-                    try:
-                        stamp_ns = round(odometry_to_pose(reader.deserialize(m))[0] * 1e9)
-                    except OdometryError:
-                        continue  # a bad odometry message: no head joint beside it
-                    writer.write_raw(TF_TOPIC, TF_TYPE, tf_message_cdr(
-                        [("head_pan", "head_tilt", t_pan_tilt)], stamp_ns), m.stamp_ns)
-    except BagError as exc:
-        print(f"head_mounted: {exc}", file=sys.stderr)
-        return 2
-    truth = args.recording / "ground_truth.json"
-    if truth.is_file():
-        shutil.copy(truth, args.output / "ground_truth.json")
-    return 0
+    kept = [(p, c, t) for p, c, t in edges if (p, c) != ("base_link", camera)]
+    head = [("base_link", "head_pan", t_base_pan), ("head_tilt", camera, t_tilt_camera)]
 
+    def rewrite(reader: BagReader, writer: BagWriter, m: BagMessage) -> None:
+        if m.topic == STATIC_TF_TOPIC:
+            writer.write_raw(m.topic, m.type_name, tf_message_cdr([*kept, *head], m.stamp_ns),
+                             m.stamp_ns)
+            return
+        copy_as_is(writer, m)
+        if m.type_name == ODOM_TYPE:
+            try:
+                stamp_ns = round(odometry_to_pose(reader.deserialize(m))[0] * 1e9)
+            except OdometryError:
+                return  # a bad odometry message: no head joint beside it
+            writer.write_raw(TF_TOPIC, TF_TYPE, tf_message_cdr(
+                [("head_pan", "head_tilt", t_pan_tilt)], stamp_ns), m.stamp_ns)
+
+    return copy_recording(args.recording, args.output, rewrite, "head_mounted")
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -7,34 +7,17 @@ and its ``ground_truth.json`` beside it, as a recording of a robot that records 
 
 from __future__ import annotations
 
-import argparse
-import shutil
 import sys
 from pathlib import Path
 
-from chair_perception.errors import BagError
-from chair_perception.io.bags import BagReader, BagWriter
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from recording_copy import copy_without
 
 DROPPED = ("/tf", "/tf_static")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("recording", type=Path)
-    parser.add_argument("output", type=Path)
-    args = parser.parse_args(argv)
-    try:
-        with BagReader(args.recording) as reader, BagWriter(args.output) as writer:
-            for m in reader.messages():
-                if m.topic not in DROPPED:
-                    writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
-    except BagError as exc:
-        print(f"without_mount: {exc}", file=sys.stderr)
-        return 2
-    truth = args.recording / "ground_truth.json"
-    if truth.is_file():
-        shutil.copy(truth, args.output / "ground_truth.json")
-    return 0
+    return copy_without(argv, __doc__ or "", lambda m: m.topic not in DROPPED, "without_mount")
 
 
 if __name__ == "__main__":

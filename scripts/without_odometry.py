@@ -8,33 +8,18 @@ whose odometry is only on ``/tf``.
 
 from __future__ import annotations
 
-import argparse
-import shutil
 import sys
 from pathlib import Path
 
-from chair_perception.errors import BagError
-from chair_perception.io.bags import ODOM_TYPE, BagReader, BagWriter
+from chair_perception.io.bags import ODOM_TYPE
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from recording_copy import copy_without
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("recording", type=Path)
-    parser.add_argument("output", type=Path)
-    args = parser.parse_args(argv)
-    try:
-        with BagReader(args.recording, typestore_types=True) as reader, \
-                BagWriter(args.output) as writer:
-            for m in reader.messages():
-                if m.type_name != ODOM_TYPE:
-                    writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
-    except BagError as exc:
-        print(f"without_odometry: {exc}", file=sys.stderr)
-        return 2
-    truth = args.recording / "ground_truth.json"
-    if truth.is_file():
-        shutil.copy(truth, args.output / "ground_truth.json")
-    return 0
+    return copy_without(argv, __doc__ or "", lambda m: m.type_name != ODOM_TYPE,
+                        "without_odometry")
 
 
 if __name__ == "__main__":

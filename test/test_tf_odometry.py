@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,6 +15,29 @@ from chair_perception.io.messages import make_header, pose_to_odometry
 from chair_perception.io.pointcloud import make_cloud
 from chair_perception.io.tf_odometry import TfOdometry, first_tf_pose
 from chair_perception.io.tf_static import TF_TYPE, tf_message_cdr
+
+OPTICAL = [-0.5, 0.5, -0.5, 0.5]  # camera_optical_frame in a body frame (x forward)
+ONE = [0.0, 0.0, 0.0, 1.0]
+
+
+def tf_frames_recording(path: Path, static: list[tuple[str, str, list[float], list[float]]],
+                        moving: Any, frames: int) -> None:
+    """``static`` (parent, child, xyz, quat) once on /tf_static (none if empty), then
+    ``frames`` steps at 10 Hz of /tf ``moving(i)`` (the same tuples) and a 4-point
+    /camera/points in camera_optical_frame."""
+
+    def cdr(edges: Any, ns: int) -> bytes:
+        return tf_message_cdr([(p, c, pose_to_transform(x, q)) for p, c, x, q in edges], ns)
+
+    with BagWriter(path) as w:
+        if static:
+            w.write_raw("/tf_static", TF_TYPE, cdr(static, 1_000_000_000), 1_000_000_000)
+        for i in range(frames):
+            ns = 1_000_000_000 + i * 100_000_000
+            w.write_raw("/tf", TF_TYPE, cdr(moving(i), ns), ns)
+            w.write("/camera/points", make_cloud(
+                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
+                make_header("camera_optical_frame", ns * 1e-9)), ns)
 
 
 def transform(parent: str, child: str, xyz: tuple[float, float, float],
@@ -189,21 +213,11 @@ def test_a_whole_tf_static_chain_is_not_bent_by_tf(tmp_path: Path) -> None:
     from chair_perception.io.tf_static import mount_from_recording
 
     path = tmp_path / "both"
-    optical = [-0.5, 0.5, -0.5, 0.5]
-    with BagWriter(path) as w:
-        w.write_raw("/tf_static", TF_TYPE, tf_message_cdr([
-            ("base_link", "camera_optical_frame", pose_to_transform([0, 0, 1.1], optical))],
-            1_000_000_000), 1_000_000_000)
-        for i in range(5):
-            ns = 1_000_000_000 + i * 100_000_000
-            w.write_raw("/tf", TF_TYPE, tf_message_cdr([
-                ("odom", "base_link", pose_to_transform([0.1 * i, 0, 0], [0, 0, 0, 1])),
-                ("head", "camera_optical_frame", pose_to_transform([0.05 * i, 0, 0.3],
-                                                                   optical)),
-                ("base_link", "head", pose_to_transform([0, 0, 0.5], [0, 0, 0, 1]))], ns), ns)
-            w.write("/camera/points", make_cloud(
-                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
-                make_header("camera_optical_frame", ns * 1e-9)), ns)
+    tf_frames_recording(path, [("base_link", "camera_optical_frame", [0, 0, 1.1], OPTICAL)],
+                        lambda i: [("odom", "base_link", [0.1 * i, 0, 0], ONE),
+                                   ("head", "camera_optical_frame", [0.05 * i, 0, 0.3],
+                                    OPTICAL),
+                                   ("base_link", "head", [0, 0, 0.5], ONE)], 5)
     mount, notes = mount_from_recording(path, "base_link", "camera_optical_frame",
                                         odom_topic="/tf", axes="optical")
     assert mount is not None and notes == [] and mount.source == "tf_static"
@@ -220,14 +234,7 @@ def test_odometry_topics_of_no_use_are_refused_in_one_line(tmp_path: Path) -> No
     from chair_perception.tools import launch
 
     path = tmp_path / "world"
-    with BagWriter(path) as w:
-        for i in range(5):
-            ns = 1_000_000_000 + i * 100_000_000
-            w.write_raw("/tf", TF_TYPE, tf_message_cdr(
-                [("world", "robot", pose_to_transform([0, 0, 0], [0, 0, 0, 1]))], ns), ns)
-            w.write("/camera/points", make_cloud(
-                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
-                make_header("camera_optical_frame", ns * 1e-9)), ns)
+    tf_frames_recording(path, [], lambda i: [("world", "robot", [0, 0, 0], ONE)], 5)
 
     def detect(*args: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run([sys.executable, "-m", "chair_perception.tools.cli", "detect",
@@ -253,23 +260,12 @@ def test_a_frame_placed_on_tf_static_is_not_moved_by_tf(tmp_path: Path) -> None:
     from chair_perception.io.tf_static import mount_from_recording
 
     path = tmp_path / "stray"
-    optical = [-0.5, 0.5, -0.5, 0.5]
-    one = [0.0, 0.0, 0.0, 1.0]
-    with BagWriter(path) as w:
-        w.write_raw("/tf_static", TF_TYPE, tf_message_cdr([
-            ("camera_link", "camera_optical_frame", pose_to_transform([0, 0, 0], optical))],
-            1_000_000_000), 1_000_000_000)
-        for i in range(3):
-            ns = 1_000_000_000 + i * 100_000_000
-            w.write_raw("/tf", TF_TYPE, tf_message_cdr([
-                ("odom", "base_link", pose_to_transform([0.1 * i, 0, 0], one)),
-                ("base_link", "head", pose_to_transform([0, 0, 1.0], one)),
-                ("head", "camera_link", pose_to_transform([0, 0, 0.1], one)),
-                ("head", "camera_optical_frame", pose_to_transform([0.5, 0, 0.3], optical)),
-            ], ns), ns)
-            w.write("/camera/points", make_cloud(
-                {"x": np.zeros(4), "y": np.zeros(4), "z": np.ones(4)},
-                make_header("camera_optical_frame", ns * 1e-9)), ns)
+    tf_frames_recording(path, [("camera_link", "camera_optical_frame", [0, 0, 0], OPTICAL)],
+                        lambda i: [("odom", "base_link", [0.1 * i, 0, 0], ONE),
+                                   ("base_link", "head", [0, 0, 1.0], ONE),
+                                   ("head", "camera_link", [0, 0, 0.1], ONE),
+                                   ("head", "camera_optical_frame", [0.5, 0, 0.3], OPTICAL)],
+                        3)
     mount, notes = mount_from_recording(path, "base_link", "camera_optical_frame",
                                         odom_topic="/tf", axes="optical")
     assert mount is not None and notes == [] and mount.source == "tf"
