@@ -934,26 +934,17 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
         if chosen[k]:
             continue
         of_type = sorted(t for t, ty in recorded.items() if ty == type_name)
-        if type_name == CLOUD_TYPE and not of_type:
-            from chair_perception.io.depth_image import camera_info_topic, depth_image_topics
-
-            depth = depth_image_topics(path, recorded)
-            if len(depth) > 1:
-                raise BagError(f"{path}: no {type_name} topic and several depth image topics "
-                               f"({', '.join(depth)}); choose one with {flag}")
-            if depth:
-                chosen[k] = depth[0]
-                notes.append(f"clouds from the depth images on {depth[0]} with "
-                             f"{camera_info_topic(recorded, depth[0])} (the recording has no "
-                             f"{type_name} topic; {flag} chooses another)")
-                continue
-        if type_name == ODOM_TYPE and not of_type and recorded.get(TF_TOPIC) == TF_TYPE:
-            chosen[k] = TF_TOPIC
-            notes.append(f"odometry from {TF_TOPIC}, its odom -> robot frame transforms (the "
-                         f"recording has no {ODOM_TYPE} topic; {flag} chooses another)")
+        if not of_type:  # none of the type: what the recording has instead, if anything
+            instead = (_depth_fallback(path, recorded, flag) if type_name == CLOUD_TYPE
+                       else _tf_fallback(recorded, flag))
+            if instead is None:
+                chosen[k] = name  # the contract's: the reader says it is missing
+            else:
+                chosen[k] = instead[0]
+                notes.append(instead[1])
             continue
-        if recorded.get(name) == type_name or not of_type:
-            chosen[k] = name  # the contract's; or none of the type: the reader says so
+        if recorded.get(name) == type_name:
+            chosen[k] = name  # the contract's
             continue
         if len(of_type) > 1:
             raise BagError(f"{path}: no {name} topic of type {type_name} and several "
@@ -962,3 +953,28 @@ def input_topics(path: str | Path, cloud_topic: str | None = None,
         notes.append(f"{type_name.rsplit('/', 1)[-1]} from {of_type[0]} (the recording's only "
                      f"{type_name} topic; {flag} chooses another)")
     return str(chosen[0]), str(chosen[1]), notes
+
+
+def _depth_fallback(path: str | Path, recorded: dict[str, str], flag: str
+                    ) -> tuple[str, str] | None:
+    """For a recording with no PointCloud2 topic: its depth image topic and a note, or
+    None; ``BagError`` when it has several."""
+    from chair_perception.io.depth_image import camera_info_topic, depth_image_topics
+
+    depth = depth_image_topics(path, recorded)
+    if len(depth) > 1:
+        raise BagError(f"{path}: no {CLOUD_TYPE} topic and several depth image topics "
+                       f"({', '.join(depth)}); choose one with {flag}")
+    if not depth:
+        return None
+    return depth[0], (f"clouds from the depth images on {depth[0]} with "
+                      f"{camera_info_topic(recorded, depth[0])} (the recording has no "
+                      f"{CLOUD_TYPE} topic; {flag} chooses another)")
+
+
+def _tf_fallback(recorded: dict[str, str], flag: str) -> tuple[str, str] | None:
+    """For a recording with no Odometry topic: ``/tf`` and a note when it has one."""
+    if recorded.get(TF_TOPIC) != TF_TYPE:
+        return None
+    return TF_TOPIC, (f"odometry from {TF_TOPIC}, its odom -> robot frame transforms (the "
+                      f"recording has no {ODOM_TYPE} topic; {flag} chooses another)")

@@ -152,12 +152,17 @@ class DepthClouds:
                                                                depth.shape[0]))
 
 
+def camera_info_beside(image_topic: str) -> str:
+    """The CameraInfo topic a camera driver publishes beside ``image_topic``:
+    ``<namespace>/camera_info``."""
+    return image_topic.rsplit("/", 1)[0] + "/camera_info"
+
+
 def camera_info_topic(topics: dict[str, str], image_topic: str) -> str | None:
     """The CameraInfo topic of ``image_topic`` among a recording's ``topics`` (name ->
-    type): ``<namespace>/camera_info`` beside it, else the recording's only CameraInfo
-    topic; None when neither is there."""
-    ns = image_topic.rsplit("/", 1)[0]
-    beside = f"{ns}/camera_info"
+    type): :func:`camera_info_beside` it, else the recording's only CameraInfo topic; None
+    when neither is there."""
+    beside = camera_info_beside(image_topic)
     if topics.get(beside) == CAMERA_INFO_TYPE:
         return beside
     infos = [t for t, ty in topics.items() if ty == CAMERA_INFO_TYPE]

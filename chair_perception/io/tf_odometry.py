@@ -13,16 +13,16 @@ joints) are ignored.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from chair_perception.errors import BagError, OdometryError
+from chair_perception.errors import OdometryError
 from chair_perception.io.messages import checked_pose
-from chair_perception.io.tf_names import TF_TOPIC, TF_TYPE
+from chair_perception.io.tf_names import TF_TOPIC
+from chair_perception.io.tf_static import tf_messages
 
 #: The odometry frame of the topic contract (the verifier's ``frame_id``).
 ODOM_FRAME = "odom"
@@ -81,38 +81,8 @@ def first_tf_pose(bag: str | Path, odom_frame: str = ODOM_FRAME,
     among the first ``max_messages`` messages of ``topic``) and its first valid pose; None
     when there is none or the topic cannot be read."""
     tf = TfOdometry(odom_frame)
-    for msg in _tf_messages(bag, max_messages, topic):
+    for msg in tf_messages(bag, topic, max_messages):
         poses, _ = tf.poses(msg)
         if poses and tf.robot_frame is not None:
             return tf.robot_frame, poses[0]
     return None
-
-
-def is_tf_topic(bag: str | Path, topic: str) -> bool:
-    """True when the recording holds ``topic`` as ``tf2_msgs/TFMessage``."""
-    from chair_perception.io.bags import BagReader
-
-    try:
-        with BagReader(bag, topics=[topic], typestore_types=True) as reader:
-            return reader.topics.get(topic) == TF_TYPE
-    except BagError:
-        return False
-
-
-def _tf_messages(bag: str | Path, limit: int, topic: str = TF_TOPIC) -> Iterable[Any]:
-    from chair_perception.io.bags import BagReader
-
-    try:
-        reader = BagReader(bag, topics=[topic], typestore_types=True)
-    except BagError:
-        return
-    with reader:
-        if reader.topics.get(topic) != TF_TYPE:
-            return
-        for seen, m in enumerate(reader.messages()):
-            if seen >= limit:
-                break
-            try:
-                yield reader.deserialize_typestore(m)
-            except BagError:
-                continue

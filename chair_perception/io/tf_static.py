@@ -210,40 +210,48 @@ def body_transforms(bag: str | Path, max_messages: int = BODY_TF_MESSAGES
     :data:`WORLD_FRAMES` (those are the robot's motion: the odometry, a localisation), with
     its first finite rigid transform and how far it moved after. Empty without a readable
     ``/tf``."""
+    out: dict[tuple[str, str], BodyTransform] = {}
+    for msg in tf_messages(bag, limit=max_messages):
+        for ts in getattr(msg, "transforms", []):
+            parent = str(ts.header.frame_id).strip("/")
+            child = str(ts.child_frame_id).strip("/")
+            t = _transform_of(ts.transform)
+            if t is None or not parent or not child or parent in WORLD_FRAMES:
+                continue
+            key = (parent, child)
+            known = out.get(key)
+            if known is None:
+                out[key] = BodyTransform(t)
+                continue
+            d = invert_transform(known.first) @ t
+            angle = math.acos(max(-1.0, min(1.0, (float(np.trace(d[:3, :3])) - 1.0) / 2)))
+            out[key] = dataclasses.replace(
+                known, moved_m=max(known.moved_m, float(np.linalg.norm(d[:3, 3]))),
+                turned_rad=max(known.turned_rad, angle))
+    return out
+
+
+def tf_messages(bag: str | Path, topic: str = TF_TOPIC, limit: int | None = None
+                ) -> Iterator[Any]:
+    """The decodable ``tf2_msgs/TFMessage`` messages (rosbags' typestore classes: rclpy may
+    lack tf2_msgs) among the first ``limit`` (all with None) on ``topic``; nothing when the
+    recording cannot be read or holds ``topic`` with another type."""
     from chair_perception.io.bags import BagReader
 
-    out: dict[tuple[str, str], BodyTransform] = {}
     try:
-        reader = BagReader(bag, topics=[TF_TOPIC], typestore_types=True)
+        reader = BagReader(bag, topics=[topic], typestore_types=True)
     except BagError:
-        return out
+        return
     with reader:
-        if reader.topics.get(TF_TOPIC) != TF_TYPE:
-            return out
+        if reader.topics.get(topic) != TF_TYPE:
+            return
         for seen, m in enumerate(reader.messages()):
-            if seen >= max_messages:
+            if limit is not None and seen >= limit:
                 break
             try:
-                msg = reader.deserialize_typestore(m)
-            except BagError:
+                yield reader.deserialize_typestore(m)
+            except BagError:  # an undecodable message tells nothing
                 continue
-            for ts in getattr(msg, "transforms", []):
-                parent = str(ts.header.frame_id).strip("/")
-                child = str(ts.child_frame_id).strip("/")
-                t = _transform_of(ts.transform)
-                if t is None or not parent or not child or parent in WORLD_FRAMES:
-                    continue
-                key = (parent, child)
-                known = out.get(key)
-                if known is None:
-                    out[key] = BodyTransform(t)
-                    continue
-                d = invert_transform(known.first) @ t
-                angle = math.acos(max(-1.0, min(1.0, (float(np.trace(d[:3, :3])) - 1.0) / 2)))
-                out[key] = dataclasses.replace(
-                    known, moved_m=max(known.moved_m, float(np.linalg.norm(d[:3, 3]))),
-                    turned_rad=max(known.turned_rad, angle))
-    return out
 
 
 def _first_messages(bag: str | Path, topic: str, limit: int | None = None) -> Iterator[Any]:
@@ -423,23 +431,21 @@ def _chain_from(edges: list[tuple[str, str, NDArray[np.float64]]], bases: list[s
 def _odometry_child(bag: str | Path, topic: str) -> str | None:
     """The frame whose pose the odometry gives: an Odometry topic's ``child_frame_id``, or
     the robot frame of odometry taken from ``/tf``."""
-    from chair_perception.io.tf_odometry import first_tf_pose, is_tf_topic
+    from chair_perception.io.tf_odometry import first_tf_pose
 
-    if is_tf_topic(bag, topic):
-        first = first_tf_pose(bag, topic=topic)
-        return None if first is None else first[0]
-    return _first_frame(bag, topic, child=True)
+    first = first_tf_pose(bag, topic=topic)  # (None for a topic that is not /tf-like)
+    return first[0] if first is not None else _first_frame(bag, topic, child=True)
 
 
 def _first_odometry_z(bag: str | Path, topic: str) -> float:
     """The z of the first readable odometry pose (0.0 when there is none)."""
     from chair_perception.errors import OdometryError
     from chair_perception.io.messages import odometry_to_pose
-    from chair_perception.io.tf_odometry import first_tf_pose, is_tf_topic
+    from chair_perception.io.tf_odometry import first_tf_pose
 
-    if is_tf_topic(bag, topic):
-        first = first_tf_pose(bag, topic=topic)
-        return 0.0 if first is None else float(first[1][1][2])
+    first = first_tf_pose(bag, topic=topic)  # (None for a topic that is not /tf-like)
+    if first is not None:
+        return float(first[1][1][2])
     for msg in _first_messages(bag, topic):
         try:
             return float(odometry_to_pose(msg)[1][2])

@@ -100,8 +100,8 @@ class FrameRunner:
         static = self.config.preprocessor.static_base
         wanted = [cloud_topic] if static else [cloud_topic, odom_topic]
         # Depth images as the clouds: their camera_info is read too.
-        depth = depth_source(self.bag, cloud_topic)
-        info_topic = depth[1] if depth is not None else None
+        source = depth_source(self.bag, cloud_topic)
+        depth, info_topic = source if source is not None else (None, None)
         with BagReader(self.bag, topics=wanted + ([info_topic] if info_topic else []),
                        typestore_types=True) as reader:
             topics = reader.topics
@@ -124,9 +124,9 @@ class FrameRunner:
                 except BagError:
                     self._drop("undecodable")
                     continue
-                if m.topic == info_topic:
+                if depth is not None and m.topic == info_topic:
                     try:
-                        depth[0].add_info(msg)  # type: ignore[index]
+                        depth.add_info(msg)
                     except (CloudFormatError, AttributeError):
                         self._drop("bad_camera_info")
                     continue
@@ -152,11 +152,11 @@ class FrameRunner:
                             pipeline.reset()  # time jumped back: a looped recording
                         registrar = CloudRegistrar(self.config.preprocessor)
                     last_cloud_s = stamp_s
-                    if depth is not None and depth[0].intrinsics is None:
+                    if depth is not None and depth.intrinsics is None:
                         self._drop("no_camera_info")  # (none yet, or none usable)
                         continue
                     try:
-                        points = read_xyz(msg) if depth is None else depth[0].points(msg)
+                        points = read_xyz(msg) if depth is None else depth.points(msg)
                     except CloudFormatError:
                         self._drop("bad_cloud")
                         continue

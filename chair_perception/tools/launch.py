@@ -144,10 +144,7 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         if args.loop:
             extra += ["-p", "loop:=true"]
         inputs = _bag_inputs(bag, args)
-        remap = _input_remaps(bag, *inputs)
-        if remap:
-            extra += ["-p", f"remap:=[{','.join(repr(r) for r in remap)}]"]
-        extra += _made_inputs(bag, *inputs)  # depth images as clouds, /tf as odometry
+        extra += _player_inputs(bag, *inputs)
         nodes = [s.name for s in specs]  # the player waits for these, and the recorder
         # ... and for a subscriber on the graph's inputs, not on every recorded topic (a
         # recording of another robot has topics no node takes, and on a full ROS install
@@ -253,8 +250,10 @@ def _depth_topics(args: argparse.Namespace) -> tuple[str, str] | None:
         return None
     if getattr(args, "cloud_topic", None):
         raise ConfigError("--depth-topic and --cloud-topic: the clouds come from one of them")
+    from chair_perception.io.depth_image import camera_info_beside
+
     image = _topic(args, "depth_topic", "")
-    return image, image.rsplit("/", 1)[0] + "/camera_info"
+    return image, camera_info_beside(image)
 
 
 def _live_depth(args: argparse.Namespace) -> list[str]:
@@ -300,16 +299,17 @@ def _bag_inputs(bag: Path, args: argparse.Namespace) -> tuple[str, str]:
     return cloud_topic, odom_topic
 
 
-def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
-    """The player's ``remap`` entries that play a recording's clouds and odometry on the
-    graph's input topics: ``cloud_topic:=/camera/points`` and ``odom_topic:=/odom`` where
-    they differ, and a recorded topic of the graph's input name that is not the input moves
-    aside to ``/recorded/<name>`` (two streams never share a topic). An input the player
-    makes (depth images as clouds, :func:`_made_inputs`; ``/tf`` as odometry) is not
-    remapped. Raises ``ConfigError`` when the recording lacks either topic or holds it with
-    another type."""
+def _player_inputs(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
+    """The player's parameters that play a recording's clouds and odometry on the graph's
+    input topics. ``remap``: ``cloud_topic:=/camera/points`` and ``odom_topic:=/odom``
+    where they differ, and a recorded topic of the graph's input name that is not the input
+    moves aside to ``/recorded/<name>`` (two streams never share a topic). An input the
+    player makes instead: depth images as clouds (``cloud_from_depth``, with the camera_info
+    beside them), ``/tf`` as odometry (``odom_from_tf``). Raises ``ConfigError`` when the
+    recording lacks either topic or holds it with another type."""
     from chair_perception.io.bags import BagReader
-    from chair_perception.io.depth_image import IMAGE_TYPE
+    from chair_perception.io.depth_image import CAMERA_INFO_TYPE, IMAGE_TYPE, camera_info_topic
+    from chair_perception.io.tf_odometry import first_tf_pose
 
     wanted = ((cloud_topic, CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2", IMAGE_TYPE),
               (odom_topic, ODOM_TOPIC, "nav_msgs/msg/Odometry", TF_TYPE))
@@ -320,12 +320,25 @@ def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
         if all(src == dst for src, dst, _, _ in wanted):
             return []  # the graph's own names: the player says what is wrong with it
         raise ConfigError(f"cannot read the topics of {bag}: {exc}") from exc
-    remap = []
+    remap, made = [], []
     for src, dst, type_name, made_from in wanted:
         if src not in recorded:
             raise ConfigError(f"{bag}: no {src} topic (has {', '.join(sorted(recorded))})")
         if recorded[src] == made_from and (made_from != TF_TYPE or src == TF_TOPIC):
             # the player makes the input from it (odometry from /tf alone, not /tf_static)
+            if made_from == IMAGE_TYPE:
+                if camera_info_topic(recorded, src) is None:
+                    raise ConfigError(f"{bag}: {src} holds images but the recording has no "
+                                      f"{CAMERA_INFO_TYPE} topic beside it (or a single "
+                                      "one) for their intrinsics")
+                made += ["-p", f"cloud_from_depth:={src}",
+                         "-p", f"cloud_from_depth_topic:={dst}"]
+            else:
+                if first_tf_pose(bag) is None:
+                    raise ConfigError(f"{bag}: {TF_TOPIC} has no odom -> robot frame "
+                                      "transform in its first 5000 messages to take the "
+                                      "odometry from")
+                made += ["-p", f"odom_from_tf:={dst}"]
             if dst in recorded:
                 remap.append(f"{dst}:=/recorded{dst}")
             continue
@@ -335,31 +348,9 @@ def _input_remaps(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
             remap.append(f"{src}:={dst}")
             if dst in recorded:
                 remap.append(f"{dst}:=/recorded{dst}")
-    return remap
-
-
-def _made_inputs(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
-    """The player's parameters that make the graph's inputs from what the recording has
-    instead: its depth images as ``/camera/points`` (``cloud_from_depth``), its ``/tf`` as
-    ``/odom`` (``odom_from_tf``)."""
-    from chair_perception.io.depth_image import depth_source
-
-    out = []
-    try:
-        depth = depth_source(bag, cloud_topic)
-    except ChairPerceptionError as exc:
-        raise ConfigError(" ".join(str(exc).split())) from exc
-    if depth is not None:
-        out += ["-p", f"cloud_from_depth:={cloud_topic}",
-                "-p", f"cloud_from_depth_topic:={CLOUD_TOPIC}"]
-    if odom_topic == TF_TOPIC:
-        from chair_perception.io.tf_odometry import first_tf_pose
-
-        if first_tf_pose(bag) is None:
-            raise ConfigError(f"{bag}: {TF_TOPIC} has no odom -> robot frame transform in "
-                              "its first 5000 messages to take the odometry from")
-        out += ["-p", f"odom_from_tf:={ODOM_TOPIC}"]
-    return out
+    if remap:
+        made += ["-p", f"remap:=[{','.join(repr(r) for r in remap)}]"]
+    return made
 
 
 def _check_override_names(overrides: list[Path], specs: list[NodeSpec]) -> None:
