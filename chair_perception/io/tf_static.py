@@ -236,39 +236,29 @@ def tf_messages(bag: str | Path, topic: str = TF_TOPIC, limit: int | None = None
     """The decodable ``tf2_msgs/TFMessage`` messages (rosbags' typestore classes: rclpy may
     lack tf2_msgs) among the first ``limit`` (all with None) on ``topic``; nothing when the
     recording cannot be read or holds ``topic`` with another type."""
+    return _first_messages(bag, topic, limit, tf=True)
+
+
+def _first_messages(bag: str | Path, topic: str, limit: int | None = None, *,
+                    tf: bool = False) -> Iterator[Any]:
+    """The decodable messages among the first ``limit`` (all with None) on ``topic``
+    (rclpy's classes; with ``tf``, TFMessages in the typestore's); nothing when the
+    recording cannot be read."""
     from chair_perception.io.bags import BagReader
 
     try:
-        reader = BagReader(bag, topics=[topic], typestore_types=True)
+        reader = BagReader(bag, topics=[topic], typestore_types=tf)
     except BagError:
         return
     with reader:
-        if reader.topics.get(topic) != TF_TYPE:
+        if tf and reader.topics.get(topic) != TF_TYPE:
             return
+        decode = reader.deserialize_typestore if tf else reader.deserialize
         for seen, m in enumerate(reader.messages()):
             if limit is not None and seen >= limit:
                 break
             try:
-                yield reader.deserialize_typestore(m)
-            except BagError:  # an undecodable message tells nothing
-                continue
-
-
-def _first_messages(bag: str | Path, topic: str, limit: int | None = None) -> Iterator[Any]:
-    """The decodable messages among the first ``limit`` (all with None) on ``topic``;
-    nothing when the recording cannot be read."""
-    from chair_perception.io.bags import BagReader
-
-    try:
-        reader = BagReader(bag, topics=[topic])
-    except BagError:
-        return
-    with reader:
-        for seen, m in enumerate(reader.messages()):
-            if limit is not None and seen >= limit:
-                break
-            try:
-                yield reader.deserialize(m)
+                yield decode(m)
             except BagError:  # an undecodable message tells nothing
                 continue
 
