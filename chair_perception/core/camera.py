@@ -49,6 +49,7 @@ from chair_perception.core.config import param, to_mapping, validate
 from chair_perception.errors import ConfigError
 
 _EPS_T = 1e-6
+_TRIANGLE = 4  # scenes.TRIANGLE (a triangle row follows its BOUND row, scenes.BOUND = 5)
 
 
 @dataclass(frozen=True)
@@ -355,12 +356,16 @@ def _border_distance(width: int, height: int) -> NDArray[np.float64]:
 def _cull(primitives: NDArray[np.float64], T_world_optical: NDArray[np.float64],
           camera: CameraModel) -> NDArray[np.float64]:
     """Primitives whose bounding sphere meets the view frustum within range, nearest first
-    (so that the kernel's early-out on the nearest hit so far skips most of them)."""
-    prims = np.ascontiguousarray(primitives, dtype=np.float64)
-    if prims.ndim != 2 or prims.shape[1] < 19:
-        raise ValueError(f"primitives must be (M, 20) packed rows, got {prims.shape}")
-    if len(prims) == 0:
-        return prims
+    (so that the kernel's early-out on the nearest hit so far skips most of them). A ``BOUND``
+    row and the triangle rows after it are kept, dropped and moved as one."""
+    all_prims = np.ascontiguousarray(primitives, dtype=np.float64)
+    if all_prims.ndim != 2 or all_prims.shape[1] < 19:
+        raise ValueError(f"primitives must be (M, 20) packed rows, got {all_prims.shape}")
+    if len(all_prims) == 0:
+        return all_prims
+    heads = all_prims[:, 0] != _TRIANGLE
+    block = np.cumsum(heads) - 1  # each triangle row belongs to the BOUND row before it
+    prims = all_prims if heads.all() else all_prims[heads]
     t_ow = np.linalg.inv(T_world_optical)
     c = prims[:, 1:4] @ t_ow[:3, :3].T + t_ow[:3, 3]
     rad = prims[:, 16]
@@ -384,7 +389,14 @@ def _cull(primitives: NDArray[np.float64], T_world_optical: NDArray[np.float64],
     sel = np.nonzero(keep)[0]
     dist = np.where(finite[sel], np.linalg.norm(c[sel], axis=1) - rr[sel], np.inf)
     order = sel[np.argsort(dist, kind="stable")]
-    return np.ascontiguousarray(prims[order])
+    if len(prims) == len(all_prims):
+        return np.ascontiguousarray(prims[order])
+    rank = np.full(len(prims), -1)
+    rank[order] = np.arange(len(order))
+    row_rank = rank[block]
+    rows = np.nonzero(row_rank >= 0)[0]
+    rows = rows[np.argsort(row_rank[rows], kind="stable")]
+    return np.ascontiguousarray(all_prims[rows])
 
 
 @numba.njit(cache=True, parallel=True, fastmath=False)
@@ -396,7 +408,8 @@ def _cast_kernel(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
     """Nearest intersection of rays ``origin + t dirs[i]`` (unit dirs (N, 3)) with packed
     primitives (M, 20): t (N,) (inf: none within ``max_t``), primitive row (N,) (-1) and
-    |cos| between the ray and the surface normal (N,)."""
+    |cos| between the ray and the surface normal (N,). A ray that misses a ``BOUND`` row's
+    sphere skips the triangle rows it bounds."""
     n = dirs.shape[0]
     m = prims.shape[0]
     t_out = np.full(n, np.inf)
@@ -408,22 +421,24 @@ def _cast_kernel(
         best = max_t
         best_j = -1
         best_cos = 0.0
-        for j in range(m):
+        j = -1
+        while j + 1 < m:
+            j += 1
             kind = int(prims[j, 0])
             cx, cy, cz = prims[j, 1], prims[j, 2], prims[j, 3]
             br = prims[j, 16]
             if kind != 0:
                 # Bounding-sphere culling: skip when the ray misses the sphere or the sphere
-                # lies beyond the nearest hit so far.
+                # lies beyond the nearest hit so far (a BOUND row: with its triangles).
                 lx, ly, lz = cx - ox, cy - oy, cz - oz
                 tca = lx * dx + ly * dy + lz * dz
-                if tca < -br:
-                    continue
                 d2 = lx * lx + ly * ly + lz * lz - tca * tca
-                if d2 > br * br:
+                if tca < -br or d2 > br * br or tca - br > best:
+                    if kind == 5:
+                        j += int(prims[j, 19])
                     continue
-                if tca - br > best:
-                    continue
+            if kind == 5:  # a bound whose sphere the ray meets: on to its triangles
+                continue
             if kind == 0:  # plane through c with normal R[:, 2]
                 nx, ny, nz = prims[j, 6], prims[j, 9], prims[j, 12]
                 den = nx * dx + ny * dy + nz * dz
@@ -502,6 +517,34 @@ def _cast_kernel(
                                 best = t
                                 best_j = j
                                 best_cos = abs(d_par)
+            elif kind == 4:  # triangle: corners c + R[:, a] (Moller-Trumbore)
+                ax, ay, az = cx + prims[j, 4], cy + prims[j, 7], cz + prims[j, 10]
+                e1x, e1y, e1z = prims[j, 5] - prims[j, 4], prims[j, 8] - prims[j, 7], \
+                    prims[j, 11] - prims[j, 10]
+                e2x, e2y, e2z = prims[j, 6] - prims[j, 4], prims[j, 9] - prims[j, 7], \
+                    prims[j, 12] - prims[j, 10]
+                px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+                det = e1x * px + e1y * py + e1z * pz
+                if abs(det) < 1e-15:
+                    continue
+                inv = 1.0 / det
+                sx, sy, sz = ox - ax, oy - ay, oz - az
+                u = (sx * px + sy * py + sz * pz) * inv
+                if u < 0.0 or u > 1.0:
+                    continue
+                qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+                v = (dx * qx + dy * qy + dz * qz) * inv
+                if v < 0.0 or u + v > 1.0:
+                    continue
+                t = (e2x * qx + e2y * qy + e2z * qz) * inv
+                if _EPS_T < t < best:
+                    nx = e1y * e2z - e1z * e2y
+                    ny = e1z * e2x - e1x * e2z
+                    nz = e1x * e2y - e1y * e2x
+                    nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+                    best = t
+                    best_j = j
+                    best_cos = abs(nx * dx + ny * dy + nz * dz) / nn
             else:  # sphere
                 rad = prims[j, 13]
                 px, py, pz = ox - cx, oy - cy, oz - cz

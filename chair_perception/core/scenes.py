@@ -12,7 +12,10 @@ Primitive solids (what the ray caster in ``camera.py`` intersects):
 - ``CYLINDER``: capped cylinder, centre ``center_m``, axis ``rotation[:, 2]`` (any direction),
   ``half_extents_m = (radius, radius, half_length)``;
 - ``SPHERE``: ``half_extents_m = (radius, radius, radius)``. Capsules are a cylinder and two
-  spheres.
+  spheres;
+- ``TRIANGLE``: one face of a mesh: ``center_m`` its centroid, the columns of ``rotation`` its
+  three corners less the centroid (so that a rigid transform moves it as any other solid),
+  ``half_extents_m`` zero. Furniture models from files (``meshes.py``) are triangles.
 
 Chairs come from named design families (:data:`CHAIR_DESIGNS`), split into
 :data:`TRAIN_DESIGNS` and :data:`HELDOUT_DESIGNS` so that a detector can be judged on designs it
@@ -36,6 +39,12 @@ PLANE = 0
 BOX = 1
 CYLINDER = 2
 SPHERE = 3
+TRIANGLE = 4
+#: A packed row of the ray caster's own (never a solid): the bounding sphere of the triangle
+#: rows that follow it, whose number is in column 19 (see :func:`pack_solids`).
+BOUND = 5
+#: Triangles of one object under one packed bounding sphere.
+TRIANGLES_PER_BOUND = 32
 
 #: Columns of a packed primitive row (see :meth:`Scene.packed`).
 PACKED_COLUMNS = 20
@@ -61,7 +70,7 @@ class Solid:
     object_id: int = -1
 
     def __post_init__(self) -> None:
-        if self.kind not in (PLANE, BOX, CYLINDER, SPHERE):
+        if self.kind not in (PLANE, BOX, CYLINDER, SPHERE, TRIANGLE):
             raise ValueError(f"unknown solid kind {self.kind}")
         c = np.asarray(self.center_m, dtype=np.float64).reshape(3)
         r = np.asarray(self.rotation, dtype=np.float64).reshape(3, 3)
@@ -90,6 +99,8 @@ class Solid:
             return float(np.linalg.norm(h))
         if self.kind == CYLINDER:
             return float(math.hypot(h[0], h[2]))
+        if self.kind == TRIANGLE:
+            return float(np.linalg.norm(self.rotation, axis=0).max())
         return float(h[0])
 
     def aabb(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -102,6 +113,9 @@ class Solid:
         elif self.kind == CYLINDER:
             a = self.axis
             ext = np.abs(a) * h[2] + h[0] * np.sqrt(np.clip(1.0 - a * a, 0.0, 1.0))
+        elif self.kind == TRIANGLE:
+            return (self.center_m + self.rotation.min(axis=1),
+                    self.center_m + self.rotation.max(axis=1))
         else:
             ext = np.full(3, h[0])
         return self.center_m - ext, self.center_m + ext
@@ -110,9 +124,12 @@ class Solid:
         """Points (K, 3) on the solid's hull whose bounding box is the solid's, for part boxes.
 
         Boxes give their 8 corners; cylinders points on both rim circles (``n`` each);
-        spheres the 6 axis extremes plus ``n`` points on the equator and two meridians.
+        spheres the 6 axis extremes plus ``n`` points on the equator and two meridians;
+        triangles their corners.
         """
         h = self.half_extents_m
+        if self.kind == TRIANGLE:
+            return self.rotation.T + self.center_m
         if self.kind == BOX:
             signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
             return (signs * h) @ self.rotation.T + self.center_m
@@ -130,8 +147,11 @@ class Solid:
         raise ValueError("a plane has no finite surface samples")
 
     def contains(self, points: ArrayLike, tolerance_m: float = 1e-6) -> NDArray[np.bool_]:
-        """Which points (N, 3) lie inside the solid (planes: on or below the plane)."""
+        """Which points (N, 3) lie inside the solid (planes: on or below the plane; a
+        triangle holds none)."""
         p = np.atleast_2d(np.asarray(points, dtype=np.float64)) - self.center_m
+        if self.kind == TRIANGLE:
+            return np.zeros(len(p), dtype=bool)
         local = p @ self.rotation
         h = self.half_extents_m
         if self.kind == PLANE:
@@ -230,6 +250,13 @@ def make_capsule(p0: ArrayLike, p1: ArrayLike, radius: float,
 
 def make_plane(point: ArrayLike, normal: ArrayLike, reflectance: float = 0.5) -> Solid:
     return Solid(PLANE, np.asarray(point, float), _rotation_to(normal), np.zeros(3), reflectance)
+
+
+def make_triangle(a: ArrayLike, b: ArrayLike, c: ArrayLike, reflectance: float = 0.5) -> Solid:
+    """The triangle of corners ``a``, ``b``, ``c`` (3,) (either side faces the camera)."""
+    corners = np.stack([np.asarray(v, float).reshape(3) for v in (a, b, c)], 1)
+    centre = corners.mean(axis=1)
+    return Solid(TRIANGLE, centre, corners - centre[:, None], np.zeros(3), reflectance)
 
 
 def _bar(p0: ArrayLike, p1: ArrayLike, thickness: float, round_: bool, refl: float) -> Solid:
@@ -1070,23 +1097,75 @@ class Scene:
     def packed(self) -> NDArray[np.float64]:
         """Primitive table (M, 20) float64 for the ray caster, one row a solid:
         kind, centre (3), rotation row-major (9), half extents (3), bounding radius,
-        reflectance, object id, 0."""
+        reflectance, object id, 0 (a ``BOUND`` row: the number of triangle rows after it)."""
         return pack_solids(self.solids)
 
 
 def pack_solids(solids: Sequence[Solid]) -> NDArray[np.float64]:
     """Primitive table (M, 20) float64 of ``solids`` for the ray caster (see
-    :meth:`Scene.packed` for the columns)."""
-    rows = np.zeros((len(solids), PACKED_COLUMNS))
-    for i, s in enumerate(solids):
-        rows[i, 0] = s.kind
-        rows[i, 1:4] = s.center_m
-        rows[i, 4:13] = s.rotation.reshape(-1)
-        rows[i, 13:16] = s.half_extents_m
-        rows[i, 16] = s.bounding_radius()
-        rows[i, 17] = s.reflectance
-        rows[i, 18] = s.object_id
-    return rows
+    :meth:`Scene.packed` for the columns).
+
+    Each run of triangles of one object is packed in groups of up to
+    :data:`TRIANGLES_PER_BOUND` neighbours, each group after a ``BOUND`` row of its bounding
+    sphere, so that a ray that misses the sphere skips the group.
+    """
+    rows: list[NDArray[np.float64]] = []
+    i = 0
+    while i < len(solids):
+        s = solids[i]
+        if s.kind != TRIANGLE:
+            rows.append(_packed_row(s))
+            i += 1
+            continue
+        j = i
+        while j < len(solids) and solids[j].kind == TRIANGLE \
+                and solids[j].object_id == s.object_id:
+            j += 1
+        rows.extend(_packed_triangles(solids[i:j]))
+        i = j
+    return np.array(rows).reshape(-1, PACKED_COLUMNS)
+
+
+def _packed_row(s: Solid) -> NDArray[np.float64]:
+    row = np.zeros(PACKED_COLUMNS)
+    row[0] = s.kind
+    row[1:4] = s.center_m
+    row[4:13] = s.rotation.reshape(-1)
+    row[13:16] = s.half_extents_m
+    row[16] = s.bounding_radius()
+    row[17] = s.reflectance
+    row[18] = s.object_id
+    return row
+
+
+def _packed_triangles(triangles: Sequence[Solid]) -> list[NDArray[np.float64]]:
+    """``BOUND`` rows, each followed by the triangles it bounds: neighbours in space, grouped
+    along a recursive split of the centroids at their widest axis."""
+    rows = [_packed_row(t) for t in triangles]
+    centres = np.array([t.center_m for t in triangles])
+    corners = np.concatenate([t.surface_samples() for t in triangles]).reshape(-1, 3, 3)
+    out: list[NDArray[np.float64]] = []
+    stack = [np.arange(len(triangles))]
+    while stack:
+        idx = stack.pop()
+        if len(idx) > TRIANGLES_PER_BOUND:
+            c = centres[idx]
+            axis = int(np.argmax(c.max(0) - c.min(0)))
+            order = idx[np.argsort(c[:, axis], kind="stable")]
+            half = len(order) // 2
+            stack.extend((order[half:], order[:half]))
+            continue
+        pts = corners[idx].reshape(-1, 3)
+        centre = 0.5 * (pts.min(0) + pts.max(0))
+        bound = np.zeros(PACKED_COLUMNS)
+        bound[0] = BOUND
+        bound[1:4] = centre
+        bound[16] = float(np.linalg.norm(pts - centre, axis=1).max())
+        bound[18] = triangles[0].object_id
+        bound[19] = len(idx)
+        out.append(bound)
+        out.extend(rows[k] for k in idx)
+    return out
 
 
 def _room(rng: np.random.Generator, center: tuple[float, float],
@@ -1302,6 +1381,50 @@ def scene_random(rng: np.random.Generator, designs: Sequence[str]) -> Scene:
     yaw = _facing(start[0], start[1], *scene.focus_xy) + _u(rng, -0.3, 0.3)
     return Scene(scene.name, scene.room_solids, scene.furniture, (start[0], start[1], yaw),
                  scene.focus_xy, scene.room_center_xy, scene.room_half_m, scene.overlap_exempt)
+
+
+def scene_of_furniture(name: str, rng: np.random.Generator, chairs: Sequence[Assembly],
+                       table: Assembly | None = None,
+                       others: Sequence[Assembly] = ()) -> Scene:
+    """A room with given furniture (models read from files, see ``meshes.py``): the table,
+    when there is one, 3.4–4.2 m ahead with the chairs around it facing it (seat fronts from
+    5 cm under its top to 40 cm out); without a table the chairs stand 2.4–4.5 m ahead, any
+    way round. The others go anywhere that is free. Furniture that does not fit is left out
+    (the first chair always fits or this raises ``RuntimeError``)."""
+    lay = _Layout(rng, (2.8, 0.0), (4.5, 3.5))
+
+    def anywhere() -> tuple[float, float, float]:
+        return _u(rng, 1.8, 6.8), _u(rng, -3.0, 3.0), _u(rng, -math.pi, math.pi)
+
+    if table is None:
+        for k, chair in enumerate(chairs):
+            lay.add(chair, lambda: (_u(rng, 2.4, 4.5), _u(rng, -1.2, 1.2),
+                                    _u(rng, -math.pi, math.pi)), required=k == 0)
+    else:
+        t = lay.add(table, _jitter(rng, _u(rng, 3.4, 4.2), _u(rng, -0.3, 0.3), 0.0, 0.05,
+                                   math.pi), required=True)
+        tx, ty = float(t.truth.position_m[0]), float(t.truth.position_m[1])
+        to_table = rotation_z(-t.truth.yaw_rad)[:2, :2]
+        half = np.asarray(table.footprint.half_xy)
+        base = _u(rng, -math.pi, math.pi)
+        for k, chair in enumerate(chairs):
+            front = chair.footprint.center_xy[0] + chair.footprint.half_xy[0]
+            out = _u(rng, -0.05, 0.4)
+
+            def sample(k: int = k, front: float = front, out: float = out
+                       ) -> tuple[float, float, float]:
+                a = base + 2.0 * math.pi * k / len(chairs) + _u(rng, -0.3, 0.3)
+                d = to_table @ np.array([math.cos(a), math.sin(a)])  # in the table's axes
+                edge = float(min(half[0] / max(abs(d[0]), 1e-9),
+                                 half[1] / max(abs(d[1]), 1e-9)))
+                r = edge + front + out
+                x, y = tx + r * math.cos(a), ty + r * math.sin(a)
+                return x, y, _facing(x, y, tx, ty) + _u(rng, -0.3, 0.3)
+
+            lay.add(chair, sample, exempt_ids=(t.truth.object_id,), required=k == 0)
+    for item in others:
+        lay.add(item, anywhere)
+    return _finish(name, rng, lay, (0.0, _u(rng, -0.3, 0.3), _u(rng, -0.1, 0.1)))
 
 
 SCENE_BUILDERS: dict[str, Callable[[np.random.Generator, Sequence[str]], Scene]] = {
