@@ -156,3 +156,19 @@ def test_a_recording_of_chairs_scores_as_its_lines(tmp_path: Path) -> None:
     with BagWriter(empty) as w:
         w.add_topic("/odom", "nav_msgs/msg/Odometry")
     assert main(["evaluate", str(empty), "--truth", str(rec)]) == 2
+
+
+def test_parts_of_a_chair_without_part_boxes_are_not_scored() -> None:
+    """A furniture model's truth has no part boxes: its reported parts are neither right nor
+    wrong, and the chair itself is scored as any other."""
+    gt = truth()
+    bare = ObjectTruth(1, "chair", "mesh/x", [2.0, 0.0, 0.45], 0.5, ())
+    gt = GroundTruth(gt.scene, gt.seed, gt.camera, gt.mount_xyz, gt.mount_rpy,
+                     (bare, gt.objects[1]), gt.frames)
+    leg = {"type": "leg", "center": [2.33, 0.2, 0.3], "size": [0.03, 0.03, 0.3], "yaw": 0.0,
+           "probability": 0.9}
+    lines = [line(1.0 + 0.1 * k, [{"position": [2.12, 0.0, 0.45], "yaw": 0.5, "score": 5,
+                                   "parts": [leg]}]) for k in range(20)]
+    s = evaluate_scene("s", lines, gt).summary()
+    assert s["in_view_recall"] == 1.0 and s["precision"] == 1.0
+    assert s["parts"] == {}

@@ -24,7 +24,8 @@ chairs and true chairs are paired (Hungarian, seat-centre distance at most
 - chairs still known at the end: of the chairs that were in view long enough, the share paired
   in the last line;
 - parts: the reported parts of paired chairs against the true part boxes (a leg within 8 cm
-  horizontally, a seat within 10 cm, a back within 15 cm): precision and recall by type.
+  horizontally, a seat within 10 cm, a back within 15 cm): precision and recall by type (not
+  scored for a chair whose truth has no part boxes, a furniture model's).
 """
 
 from __future__ import annotations
@@ -310,7 +311,9 @@ def evaluate_scene(
                 abs(math.degrees(math.remainder(yaw - true_yaw[c], 2 * math.pi)))
             )
             first_detected.setdefault(chair_ids[c], k)
-            if "parts" in reported[r]:  # a /chairs PoseArray has none: nothing to score
+            # A /chairs PoseArray has no parts, a chair modelled as a mesh no part boxes:
+            # nothing to score.
+            if "parts" in reported[r] and chairs[c].parts:
                 _match_parts(score, list(reported[r]["parts"]), chairs[c].transformed(t))
         last_pairs = set(paired_truth)
     for j, cid in enumerate(chair_ids):
