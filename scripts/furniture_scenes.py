@@ -19,7 +19,9 @@ What is taken from a library, by the catalogue's names and sizes:
   ``--armchairs`` adds armchairs of those sizes;
 - tables: a name with "table" (not table tennis, football, pool, bedside, changing or
   dressing tables, not a fan or a tablet), 0.40–0.80 m high, at least 0.5 m across;
-- stools: a name with "stool".
+- stools: a name with "stool", 0.40–1.20 m high, at most 0.70 m across.
+
+A model that cannot be read (no opaque face, no size, no seat) is left out with a warning.
 
 Each scene draws its furniture with its own seed: one scene in three has chairs alone (one
 to three), the others a table (two chairs in three, the coffee tables aside) with two to
@@ -32,6 +34,7 @@ upward faces at the seat height, 2 cm under them) and which has no part boxes.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import sys
@@ -44,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from chair_perception.core.camera import CameraModel
-from chair_perception.core.meshes import mesh_assembly, normalised, read_obj
+from chair_perception.core.meshes import TriangleMesh, mesh_assembly, normalised, read_obj
 from chair_perception.core.robot import RobotConfig
 from chair_perception.core.scenes import Assembly, scene_of_furniture
 from chair_perception.core.simulation import SimConfig, Simulator
@@ -67,11 +70,20 @@ class Model:
     seat_m: float | None
     rotation: tuple[float, ...] | None
 
+    def mesh(self) -> TriangleMesh:
+        """The model in the furniture frame (read once)."""
+        return _mesh(self.obj, self.size_m, self.rotation)
+
     def assembly(self, reflectance: float) -> Assembly:
-        rot = None if self.rotation is None else np.array(self.rotation).reshape(3, 3)
-        mesh = normalised(read_obj(self.obj), self.size_m, rot)
-        return mesh_assembly(mesh, self.kind, f"mesh/{self.key}", seat_height_m=self.seat_m,
-                             reflectance=reflectance)
+        return mesh_assembly(self.mesh(), self.kind, f"mesh/{self.key}",
+                             seat_height_m=self.seat_m, reflectance=reflectance)
+
+
+@functools.cache
+def _mesh(obj: Path, size_m: tuple[float, float, float],
+          rotation: tuple[float, ...] | None) -> TriangleMesh:
+    rot = None if rotation is None else np.array(rotation).reshape(3, 3)
+    return normalised(read_obj(obj), size_m, rot)
 
 
 def _entries(text: str) -> dict[int, dict[str, str]]:
@@ -91,7 +103,7 @@ def _kind(e: dict[str, str], armchairs: bool) -> str | None:
     except (KeyError, ValueError):
         return None
     seat = float(e["dropOnTopElevation"]) / 100.0 if "dropOnTopElevation" in e else None
-    if re.search(r"chair", name, re.I):
+    if re.search(r"chairs?\b", name, re.I):
         is_arm = re.search(r"arm", name, re.I) is not None
         if NOT_CHAIRS.search(name) and not (armchairs and is_arm
                                             and not re.search(r"ottoman", name, re.I)):
@@ -99,16 +111,17 @@ def _kind(e: dict[str, str], armchairs: bool) -> str | None:
         if seat is None or not 0.38 <= seat <= 0.56 or not 0.70 <= h <= 1.25:
             return None
         return "chair" if w <= 0.70 and d <= 0.80 else None
-    if re.search(r"stool", name, re.I):
-        return "stool"
-    if re.search(r"table", name, re.I) and not NOT_TABLES.search(name):
+    if re.search(r"\bstools?\b", name, re.I):
+        return "stool" if 0.40 <= h <= 1.20 and max(w, d) <= 0.70 else None
+    if re.search(r"\btables?\b", name, re.I) and not NOT_TABLES.search(name):
         return "table" if 0.40 <= h <= 0.80 and max(w, d) >= 0.5 else None
     return None
 
 
 def read_library(path: Path, into: Path, armchairs: bool) -> list[Model]:
-    """The chairs, tables and stools of one ``.sh3f`` library (unpacked under ``into``)."""
-    folder = into / path.stem
+    """The chairs, tables and stools of one ``.sh3f`` library (unpacked into the new folder
+    ``into``), each read once to check it."""
+    folder = into
     with zipfile.ZipFile(path) as z:
         z.extractall(folder)
     models = []
@@ -123,8 +136,15 @@ def read_library(path: Path, into: Path, armchairs: bool) -> list[Model]:
             else None
         seat = float(e["dropOnTopElevation"]) / 100.0 if "dropOnTopElevation" in e else None
         size = tuple(float(e[k]) / 100.0 for k in ("width", "depth", "height"))
-        models.append(Model(f"{path.stem}#{number}", e["name"], kind, obj,
-                            (size[0], size[1], size[2]), seat, rot))
+        model = Model(f"{path.stem}#{number}", e["name"], kind, obj,
+                      (size[0], size[1], size[2]), seat, rot)
+        try:
+            model.assembly(0.5)
+        except ValueError as exc:
+            print(f"furniture_scenes: {model.key} ({model.name}) left out: {exc}",
+                  file=sys.stderr)
+            continue
+        models.append(model)
     return models
 
 
@@ -153,8 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     camera = CameraModel().with_noise(args.noise_scale, ideal=args.ideal)
     with tempfile.TemporaryDirectory() as tmp:
-        models = [m for lib in args.libraries for m in read_library(lib, Path(tmp),
-                                                                    args.armchairs)]
+        models = [m for i, lib in enumerate(args.libraries)
+                  for m in read_library(lib, Path(tmp) / f"{i}_{lib.stem}", args.armchairs)]
         chairs = [m for m in models if m.kind == "chair"]
         tables = [m for m in models if m.kind == "table"]
         stools = [m for m in models if m.kind == "stool"]
@@ -180,13 +200,14 @@ def main(argv: list[str] | None = None) -> int:
                 table = pick(dining if dining and rng.random() < 2 / 3 else tables)
                 n_chairs = int(rng.integers(2, 5))
             seats = [pick(chairs) for _ in range(n_chairs)]
-            others = [pick(stools if stools and rng.random() < 0.5 else tables)
-                      for _ in range(int(rng.integers(0, 3)))]
+            others = [pick(stools if not tables or (stools and rng.random() < 0.5)
+                           else tables)
+                      for _ in range(int(rng.integers(0, 3)) if stools or tables else 0)]
             name = f"mesh_{i:02d}"
             scene = scene_of_furniture(name, rng, seats, table, others)
             frames = args.frames
             sim = Simulator(scene, camera, RobotConfig(), np.random.default_rng(seed + 1),
-                            SimConfig(duration_s=frames / 15.0 + 1e-6), seed=seed)
+                            SimConfig(duration_s=max(frames / 15.0 + 1e-6, 0.1)), seed=seed)
             folder = args.out / name
             designs = sorted({o.design for o in scene.objects})
             write_simulator(sim, folder, frames=frames, overwrite=True,

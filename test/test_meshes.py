@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from chair_perception.core import meshes
-from chair_perception.core.camera import CameraModel, _cull
+from chair_perception.core.camera import CameraModel, _cast_kernel, _cull
 from chair_perception.core.scenes import (
     BOUND,
+    LEAF_BOUND,
     TRIANGLE,
     TRIANGLES_PER_BOUND,
     make_box,
@@ -40,10 +41,12 @@ def box_obj(lo, hi, first: int = 1) -> tuple[list[str], list[str]]:
 
 def chair_obj(path, glass: bool = False) -> None:
     """A simple chair as a Sweet Home 3D model: y up, its front towards +z, centimetres;
-    four 4 cm legs, a 45 cm high seat, a back on the -z side (and a glass pane in front)."""
+    40 cm wide (x), 36 deep (z), four 4 cm legs, a 45 cm high seat, a back on the -z side,
+    one arm, on the sitter's right (-x, facing +z), and with ``glass`` a pane in front."""
     vs, fs = [], []
-    parts = [((sx, 0, sz), (sx + 4, 45, sz + 4)) for sx in (-20, 16) for sz in (-20, 16)]
-    parts += [((-20, 45, -20), (20, 49, 20)), ((-20, 49, -20), (20, 90, -17))]
+    parts = [((sx, 0, sz), (sx + 4, 45, sz + 4)) for sx in (-20, 16) for sz in (-18, 14)]
+    parts += [((-20, 45, -18), (20, 49, 18)), ((-20, 49, -18), (20, 90, -15)),
+              ((-20, 60, -15), (-17, 64, 14))]
     for lo, hi in parts:
         v, f = box_obj(lo, hi, len(vs) + 1)
         vs += v
@@ -74,41 +77,83 @@ def test_triangles_of_a_box_cast_as_the_box() -> None:
     assert np.all(got.reflectance[got.hit] == 0.7)
 
 
+def _mixed_solids(seed: int) -> list:
+    """A plane, and runs of small triangles of two objects (one in front of a camera at the
+    origin looking along +z, one behind it) with a sphere and a box between the runs."""
+    rng = np.random.default_rng(seed)
+    solids = [make_plane((0, 0, 6), (0, 0, -1))]
+    for run, n in enumerate((1, 120, 37, 70)):
+        sign = 1 if run % 2 == 0 else -1
+        for _ in range(n):
+            p = rng.uniform([-1, -1, 2], [1, 1, 4]) * sign
+            solids.append(make_triangle(p, p + rng.normal(0, 0.15, 3),
+                                        p + rng.normal(0, 0.15, 3)).with_object(run % 2))
+        solids += [make_sphere(rng.uniform([-1, -1, 2], [1, 1, 4]), 0.1),
+                   make_box(rng.uniform([-1, -1, 2], [1, 1, 4]), (0.2, 0.3, 0.1))]
+    return solids
+
+
+def _held(packed: np.ndarray, i: int) -> np.ndarray:
+    return packed[i + 1:i + 1 + int(packed[i, 19])]
+
+
+def _corners(rows: np.ndarray) -> np.ndarray:
+    return np.stack([rows[:, 1:4] + rows[:, 4 + a:13:3] for a in range(3)], 1).reshape(-1, 3)
+
+
 def test_triangles_pack_under_bounds_that_hold_them_and_cull_as_one() -> None:
-    rng = np.random.default_rng(3)
-    tris = []
-    for k in range(200):  # object 0 in front of the camera, object 1 behind it
-        p = rng.uniform([-1, -1, 2], [1, 1, 4]) * (1 if k < 100 else -1)
-        tris.append(make_triangle(p, p + rng.normal(0, 0.05, 3), p + rng.normal(0, 0.05, 3))
-                    .with_object(k // 100))
-    solids = [make_plane((0, 0, 6), (0, 0, -1)), *tris[:100], make_sphere((0, 0, 3), 0.2),
-              *tris[100:]]
-    packed = pack_solids(solids)
+    packed = pack_solids(_mixed_solids(3))
     kinds = packed[:, 0]
-    assert (kinds == TRIANGLE).sum() == 200
-    heads = np.nonzero(kinds == BOUND)[0]
-    for h in heads:
-        n = int(packed[h, 19])
-        assert 1 <= n <= TRIANGLES_PER_BOUND
-        rows = packed[h + 1:h + 1 + n]
-        assert np.all(rows[:, 0] == TRIANGLE) and np.all(rows[:, 18] == packed[h, 18])
-        corners = np.stack([rows[:, 1:4] + rows[:, 4 + a:13:3] for a in range(3)], 1)
-        dist = np.linalg.norm(corners.reshape(-1, 3) - packed[h, 1:4], axis=1)
-        assert dist.max() <= packed[h, 16] + 1e-12
-    assert sum(int(packed[h, 19]) for h in heads) == 200
-    # The frustum cull keeps each bound with its own triangles and only them.
+    assert (kinds == TRIANGLE).sum() == 228
+    outer = np.nonzero(kinds == BOUND)[0]
+    assert len(outer) == 4  # one a run of one object's triangles
+    for h in outer:
+        rows = _held(packed, h)
+        assert np.all(np.isin(rows[:, 0], (LEAF_BOUND, TRIANGLE)))
+        assert np.all(rows[:, 18] == packed[h, 18])
+        tri = rows[rows[:, 0] == TRIANGLE]
+        assert np.linalg.norm(_corners(tri) - packed[h, 1:4], axis=1).max() \
+            <= packed[h, 16] + 1e-12
+        i = 0
+        while i < len(rows):  # leaf after leaf, each with its own triangles
+            assert rows[i, 0] == LEAF_BOUND
+            leaf = _held(rows, i)
+            assert 1 <= len(leaf) <= TRIANGLES_PER_BOUND and np.all(leaf[:, 0] == TRIANGLE)
+            assert np.linalg.norm(_corners(leaf) - rows[i, 1:4], axis=1).max() \
+                <= rows[i, 16] + 1e-12
+            i += 1 + len(leaf)
+    # The frustum cull keeps each bound with all it holds, and drops what is behind.
     kept = _cull(packed, IDENTITY, CameraModel())
     i = 0
     while i < len(kept):
-        if kept[i, 0] == BOUND:
-            n = int(kept[i, 19])
-            assert np.all(kept[i + 1:i + 1 + n, 0] == TRIANGLE)
-            i += n + 1
-        else:
-            assert kept[i, 0] != TRIANGLE
-            i += 1
-    assert (kept[:, 0] == TRIANGLE).sum() == 100
+        assert kept[i, 0] not in (TRIANGLE, LEAF_BOUND)
+        i += 1 + (len(_held(kept, i)) if kept[i, 0] == BOUND else 0)
     assert set(kept[kept[:, 0] == TRIANGLE, 18].tolist()) == {0}
+    assert (kept[:, 0] == TRIANGLE).sum() == 1 + 37
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bounds_change_no_pixel_against_every_triangle_tested(seed: int) -> None:
+    """The kernel with the bound rows (skipping what a missed sphere holds) against the same
+    rows without them (every triangle tested), from poses that see all, part or none."""
+    cam = CameraModel(width=64, height=48)
+    packed = pack_solids(_mixed_solids(seed))
+    flat = packed[~np.isin(packed[:, 0], (BOUND, LEAF_BOUND))]
+    dirs = cam.ray_directions().reshape(-1, 3)
+    seen = 0
+    for yaw in (0.0, 0.4, 1.2, math.pi):
+        rot = rotation_y(yaw)
+        d = np.ascontiguousarray(dirs @ rot.T)
+        origin = np.array([0.3 * yaw, -0.2, 0.1 * yaw])
+        t1, i1, c1 = _cast_kernel(origin, d, packed, 20.0)
+        t2, i2, c2 = _cast_kernel(origin, d, flat, 20.0)
+        hit = np.isfinite(t1)
+        np.testing.assert_array_equal(hit, np.isfinite(t2))
+        np.testing.assert_array_equal(packed[i1[hit], 18], flat[i2[hit], 18])
+        np.testing.assert_array_equal(t1[hit], t2[hit])
+        np.testing.assert_array_equal(c1[hit], c2[hit])
+        seen += int(np.any(packed[i1[hit], 0] == TRIANGLE))
+    assert seen >= 2  # the triangles in front, and those behind when turned round
 
 
 def test_a_ray_through_a_bound_finds_the_nearest_triangle_behind_another_object() -> None:
@@ -121,23 +166,51 @@ def test_a_ray_through_a_bound_finds_the_nearest_triangle_behind_another_object(
         assert hits.range_m[10, 10] == pytest.approx(2.0)
 
 
-def test_read_obj_splits_polygons_and_drops_glass(tmp_path) -> None:
+def test_read_obj_splits_polygons_and_marks_glass(tmp_path) -> None:
     path = tmp_path / "chair.obj"
     chair_obj(path, glass=True)
     mesh = meshes.read_obj(path)
-    assert len(mesh.triangles) == 6 * 6 * 2  # six boxes of six quads; the pane dropped
-    lo, hi = mesh.bounds()
-    np.testing.assert_allclose(lo, (-20, 0, -20))
-    np.testing.assert_allclose(hi, (20, 90, 20))
+    assert len(mesh.triangles) == 8 * 6 * 2  # eight boxes of six quads, the pane's two
+    assert mesh.opaque.sum() == 7 * 6 * 2  # the pane is glass: not seen ...
+    assert len(meshes.mesh_solids(mesh)) == 7 * 6 * 2
+    lo, hi = mesh.bounds()  # ... but part of the model's size
+    np.testing.assert_allclose(lo, (-20, 0, -18))
+    np.testing.assert_allclose(hi, (20, 90, 31))
+    sized = meshes.normalised(mesh, (0.40, 0.49, 0.90))
+    lo, hi = sized.bounds()
+    np.testing.assert_allclose(hi - lo, (0.49, 0.40, 0.90), atol=1e-12)
+
+
+def test_a_concave_polygon_is_not_filled_in(tmp_path) -> None:
+    """An L-shaped face listed from a corner whose fan would cover the L's missing square."""
+    path = tmp_path / "l.obj"
+    corners = [(2, 1), (1, 1), (1, 2), (0, 2), (0, 0), (2, 0)]
+    path.write_text("".join(f"v {x} {y} 0\n" for x, y in corners) + "f 1 2 3 4 5 6\n")
+    mesh = meshes.read_obj(path)
+    c = mesh.corners
+    area = 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
+    assert len(mesh.triangles) == 4 and area.sum() == pytest.approx(3.0)
+    assert np.all(area > 0)
+    # No triangle covers the missing square's centre (1.5, 1.5).
+    cam = CameraModel(width=5, height=5, hfov_deg=1.0, vfov_deg=1.0)
+    T = np.eye(4)
+    T[:3, 3] = (1.5, 1.5, -3.0)
+    assert not cam.cast(pack_solids(meshes.mesh_solids(mesh)), T).hit.any()
+    T[:3, 3] = (0.5, 1.5, -3.0)
+    assert cam.cast(pack_solids(meshes.mesh_solids(mesh)), T).hit.all()
 
 
 @pytest.mark.parametrize("text, error", [
-    ("v 0 0 0\nv 1 0 0\nf 1 2 3\n", "does not exist"),
+    ("v 0 0 0\nv 1 0 0\nf 1 2 3\n", "refers to vertex 3 of 2"),
     ("v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no opaque face"),
+    ("v 0 0\n", "bad.obj:1: cannot read"),
+    ("v 0 0 0\nf 1 x 1\n", "bad.obj:2: cannot read"),
+    ("mtllib m.mtl\nusemtl glass\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "no opaque face"),
 ])
 def test_read_obj_refuses_broken_files(tmp_path, text: str, error: str) -> None:
     path = tmp_path / "bad.obj"
     path.write_text(text)
+    (tmp_path / "M.MTL").write_text("newmtl glass\nd 0.1\n")  # found whatever its case
     with pytest.raises(ValueError, match=error):
         meshes.read_obj(path)
 
@@ -145,26 +218,34 @@ def test_read_obj_refuses_broken_files(tmp_path, text: str, error: str) -> None:
 def test_normalised_model_is_sized_on_the_floor_facing_x_with_its_seat_centre(tmp_path):
     path = tmp_path / "chair.obj"
     chair_obj(path)
-    mesh = meshes.normalised(meshes.read_obj(path), (0.40, 0.40, 0.90))
-    lo, hi = mesh.bounds()
-    np.testing.assert_allclose(lo, (-0.2, -0.2, 0.0), atol=1e-12)
-    np.testing.assert_allclose(hi, (0.2, 0.2, 0.9), atol=1e-12)
+    mesh = meshes.normalised(meshes.read_obj(path), (0.40, 0.36, 0.90))
+    lo, hi = mesh.bounds()  # width across (y), depth front to back (x)
+    np.testing.assert_allclose(lo, (-0.18, -0.2, 0.0), atol=1e-12)
+    np.testing.assert_allclose(hi, (0.18, 0.2, 0.9), atol=1e-12)
     # The back (model -z) is behind the seat: at -x in the furniture frame.
-    back = mesh.vertices[mesh.vertices[:, 2] > 0.6]
-    assert np.all(back[:, 0] < -0.16)
+    back = mesh.vertices[mesh.vertices[:, 2] > 0.66]
+    assert np.all(back[:, 0] < -0.14)
     assert meshes.chair_faces_front(mesh, 0.49)
+    # Not mirrored: the arm on the sitter's right (model -x) is on the right of a sitter
+    # facing +x (y < 0).
+    arm = mesh.vertices[(mesh.vertices[:, 2] > 0.59) & (mesh.vertices[:, 2] < 0.65)]
+    assert np.all(arm[:, 1] < -0.16)
     # The seat's top is at 49 cm; its centre 2 cm under it, at the middle of the seat.
     centre = meshes.seat_centre(mesh, 0.49)  # (the back's foot at 49 cm pulls it 1 cm back)
     np.testing.assert_allclose(centre, (0.0, 0.0, 0.47), atol=0.015)
     assert centre[2] == pytest.approx(0.47)
+    # The seat's underside at 45 cm, as large as its top, is not taken for it.
+    assert meshes.seat_centre(mesh, 0.47)[2] == pytest.approx(0.47)
     np.testing.assert_allclose(meshes.seat_centre(mesh), centre, atol=1e-9)
     # A catalogue rotation is applied before the sizing: a model lying on its back.
     lying = meshes.read_obj(path).transformed(np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]))
-    upright = meshes.normalised(lying, (0.40, 0.40, 0.90),
+    upright = meshes.normalised(lying, (0.40, 0.36, 0.90),
                                 np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]]))
     np.testing.assert_allclose(upright.vertices, mesh.vertices, atol=1e-12)
     with pytest.raises(ValueError, match="cannot be sized"):
         meshes.normalised(meshes.read_obj(path), (0.4, 0.0, 0.9))
+    with pytest.raises(ValueError, match="must differ"):
+        meshes.normalised(meshes.read_obj(path), (0.4, 0.4, 0.9), up_axis="z", front_axis="z")
 
 
 def test_a_mesh_chair_is_seen_and_in_view_in_a_simulated_room(tmp_path) -> None:
@@ -187,13 +268,22 @@ def test_a_mesh_chair_is_seen_and_in_view_in_a_simulated_room(tmp_path) -> None:
             dx, dy = t.position_m[:2] - o.position_m[:2]
             to_table = math.atan2(dy, dx)
             assert abs(math.remainder(o.yaw_rad - to_table, 2 * math.pi)) < 0.35
-    sim = Simulator(scene, CameraModel(), rng=np.random.default_rng(0),
-                    config=SimConfig(duration_s=2.0))
+    exact = CameraModel().with_noise(0.0, ideal=True)
+    sim = Simulator(scene, exact, rng=np.random.default_rng(0), config=SimConfig(duration_s=2.0))
     frame = sim.frame(0)
-    assert chair_truth.object_id in frame.in_view or t.object_id in frame.in_view
-    seen = set(np.unique(frame.object_ids[frame.object_ids >= 0]).tolist())
-    assert seen >= {o.object_id for o in scene.objects if o.object_id in frame.in_view}
-    assert np.isfinite(frame.points_optical).any()
+    assert t.object_id in frame.in_view
+    # The pixels of each piece lie on it (an exact camera): inside its placed footprint,
+    # from the floor to its top.
+    T = frame.true_T_world_base @ sim.T_base_optical
+    pts = frame.points_optical.reshape(-1, 3).astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    ids = frame.object_ids.reshape(-1)
+    for f in scene.furniture:
+        mine = pts[(ids == f.truth.object_id) & np.isfinite(pts).all(1)]
+        if f.truth.object_id not in frame.in_view:
+            continue
+        assert len(mine) > 20
+        assert f.footprint.distance_to(mine[:, :2]).max() < 1e-4
+        assert -1e-4 < mine[:, 2].min() and mine[:, 2].max() < 0.9001
 
 
 def test_furniture_scenes_script_makes_recordings_from_a_library(tmp_path, capsys,
@@ -235,6 +325,18 @@ def test_furniture_scenes_script_makes_recordings_from_a_library(tmp_path, capsy
     assert mod.main([str(lib), "--list"]) == 0
     listed = capsys.readouterr().out.split("\n")
     assert [line.split()[0] for line in listed if line] == ["chair", "table"]
+    # A broken model is left out with a warning; chairs alone (no table, no stool) do.
+    broken = tmp_path / "Broken.sh3f"
+    with zipfile.ZipFile(broken, "w") as z:
+        z.writestr("PluginFurnitureCatalog.properties", catalogue.replace(
+            "name#2=Table", "name#2=Bench").replace("#4=", "#9=") + "\n".join([
+                "name#5=Chair", "model#5=/lib/bad.obj", "width#5=42", "depth#5=44",
+                "height#5=90", "dropOnTopElevation#5=49"]) + "\n")
+        z.write(tmp_path / "chair.obj", "lib/chair/chair.obj")
+        z.writestr("lib/bad.obj", "v 0 0 0\n")
+    assert mod.main([str(broken), "--out", str(tmp_path / "alone"), "--scenes", "2",
+                     "--frames", "1"]) == 0
+    assert "Broken#5 (Chair) left out" in capsys.readouterr().err
     out = tmp_path / "out"
     assert mod.main([str(lib), "--out", str(out), "--scenes", "2", "--frames", "3"]) == 0
     index = json.loads((out / "furniture_scenes.json").read_text())
@@ -247,3 +349,7 @@ def test_furniture_scenes_script_makes_recordings_from_a_library(tmp_path, capsy
 
     assert cli(["detect", str(out / "mesh_01"), "-o", str(tmp_path / "d.jsonl")]) == 0
     assert len((tmp_path / "d.jsonl").read_text().splitlines()) == 3
+    # No part boxes to score the part filters against: said, not scored as all false.
+    capsys.readouterr()
+    assert cli(["evaluate-parts", str(out / "mesh_01")]) == 2
+    assert "without part boxes" in capsys.readouterr().err

@@ -49,7 +49,9 @@ from chair_perception.core.config import param, to_mapping, validate
 from chair_perception.errors import ConfigError
 
 _EPS_T = 1e-6
-_TRIANGLE = 4  # scenes.TRIANGLE (a triangle row follows its BOUND row, scenes.BOUND = 5)
+#: scenes.TRIANGLE and scenes.LEAF_BOUND: rows that belong to the BOUND row before them.
+_TRIANGLE = 4
+_LEAF_BOUND = 6
 
 
 @dataclass(frozen=True)
@@ -357,14 +359,15 @@ def _cull(primitives: NDArray[np.float64], T_world_optical: NDArray[np.float64],
           camera: CameraModel) -> NDArray[np.float64]:
     """Primitives whose bounding sphere meets the view frustum within range, nearest first
     (so that the kernel's early-out on the nearest hit so far skips most of them). A ``BOUND``
-    row and the triangle rows after it are kept, dropped and moved as one."""
+    row and the rows it holds (its leaf bounds and triangles) are kept, dropped and moved as
+    one."""
     all_prims = np.ascontiguousarray(primitives, dtype=np.float64)
     if all_prims.ndim != 2 or all_prims.shape[1] < 19:
         raise ValueError(f"primitives must be (M, 20) packed rows, got {all_prims.shape}")
     if len(all_prims) == 0:
         return all_prims
-    heads = all_prims[:, 0] != _TRIANGLE
-    block = np.cumsum(heads) - 1  # each triangle row belongs to the BOUND row before it
+    heads = (all_prims[:, 0] != _TRIANGLE) & (all_prims[:, 0] != _LEAF_BOUND)
+    block = np.cumsum(heads) - 1  # the rows a BOUND holds belong to it
     prims = all_prims if heads.all() else all_prims[heads]
     t_ow = np.linalg.inv(T_world_optical)
     c = prims[:, 1:4] @ t_ow[:3, :3].T + t_ow[:3, 3]
@@ -408,8 +411,8 @@ def _cast_kernel(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
     """Nearest intersection of rays ``origin + t dirs[i]`` (unit dirs (N, 3)) with packed
     primitives (M, 20): t (N,) (inf: none within ``max_t``), primitive row (N,) (-1) and
-    |cos| between the ray and the surface normal (N,). A ray that misses a ``BOUND`` row's
-    sphere skips the triangle rows it bounds."""
+    |cos| between the ray and the surface normal (N,). A ray that misses a bound row's
+    sphere (``BOUND``, ``LEAF_BOUND``) skips the rows it holds."""
     n = dirs.shape[0]
     m = prims.shape[0]
     t_out = np.full(n, np.inf)
@@ -434,10 +437,10 @@ def _cast_kernel(
                 tca = lx * dx + ly * dy + lz * dz
                 d2 = lx * lx + ly * ly + lz * lz - tca * tca
                 if tca < -br or d2 > br * br or tca - br > best:
-                    if kind == 5:
+                    if kind >= 5:
                         j += int(prims[j, 19])
                     continue
-            if kind == 5:  # a bound whose sphere the ray meets: on to its triangles
+            if kind >= 5:  # a bound whose sphere the ray meets: on to the rows it holds
                 continue
             if kind == 0:  # plane through c with normal R[:, 2]
                 nx, ny, nz = prims[j, 6], prims[j, 9], prims[j, 12]

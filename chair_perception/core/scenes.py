@@ -40,9 +40,11 @@ BOX = 1
 CYLINDER = 2
 SPHERE = 3
 TRIANGLE = 4
-#: A packed row of the ray caster's own (never a solid): the bounding sphere of the triangle
-#: rows that follow it, whose number is in column 19 (see :func:`pack_solids`).
+#: Packed rows of the ray caster's own (never solids): a bounding sphere over the rows that
+#: follow it, whose number is in column 19 (see :func:`pack_solids`). A ``BOUND`` holds one
+#: object's run of triangles and its ``LEAF_BOUND`` rows, each of which holds some of them.
 BOUND = 5
+LEAF_BOUND = 6
 #: Triangles of one object under one packed bounding sphere.
 TRIANGLES_PER_BOUND = 32
 
@@ -347,6 +349,13 @@ def _part_box(part_type: str, solids: Sequence[Solid], yaw: float) -> PartBox:
     return PartBox(part_type, rot @ (0.5 * (lo + hi)), hi - lo, yaw)
 
 
+def placed_footprint(assembly: Assembly, x: float, y: float, yaw: float) -> Footprint:
+    """The floor rectangle of ``assembly`` placed at (x, y) turned by ``yaw``."""
+    fp = assembly.footprint
+    c = rotation_z(yaw)[:2, :2] @ np.asarray(fp.center_xy) + (x, y)
+    return Footprint((float(c[0]), float(c[1])), fp.half_xy, fp.yaw_rad + yaw)
+
+
 def place(assembly: Assembly, x: float, y: float, yaw: float, object_id: int) -> Furniture:
     """Place ``assembly`` at (x, y) on the floor turned by ``yaw``; compute its ground truth."""
     t = np.eye(4)
@@ -358,9 +367,7 @@ def place(assembly: Assembly, x: float, y: float, yaw: float, object_id: int) ->
         placed = [s.transformed(t) for s in group]
         parts.append(_part_box(part_type, placed, yaw if oriented else 0.0))
     ref = t[:3, :3] @ assembly.reference_m + t[:3, 3]
-    fp = assembly.footprint
-    c = t[:2, :2] @ np.asarray(fp.center_xy) + (x, y)
-    footprint = Footprint((float(c[0]), float(c[1])), fp.half_xy, fp.yaw_rad + yaw)
+    footprint = placed_footprint(assembly, x, y, yaw)
     yaw_w = math.atan2(math.sin(yaw), math.cos(yaw))
     truth = ObjectTruth(object_id, assembly.kind, assembly.design, ref, yaw_w, tuple(parts))
     return Furniture(truth, solids, footprint)
@@ -1105,9 +1112,9 @@ def pack_solids(solids: Sequence[Solid]) -> NDArray[np.float64]:
     """Primitive table (M, 20) float64 of ``solids`` for the ray caster (see
     :meth:`Scene.packed` for the columns).
 
-    Each run of triangles of one object is packed in groups of up to
-    :data:`TRIANGLES_PER_BOUND` neighbours, each group after a ``BOUND`` row of its bounding
-    sphere, so that a ray that misses the sphere skips the group.
+    Each run of triangles of one object is packed after a ``BOUND`` row of their bounding
+    sphere, in groups of up to :data:`TRIANGLES_PER_BOUND` neighbours, each after a
+    ``LEAF_BOUND`` row of its own: a ray that misses a sphere skips what it holds.
     """
     rows: list[NDArray[np.float64]] = []
     i = 0
@@ -1138,9 +1145,23 @@ def _packed_row(s: Solid) -> NDArray[np.float64]:
     return row
 
 
+def _bound_row(kind: int, points: NDArray[np.float64], object_id: int, count: int
+               ) -> NDArray[np.float64]:
+    """A bound row: the sphere about the centre of ``points``' box that holds them all."""
+    centre = 0.5 * (points.min(0) + points.max(0))
+    row = np.zeros(PACKED_COLUMNS)
+    row[0] = kind
+    row[1:4] = centre
+    row[16] = float(np.linalg.norm(points - centre, axis=1).max())
+    row[18] = object_id
+    row[19] = count
+    return row
+
+
 def _packed_triangles(triangles: Sequence[Solid]) -> list[NDArray[np.float64]]:
-    """``BOUND`` rows, each followed by the triangles it bounds: neighbours in space, grouped
-    along a recursive split of the centroids at their widest axis."""
+    """A ``BOUND`` row, then ``LEAF_BOUND`` rows each followed by the triangles it bounds:
+    neighbours in space, grouped along a recursive split of the centroids at their widest
+    axis."""
     rows = [_packed_row(t) for t in triangles]
     centres = np.array([t.center_m for t in triangles])
     corners = np.concatenate([t.surface_samples() for t in triangles]).reshape(-1, 3, 3)
@@ -1155,17 +1176,10 @@ def _packed_triangles(triangles: Sequence[Solid]) -> list[NDArray[np.float64]]:
             half = len(order) // 2
             stack.extend((order[half:], order[:half]))
             continue
-        pts = corners[idx].reshape(-1, 3)
-        centre = 0.5 * (pts.min(0) + pts.max(0))
-        bound = np.zeros(PACKED_COLUMNS)
-        bound[0] = BOUND
-        bound[1:4] = centre
-        bound[16] = float(np.linalg.norm(pts - centre, axis=1).max())
-        bound[18] = triangles[0].object_id
-        bound[19] = len(idx)
-        out.append(bound)
+        oid = triangles[0].object_id
+        out.append(_bound_row(LEAF_BOUND, corners[idx].reshape(-1, 3), oid, len(idx)))
         out.extend(rows[k] for k in idx)
-    return out
+    return [_bound_row(BOUND, corners.reshape(-1, 3), triangles[0].object_id, len(out)), *out]
 
 
 def _room(rng: np.random.Generator, center: tuple[float, float],
@@ -1218,15 +1232,16 @@ class _Layout:
         oid = len(self.items)
         for _ in range(tries):
             x, y, yaw = sample()
-            f = place(assembly, x, y, yaw, oid)
-            if self.fits(f.footprint, exempt_ids):
+            # The footprint first: placing the solids (a mesh's thousands) only once it fits.
+            if self.fits(placed_footprint(assembly, x, y, yaw), exempt_ids):
+                f = place(assembly, x, y, yaw, oid)
                 self.items.append(f)
                 for e in exempt_ids:
                     self.exempt.add((min(e, oid), max(e, oid)))
                 return f
         if required:
             raise RuntimeError(f"{assembly.design} does not fit the room")
-        return f
+        return place(assembly, x, y, yaw, oid)
 
 
 def _chair_from(rng: np.random.Generator, designs: Sequence[str]) -> Assembly:

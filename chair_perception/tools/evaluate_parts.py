@@ -141,6 +141,12 @@ def load_recording(bag: str | Path, preprocessor_config: Any,
     from chair_perception.io.pointcloud import read_xyz
 
     gt = load_ground_truth(bag)
+    if any(o.kind == "chair" and not o.parts for o in gt.objects):
+        # A furniture model's truth (scripts/furniture_scenes.py): every estimate would count
+        # as false.
+        raise ValueError(f"{bag}: its ground truth has chairs without part boxes (furniture "
+                         f"models), so the part estimates cannot be scored; evaluate scores "
+                         f"its chairs")
     camera = from_mapping(CameraModel, gt.camera, strict=False)
     T_bo = camera_mount_transform(gt.mount_xyz, gt.mount_rpy)
     reg = CloudRegistrar(preprocessor_config)
