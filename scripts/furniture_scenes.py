@@ -100,9 +100,9 @@ def _kind(e: dict[str, str], armchairs: bool) -> str | None:
     name = e.get("name", "")
     try:
         w, d, h = (float(e[k]) / 100.0 for k in ("width", "depth", "height"))
+        seat = float(e["dropOnTopElevation"]) / 100.0 if "dropOnTopElevation" in e else None
     except (KeyError, ValueError):
-        return None
-    seat = float(e["dropOnTopElevation"]) / 100.0 if "dropOnTopElevation" in e else None
+        return None  # a catalogue entry without its sizes
     if re.search(r"chairs?\b", name, re.I):
         is_arm = re.search(r"arm", name, re.I) is not None
         if NOT_CHAIRS.search(name) and not (armchairs and is_arm
@@ -121,28 +121,29 @@ def _kind(e: dict[str, str], armchairs: bool) -> str | None:
 def read_library(path: Path, into: Path, armchairs: bool) -> list[Model]:
     """The chairs, tables and stools of one ``.sh3f`` library (unpacked into the new folder
     ``into``), each read once to check it."""
-    folder = into
     with zipfile.ZipFile(path) as z:
-        z.extractall(folder)
+        z.extractall(into)
     models = []
-    for number, e in sorted(_entries((folder / CATALOGUE).read_text("latin-1")).items()):
+    for number, e in sorted(_entries((into / CATALOGUE).read_text("latin-1")).items()):
         kind = _kind(e, armchairs)
         if kind is None or "model" not in e:
             continue
-        obj = folder / e["model"].lstrip("/")
+        obj = into / e["model"].lstrip("/")
         if not obj.is_file() or obj.suffix.lower() != ".obj":
             continue
-        rot = tuple(float(v) for v in e["modelRotation"].split()) if "modelRotation" in e \
-            else None
-        seat = float(e["dropOnTopElevation"]) / 100.0 if "dropOnTopElevation" in e else None
-        size = tuple(float(e[k]) / 100.0 for k in ("width", "depth", "height"))
-        model = Model(f"{path.stem}#{number}", e["name"], kind, obj,
-                      (size[0], size[1], size[2]), seat, rot)
+        key = f"{path.stem}#{number}"
         try:
+            rot = tuple(float(v) for v in e["modelRotation"].split()) \
+                if "modelRotation" in e else None
+            if rot is not None and len(rot) != 9:
+                raise ValueError(f"modelRotation has {len(rot)} numbers, not 9")
+            seat = float(e["dropOnTopElevation"]) / 100.0 if "dropOnTopElevation" in e \
+                else None
+            size = tuple(float(e[k]) / 100.0 for k in ("width", "depth", "height"))
+            model = Model(key, e["name"], kind, obj, (size[0], size[1], size[2]), seat, rot)
             model.assembly(0.5)
         except ValueError as exc:
-            print(f"furniture_scenes: {model.key} ({model.name}) left out: {exc}",
-                  file=sys.stderr)
+            print(f"furniture_scenes: {key} ({e['name']}) left out: {exc}", file=sys.stderr)
             continue
         models.append(model)
     return models
