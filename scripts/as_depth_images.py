@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"as_depth_images: {truth}: no camera to take the intrinsics from ({exc})",
               file=sys.stderr)
         return 2
+
     def rewrite(reader: BagReader, writer: BagWriter, m: BagMessage) -> None:
         if m.topic != args.cloud_topic:
             copy_as_is(writer, m)
@@ -74,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         writer.write(IMAGE_TOPIC, image, m.stamp_ns)
 
     return copy_recording(args.recording, args.output, rewrite, "as_depth_images")
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -96,13 +96,20 @@ def _entries(text: str) -> dict[int, dict[str, str]]:
     return out
 
 
-def _kind(e: dict[str, str], armchairs: bool) -> str | None:
-    name = e.get("name", "")
+def _sizes(e: dict[str, str]) -> tuple[tuple[float, float, float], float | None] | None:
+    """A catalogue entry's width, depth and height, and its seat height (metres); None
+    without them."""
     try:
         w, d, h = (float(e[k]) / 100.0 for k in ("width", "depth", "height"))
         seat = float(e["dropOnTopElevation"]) / 100.0 if "dropOnTopElevation" in e else None
     except (KeyError, ValueError):
-        return None  # a catalogue entry without its sizes
+        return None
+    return (w, d, h), seat
+
+
+def _kind(name: str, size_m: tuple[float, float, float], seat: float | None,
+          armchairs: bool) -> str | None:
+    w, d, h = size_m
     if re.search(r"chairs?\b", name, re.I):
         is_arm = re.search(r"arm", name, re.I) is not None
         if NOT_CHAIRS.search(name) and not (armchairs and is_arm
@@ -125,8 +132,9 @@ def read_library(path: Path, into: Path, armchairs: bool) -> list[Model]:
         z.extractall(into)
     models = []
     for number, e in sorted(_entries((into / CATALOGUE).read_text("latin-1")).items()):
-        kind = _kind(e, armchairs)
-        if kind is None or "model" not in e:
+        sizes = _sizes(e)
+        kind = None if sizes is None else _kind(e.get("name", ""), *sizes, armchairs)
+        if sizes is None or kind is None or "model" not in e:
             continue
         obj = into / e["model"].lstrip("/")
         if not obj.is_file() or obj.suffix.lower() != ".obj":
@@ -137,10 +145,7 @@ def read_library(path: Path, into: Path, armchairs: bool) -> list[Model]:
                 if "modelRotation" in e else None
             if rot is not None and len(rot) != 9:
                 raise ValueError(f"modelRotation has {len(rot)} numbers, not 9")
-            seat = float(e["dropOnTopElevation"]) / 100.0 if "dropOnTopElevation" in e \
-                else None
-            size = tuple(float(e[k]) / 100.0 for k in ("width", "depth", "height"))
-            model = Model(key, e["name"], kind, obj, (size[0], size[1], size[2]), seat, rot)
+            model = Model(key, e["name"], kind, obj, *sizes, rot)
             model.assembly(0.5)
         except ValueError as exc:
             print(f"furniture_scenes: {key} ({e['name']}) left out: {exc}", file=sys.stderr)

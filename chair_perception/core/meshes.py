@@ -7,10 +7,12 @@ the simulator's furniture frame (origin on the floor, x the direction a sitter f
 with the ground truth the evaluation needs: the seat centre and the yaw of a chair, the top
 centre of a table. Part boxes (legs, seat, back) are not known for a mesh and are left out.
 
-Only what a depth camera sees is read: vertices and faces (polygons are split into fans of
-triangles; texture and normal indices are ignored), and, from the material library, which
-materials are transparent (``d`` or ``Tr``): a time-of-flight camera sees through glass, so
-faces of a material with opacity under one half are dropped.
+Only what a depth camera sees is read: vertices and faces (polygons are split into
+triangles by ear clipping; texture and normal indices are ignored), and, from the material
+library, which materials are transparent (``d`` or ``Tr``): a time-of-flight camera sees
+through glass, so faces of a material with opacity under one half are marked not opaque.
+They still count in the model's size (a furniture library sizes the whole model) but are not
+turned into solids.
 """
 
 from __future__ import annotations
@@ -272,9 +274,8 @@ def mesh_assembly(mesh: TriangleMesh, kind: str, design: str, *,
         ref = seat_centre(mesh, seat_height_m)
     else:
         ref = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]])
-    footprint = Footprint((float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1]))),
-                          (float(0.5 * (hi[0] - lo[0])), float(0.5 * (hi[1] - lo[1]))), 0.0)
-    return Assembly(kind, design, mesh_solids(mesh, reflectance), [], ref, footprint)
+    return Assembly(kind, design, mesh_solids(mesh, reflectance), [], ref,
+                    Footprint.of_bounds(lo, hi))
 
 
 def normalised(mesh: TriangleMesh, size_m: Iterable[float], rotation: ArrayLike | None = None,

@@ -278,6 +278,13 @@ class Footprint:
     half_xy: tuple[float, float]
     yaw_rad: float
 
+    @staticmethod
+    def of_bounds(lo: ArrayLike, hi: ArrayLike) -> Footprint:
+        """The axis-aligned rectangle under the box ``lo``–``hi`` (3,) (or (2,))."""
+        a, b = np.asarray(lo, float), np.asarray(hi, float)
+        return Footprint((float(0.5 * (a[0] + b[0])), float(0.5 * (a[1] + b[1]))),
+                         (float(0.5 * (b[0] - a[0])), float(0.5 * (b[1] - a[1]))), 0.0)
+
     def corners(self) -> NDArray[np.float64]:
         """The 4 corners (4, 2)."""
         hx, hy = self.half_xy
@@ -633,10 +640,8 @@ class _ChairBuilder:
             ref = box.center_m
         else:
             ref = np.array([0.0, 0.0, self.d.seat_h])
-        lo = np.min([s.aabb()[0] for s in self.solids], axis=0)
-        hi = np.max([s.aabb()[1] for s in self.solids], axis=0)
-        fp = Footprint((float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1]))),
-                       (float(0.5 * (hi[0] - lo[0])), float(0.5 * (hi[1] - lo[1]))), 0.0)
+        fp = Footprint.of_bounds(np.min([s.aabb()[0] for s in self.solids], axis=0),
+                                 np.max([s.aabb()[1] for s in self.solids], axis=0))
         return Assembly(kind, f"{kind}/{self.design}", self.solids, parts, ref, fp)
 
 
@@ -859,10 +864,8 @@ def make_chair(design: str, rng: np.random.Generator) -> Assembly:
 
 def _simple(kind: str, design: str, solids: list[Solid],
             parts: list[tuple[str, list[Solid], bool]], ref: ArrayLike) -> Assembly:
-    lo = np.min([s.aabb()[0] for s in solids], axis=0)
-    hi = np.max([s.aabb()[1] for s in solids], axis=0)
-    fp = Footprint((float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1]))),
-                   (float(0.5 * (hi[0] - lo[0])), float(0.5 * (hi[1] - lo[1]))), 0.0)
+    fp = Footprint.of_bounds(np.min([s.aabb()[0] for s in solids], axis=0),
+                             np.max([s.aabb()[1] for s in solids], axis=0))
     return Assembly(kind, design, solids, parts, np.asarray(ref, float), fp)
 
 
@@ -1104,7 +1107,7 @@ class Scene:
     def packed(self) -> NDArray[np.float64]:
         """Primitive table (M, 20) float64 for the ray caster, one row a solid:
         kind, centre (3), rotation row-major (9), half extents (3), bounding radius,
-        reflectance, object id, 0 (a ``BOUND`` row: the number of triangle rows after it)."""
+        reflectance, object id, 0 (a bound row: the number of rows it holds after it)."""
         return pack_solids(self.solids)
 
 
@@ -1162,9 +1165,10 @@ def _packed_triangles(triangles: Sequence[Solid]) -> list[NDArray[np.float64]]:
     """A ``BOUND`` row, then ``LEAF_BOUND`` rows each followed by the triangles it bounds:
     neighbours in space, grouped along a recursive split of the centroids at their widest
     axis."""
-    rows = [_packed_row(t) for t in triangles]
-    centres = np.array([t.center_m for t in triangles])
-    corners = np.concatenate([t.surface_samples() for t in triangles]).reshape(-1, 3, 3)
+    rows = np.array([_packed_row(t) for t in triangles])
+    centres = rows[:, 1:4]
+    corners = centres[:, None, :] + rows[:, 4:13].reshape(-1, 3, 3).transpose(0, 2, 1)
+    oid = triangles[0].object_id
     out: list[NDArray[np.float64]] = []
     stack = [np.arange(len(triangles))]
     while stack:
@@ -1176,10 +1180,9 @@ def _packed_triangles(triangles: Sequence[Solid]) -> list[NDArray[np.float64]]:
             half = len(order) // 2
             stack.extend((order[half:], order[:half]))
             continue
-        oid = triangles[0].object_id
         out.append(_bound_row(LEAF_BOUND, corners[idx].reshape(-1, 3), oid, len(idx)))
-        out.extend(rows[k] for k in idx)
-    return [_bound_row(BOUND, corners.reshape(-1, 3), triangles[0].object_id, len(out)), *out]
+        out.extend(rows[idx])
+    return [_bound_row(BOUND, corners.reshape(-1, 3), oid, len(out)), *out]
 
 
 def _room(rng: np.random.Generator, center: tuple[float, float],
