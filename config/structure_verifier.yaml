@@ -60,6 +60,12 @@
     seat_support_cell_m: 0.06
     seat_support_min_share_with_seat: -1.0  # -1: as seat_support_min_share, with a seat
                                         #   estimate among the parts or not
+    seat_support_height_search_m: 0.08  # the seat check also 8 cm above and below the
+                                        #   hypothesis' height (one seat_support_dz_m step): a
+                                        #   seat without its estimate gets its height from legs
+                                        #   and back, a few cm off on a high seat; furniture
+                                        #   models: recall and precision up, the training
+                                        #   designs and the suite as before (README)
     seat_hidden_weight: 0.25            # a square cell the camera cannot see (its line of sight
     seat_hidden_min_distance_m: 0.35    #   passes voxels 35 cm or more before it: a table's top
     seat_hidden_cell_m: 0.05            #   in front of a chair behind it, a high back seen from
@@ -84,6 +90,10 @@
                                         #   side: the same back, the chair facing the other
                                         #   way (a dining chair at half the camera's noise,
                                         #   placed 0.4 m behind itself; see README)
+    mirror_search_m: 0.15               # ... the other side's seat looked for up to 15 cm
+                                        #   farther from the back than the mirror point (a
+                                        #   hypothesis hugging a folding chair's back mirrors
+                                        #   onto the back's foot, the seat is farther out)
     seat_clearance_max_share: 0.55      # room to sit: at most 55 % of that square's cells
     seat_clearance_m: [0.15, 0.45]      #   occupied 15-45 cm above the seat (a table's top),
                                         #   around the seat centre and the matched legs' centre
@@ -129,6 +139,10 @@
     forget_below: 0.0
     min_hits: 2                         # reported once verified twice (a single strong
     confirm_vote_score: 0.0             #   verification is not enough: a stool, once)
+    rival_part_types: [back]            # a back belongs to one chair: of two reported
+    rival_part_distance_m: 0.08         #   chairs with their backs within 8 cm (one back seen
+                                        #   as two chairs facing either way) only the one
+                                        #   verified more often is reported
     occlusion_check: true               # /voxels: a hidden chair does not lose evidence
     occlusion_radius_m: 0.3
     occlusion_max_voxels: 2

@@ -9,7 +9,7 @@ import pytest
 
 from chair_perception.core.chair_map import ChairMap, ChairMapConfig, in_field_of_view
 from chair_perception.core.geometry import camera_mount_transform, make_transform, rpy_to_matrix
-from chair_perception.core.verification import Chair
+from chair_perception.core.verification import Chair, ChairPart
 from chair_perception.errors import ConfigError
 
 FOV = (math.radians(47.0), math.radians(40.0), 7.5)
@@ -177,3 +177,51 @@ def test_a_wall_of_tall_voxels_has_no_gaps_for_the_occlusion_ray() -> None:
         True]
     with pytest.raises(ConfigError):
         ChairMapConfig(occlusion_voxel_height_m=-0.1)
+
+
+def _with_back(x: float, y: float, back_x: float, yaw: float) -> Chair:
+    back = ChairPart("back", np.array([back_x, 0.0, 0.65]), np.array([0.4, 0.03, 0.4]),
+                     math.pi / 2, 0.9)
+    leg = ChairPart("leg", np.array([x, y + 0.2, 0.2]), np.array([0.03, 0.03, 0.4]), 0.0, 0.9)
+    return Chair(np.array([x, y, 0.45]), yaw, 4.0, (back, leg))
+
+
+def test_one_back_is_one_chair_the_one_verified_more_often() -> None:
+    """rival_part_types: a chair facing +x, its back at x = 3.2, verified every frame; the
+    same back taken for a chair facing -x (seat at 3.45, beyond the merge distance) now and
+    then. Only the first is reported; with the option off, both. The rival verified more
+    often later is reported in its place; two chairs with backs apart are both reported."""
+    def run(cfg: ChairMapConfig, frames: int, rival_every: int) -> list[list[Chair]]:
+        m, out = ChairMap(cfg), []
+        for k in range(frames):
+            seen = [_with_back(3.0, 0.0, 3.2, 0.0)] if k < 6 else []
+            if k % rival_every == 0:
+                seen.append(_with_back(3.45, 0.0, 3.22, math.pi))
+            out.append(m.update(seen, 0.1 * k))
+        return out
+
+    on = ChairMapConfig(merge_distance_m=0.4, rival_part_types=("back",))
+    off = ChairMapConfig(merge_distance_m=0.4)
+    assert on.rival_part_types == ("back",) and off.rival_part_types == ()
+    last = run(on, 6, 2)[-1]
+    assert [round(float(c.position_m[0]), 2) for c in last] == [3.0]
+    assert len(run(off, 6, 2)[-1]) == 2
+    # The chair is verified in frames 0-5 only, its rival in every frame: from frame 6 the
+    # rival has more hits (7 against 6) and is the one reported.
+    late = run(on, 14, 1)
+    assert [round(float(c.position_m[0]), 2) for c in late[5]] == [3.0]
+    assert [round(float(c.position_m[0]), 2) for c in late[-1]] == [3.45]
+    # Side by side (backs 0.5 m apart): two chairs.
+    m = ChairMap(on)
+    pair = [_with_back(3.0, 0.0, 3.2, 0.0), _shifted(_with_back(3.0, 0.0, 3.2, 0.0), 0.5)]
+    for k in range(3):
+        out = m.update(pair, 0.1 * k)
+    assert len(out) == 2
+
+
+def _shifted(c: Chair, dy: float) -> Chair:
+    """``c`` moved by ``dy`` along y, parts and all."""
+    move = np.array([0.0, dy, 0.0])
+    parts = tuple(ChairPart(p.part_type, p.center_m + move, p.size_m, p.yaw_rad, p.probability)
+                  for p in c.parts)
+    return Chair(c.position_m + move, c.yaw_rad, c.score, parts)

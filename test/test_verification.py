@@ -19,6 +19,7 @@ from chair_perception.core.verification import (
     back_seen_layers,
     find_voxel_back,
     load_shape_model,
+    mirrored_support,
     seat_clearance_share,
     seat_support_share,
 )
@@ -961,3 +962,28 @@ def test_the_trace_names_what_stopped_each_hypothesis() -> None:
     v.trace = []
     assert v.verify(parts, no_seat) == []
     assert "support" in [o for _, o in v.trace]
+
+
+def test_the_seat_check_looks_a_step_above_and_below_the_hypothesis_height() -> None:
+    """seat_support_height_search_m: a high seat (its plate at 0.52 m) under a hypothesis
+    whose height came from legs and back (0.42 m) holds no voxel within seat_support_dz_m of
+    it; one step of the search finds the plate. A plate two steps up is still not found."""
+    plate = _grid((-0.2, 0.2), (-0.2, 0.2), (0.52, 0.53))
+    centre = np.array([0.0, 0.0, 0.42])
+    assert seat_support_share(centre, plate, VerifierConfig(**CHECKS)) == 0.0
+    search = VerifierConfig(**CHECKS, seat_support_height_search_m=0.08)
+    assert seat_support_share(centre, plate, search) == 1.0
+    high = plate + np.array([0.0, 0.0, 0.17])
+    assert seat_support_share(centre, high, search) == 0.0
+
+
+def test_the_mirror_check_looks_farther_out_behind_the_back() -> None:
+    """mirror_search_m: a hypothesis 0.1 m in front of a back at x = 0 mirrors to x = -0.1,
+    at the back's foot; the seat standing behind the back (x from -0.55 to -0.15) fills two
+    of the square's five columns. Searching 0.15 m farther out along the same line (steps of
+    a cell, 6 cm) finds four."""
+    seat = _grid((-0.55, -0.15), (-0.2, 0.2), (0.44, 0.46))
+    centre, back = np.array([0.1, 0.0, SEAT_H]), np.array([0.0, 0.0, 0.65])
+    near = mirrored_support(centre, back, seat, VerifierConfig(**CHECKS))
+    far = mirrored_support(centre, back, seat, VerifierConfig(**CHECKS, mirror_search_m=0.15))
+    assert near == pytest.approx(0.4) and far == pytest.approx(0.8)

@@ -86,6 +86,16 @@ class ChairMapConfig:
         5.0, "... or once a single verification reaches this vote score (0 = only min_hits)",
         low=0.0, high=1000.0,
     )
+    rival_part_types: tuple[str, ...] = param(
+        ("",), "part types that belong to one chair only: of two reported tracks whose latest "
+        "parts hold one of these types within rival_part_distance_m of each other (one back "
+        "taken once for a chair and once for the same back's other side), only the one "
+        "verified more often is reported; the other keeps its evidence and is reported again "
+        "when it is verified more often or the rival is forgotten; [''] = off",
+    )
+    rival_part_distance_m: float = param(
+        0.08, "parts of rival_part_types closer than this (m) are one part", low=0.0, high=1.0,
+    )
     occlusion_check: bool = param(
         True, "with the frame's voxels, a track whose place is hidden does not lose evidence"
     )
@@ -144,6 +154,9 @@ class ChairMapConfig:
     )
 
     def __post_init__(self) -> None:
+        # A ROS parameter file cannot hold an empty array: [""] stands for "none".
+        object.__setattr__(self, "rival_part_types",
+                           tuple(t for t in self.rival_part_types if t))
         validate(self)
         if self.forget_below >= self.initial_score:
             raise ConfigError(
@@ -373,6 +386,8 @@ class ChairMap:
 
     def chairs(self) -> list[Chair]:
         """The reported tracks as chairs (``score`` = the track's evidence)."""
+        reported = [t for t in self._tracks if self._confirmed(t)]
+        outranked = self._outranked(reported)
         return [
             Chair(
                 position_m=t.position_m.copy(),
@@ -382,9 +397,30 @@ class ChairMap:
                 track_id=t.track_id,
                 in_view=t.in_view,
             )
-            for t in sorted(self._tracks, key=lambda t: t.track_id)
-            if self._confirmed(t)
+            for t in sorted(reported, key=lambda t: t.track_id)
+            if t.track_id not in outranked
         ]
+
+    def _outranked(self, tracks: Sequence[ChairTrack]) -> set[int]:
+        """Ids of the tracks that share a part of ``rival_part_types`` with a track verified
+        more often (then of more evidence, then older), strongest first."""
+        cfg = self._config
+        if not cfg.rival_part_types or len(tracks) < 2:
+            return set()
+        order = sorted(tracks, key=lambda t: (-t.hits, -t.score, t.track_id))
+        own = [np.array([p.center_m for p in t.parts if p.part_type in cfg.rival_part_types],
+                        dtype=np.float64).reshape(-1, 3) for t in order]
+        kept: list[int] = []
+        out: set[int] = set()
+        for i, t in enumerate(order):
+            if len(own[i]) and any(
+                    len(own[k]) and float(np.min(np.linalg.norm(
+                        own[i][:, None, :] - own[k][None, :, :], axis=2)))
+                    < cfg.rival_part_distance_m for k in kept):
+                out.add(t.track_id)
+            else:
+                kept.append(i)
+        return out
 
     def _confirmed(self, t: ChairTrack) -> bool:
         cfg = self._config

@@ -316,6 +316,13 @@ class VerifierConfig:
     seat_support_cell_m: float = param(
         0.06, "cell of the seat check's square (m)", low=0.005, high=1.0,
     )
+    seat_support_height_search_m: float = param(
+        0.0, "the seat check (and its mirror check) also looks this far above and below the "
+        "hypothesis' seat height, in steps of seat_support_dz_m, and keeps the best: a "
+        "hypothesis without a seat estimate takes its height from legs and back, which puts "
+        "a high or low seat a few centimetres off; 0 = the hypothesis' height only",
+        low=0.0, high=0.5,
+    )
     seat_hidden_weight: float = param(
         0.0, "a cell of the seat check's square that the camera cannot see counts as this "
         "much of an occupied cell: the line of sight to it (at the seat's height) passes an "
@@ -358,6 +365,12 @@ class VerifierConfig:
         False, "a seat that passes only through hidden cells is refused when the square "
         "mirrored through a matched back's centre (the back's other side) shows more seat "
         "than its own, by a cell or more: the chair stands there, facing the other way"
+    )
+    mirror_search_m: float = param(
+        0.0, "the mirror checks also look for the other side's seat up to this much farther "
+        "from the back than the hypothesis (in steps of seat_support_cell_m): a hypothesis "
+        "hugging the back mirrors onto the back's foot, the chair's seat is farther out",
+        low=0.0, high=1.0,
     )
     seat_clearance_max_share: float = param(
         1.0, "a chair's seat has room to sit above it: at most this share of the cells of the "
@@ -1150,9 +1163,8 @@ class StructureVerifier:
                 # A back hides this square, and the camera sees more seat on the back's
                 # other side: the chair is there, facing the other way.
                 cell = 1.0 / _square_side(cfg) ** 2
-                if any(seat_support_share(mirrored_through_back(centre, votes.centers[i]),
-                                          occupied, cfg) >= seen + cell - 1e-9
-                       for i in backs):
+                if any(mirrored_support(centre, votes.centers[i], occupied, cfg)
+                       >= seen + cell - 1e-9 for i in backs):
                     return "mirrored seat"
         if support < needed:
             return "support"
@@ -1441,8 +1453,22 @@ def seat_support_share(centre: NDArray[np.float64], occupied: NDArray[np.float64
     cells of ``seat_support_cell_m``, axis aligned) that hold a voxel within
     ``seat_support_dz_m`` of the seat's height. With ``sight``, each other cell that the
     camera cannot see at the seat's height (:meth:`LineOfSight.hidden`, beyond
-    ``seat_hidden_min_distance_m``) adds ``seat_hidden_weight`` of a cell."""
-    z = float(centre[2])
+    ``seat_hidden_min_distance_m``) adds ``seat_hidden_weight`` of a cell. With
+    ``seat_support_height_search_m``, the best share over the seat heights tried."""
+    step = cfg.seat_support_dz_m
+    n = int(cfg.seat_support_height_search_m / step + 1e-9) if step > 0.0 else 0
+    best = 0.0
+    for k in range(-n, n + 1):
+        best = max(best, _seat_support_at(float(centre[2]) + k * step, centre, occupied, cfg,
+                                          sight))
+        if best >= 1.0:
+            break
+    return best
+
+
+def _seat_support_at(z: float, centre: NDArray[np.float64], occupied: NDArray[np.float64],
+                     cfg: VerifierConfig, sight: LineOfSight | None) -> float:
+    """:func:`seat_support_share` at the seat height ``z``."""
     held = _square_cells(centre, occupied, cfg, z - cfg.seat_support_dz_m,
                          z + cfg.seat_support_dz_m)
     share = float(np.count_nonzero(held)) / held.size
@@ -1463,6 +1489,24 @@ def mirrored_through_back(centre: NDArray[np.float64], back_center: NDArray[np.f
     out = np.asarray(centre, dtype=np.float64).copy()
     out[0:2] = 2.0 * back_center[0:2] - out[0:2]
     return out
+
+
+def mirrored_support(centre: NDArray[np.float64], back_center: NDArray[np.float64],
+                     occupied: NDArray[np.float64], cfg: VerifierConfig) -> float:
+    """The best seat support (:func:`seat_support_share`, seen cells only) on the back's
+    other side: at :func:`mirrored_through_back` and up to ``mirror_search_m`` farther out
+    from the back along the same line."""
+    mirror = mirrored_through_back(centre, back_center)
+    out = mirror[0:2] - np.asarray(back_center, dtype=np.float64)[0:2]
+    norm = float(np.hypot(*out))
+    step = cfg.seat_support_cell_m
+    n = int(cfg.mirror_search_m / step + 1e-9) if norm > 1e-6 else 0
+    best = 0.0
+    for k in range(n + 1):
+        at = mirror.copy()
+        at[0:2] += out / max(norm, 1e-6) * k * step
+        best = max(best, seat_support_share(at, occupied, cfg))
+    return best
 
 
 def seat_clearance_share(centre: NDArray[np.float64], occupied: NDArray[np.float64],

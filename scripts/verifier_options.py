@@ -1,0 +1,194 @@
+"""Options of the structure verifier and the chair map, compared on the part filters' output.
+
+``compare_options.py`` runs the whole pipeline once an option; an option that changes only
+``structure_verifier`` parameters (the verifier's checks, the chair map) leaves the
+preprocessor's voxels and the part filters' estimates as they were. This script runs the
+pipeline once a recording and seed set, keeps what the verifier was given in each frame
+(the part tables as ``/parts/<type>`` carries them, the frame's occupied voxels, the camera
+position, the robot pose) in ``CACHE/<seed set>/<recording>.npz``, and replays only the
+verifier and the chair map for the shipped files and every option: the same figures as
+``compare_options.py``, in seconds an option instead of minutes.
+
+    .venv/bin/python scripts/verifier_options.py data/tune/*/ --cache data/cache \\
+        --option looser=looser.yaml --seed-sets 0 --jobs 2
+
+An option that changes any other node's parameters is refused (use ``compare_options.py``).
+The cache is made again when a recording is newer than its file; delete the folder after a
+change to the preprocessor, the part filters or their models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compare_options import SHIPPED, configure, parse_option, parse_seed_sets, table
+
+PART_FIELDS = ("centers_m", "sizes_m", "yaws_rad", "probabilities", "position_std_m",
+               "count_probabilities")
+
+
+def cache_path(cache: Path, seed_set: int, bag: str) -> Path:
+    """``CACHE/<seed set>/<folder>+<recording>.npz`` (sets of recordings share names)."""
+    bag_path = Path(bag).resolve()
+    return cache / str(seed_set) / f"{bag_path.parent.name}+{bag_path.name}.npz"
+
+
+def record(job: tuple[str, int, str]) -> str:
+    """Run the pipeline over the recording ``job[0]`` with the seed set ``job[1]`` and save
+    what its verifier was given, frame by frame, in ``job[2]``."""
+    from chair_perception.tools.frames import FrameRunner
+
+    bag, seed_set, out = job
+    runner = FrameRunner(bag, configure([], seed_set))
+    pipeline = runner.pipeline
+    assert pipeline is not None
+    frames: list[dict[str, Any]] = []
+    verify, update = pipeline.verifier.verify, pipeline.chair_map.update_from_base
+
+    def seen_verify(parts: Any, occupied: Any = None, camera_xyz: Any = None) -> Any:
+        frames.append({"parts": parts, "occupied": np.asarray(occupied, dtype=np.float32),
+                       "camera": np.full(3, np.nan) if camera_xyz is None
+                       else np.asarray(camera_xyz, dtype=np.float64)})
+        return verify(parts, occupied, camera_xyz)
+
+    def seen_update(chairs: Any, stamp_s: float, T_odom_base: Any, occupied_m: Any = None
+                    ) -> Any:
+        frames[-1]["stamp"] = float(stamp_s)
+        frames[-1]["T"] = (np.full((4, 4), np.nan) if T_odom_base is None
+                           else np.asarray(T_odom_base, dtype=np.float64))
+        return update(chairs, stamp_s, T_odom_base, occupied_m)
+
+    pipeline.verifier.verify = seen_verify  # type: ignore[method-assign]
+    pipeline.chair_map.update_from_base = seen_update  # type: ignore[method-assign]
+    for _ in runner:
+        pass
+    types = pipeline.config.part_types
+    arrays: dict[str, Any] = {
+        "types": np.array(types),
+        "stamps": np.array([f["stamp"] for f in frames]),
+        "poses": np.array([f["T"] for f in frames]).reshape(-1, 4, 4),
+        "cameras": np.array([f["camera"] for f in frames]).reshape(-1, 3),
+        "occupied": np.concatenate([f["occupied"] for f in frames] or [np.zeros((0, 3))]),
+        "occupied_n": np.array([len(f["occupied"]) for f in frames], dtype=np.int64),
+    }
+    for t in types:
+        ests = [f["parts"][t] for f in frames]
+        arrays[f"{t}/n"] = np.array([len(e) for e in ests], dtype=np.int64)
+        arrays[f"{t}/stamp_s"] = np.array([e.stamp_s for e in ests])
+        for name in PART_FIELDS:
+            arrays[f"{t}/{name}"] = np.stack([e.count_probabilities for e in ests]) if (
+                name == "count_probabilities") else np.concatenate(
+                [getattr(e, name) for e in ests])
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    part = Path(out).with_suffix(".part.npz")
+    np.savez_compressed(part, **arrays)
+    part.replace(out)  # a run stopped half-way leaves no truncated cache
+    return out
+
+
+def replay(job: tuple[str, list[str], int, str, str, str | None]) -> tuple[str, int, Any]:
+    """(option, seed set, the recording's SceneScore): the verifier and the chair map of the
+    option's files over the cached frames of one recording; its detect lines are written to
+    ``DIR/<option>/<seed set>/<folder>+<recording>.jsonl`` when a DIR is given."""
+    from chair_perception.core.chair_map import ChairMap
+    from chair_perception.core.ground_truth import load_ground_truth
+    from chair_perception.core.parts import PartEstimates
+    from chair_perception.core.pipeline import FrameResult
+    from chair_perception.core.verification import StructureVerifier, load_shape_model
+    from chair_perception.tools.detect import frame_to_json
+    from chair_perception.tools.evaluate import evaluate_scene
+
+    name, files, seed_set, bag, cached, out_dir = job
+    cfg = configure(files, seed_set)
+    verifier = StructureVerifier(cfg.verifier, load_shape_model(cfg.verifier))
+    chair_map = ChairMap(cfg.chair_map)
+    with np.load(cached) as npz:
+        z = {k: npz[k] for k in npz.files}  # each array read once, not at every index
+    types = [str(t) for t in z["types"]]
+    occ_end = np.cumsum(z["occupied_n"])
+    ends = {t: np.cumsum(z[f"{t}/n"]) for t in types}
+    lines = []
+    for k, stamp in enumerate(z["stamps"]):
+        parts = {}
+        for t in types:
+            a, b = (ends[t][k - 1] if k else 0), ends[t][k]
+            parts[t] = PartEstimates(t, float(z[f"{t}/stamp_s"][k]),
+                                     *(z[f"{t}/{f}"][a:b] for f in PART_FIELDS[:-1]),
+                                     z[f"{t}/count_probabilities"][k])
+        a, b = (occ_end[k - 1] if k else 0), occ_end[k]
+        occupied = z["occupied"][a:b].astype(np.float64)
+        camera = z["cameras"][k]
+        pose = z["poses"][k]
+        verified = verifier.verify(parts, occupied,
+                                   None if np.isnan(camera).any() else camera)
+        chairs = chair_map.update_from_base(verified, float(stamp),
+                                            None if np.isnan(pose).any() else pose, occupied)
+        lines.append(frame_to_json(FrameResult(float(stamp), None, parts, verified, chairs,
+                                               {})))
+    if out_dir is not None:
+        out = Path(out_dir) / name / str(seed_set) / f"{Path(cached).stem}.jsonl"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    return name, seed_set, evaluate_scene(Path(bag).name, lines, load_ground_truth(bag))
+
+
+def check_verifier_only(files: list[str]) -> None:
+    """Refuse an option whose files change anything but the verifier and the chair map."""
+    base, cfg = configure([], 0), configure(files, 0)
+    if dataclasses.replace(cfg, verifier=base.verifier, chair_map=base.chair_map) != base:
+        raise ValueError(f"{','.join(files)} changes more than the structure_verifier "
+                         "parameters; compare it with compare_options.py")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from chair_perception.tools.evaluate import SceneScore
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("recordings", nargs="+", help="recordings with ground_truth.json")
+    ap.add_argument("--cache", type=Path, required=True, help="folder of the cached frames")
+    ap.add_argument("--option", action="append", type=parse_option, default=[],
+                    metavar="NAME=FILE[,FILE]", help="an option to compare (repeatable)")
+    ap.add_argument("--seed-sets", type=parse_seed_sets, default=[0])
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--detections", type=Path, default=None, metavar="DIR",
+                    help="keep each run's detect lines in DIR/<option>/<seed set>/")
+    args = ap.parse_args(argv)
+    try:
+        for _, files in args.option:
+            check_verifier_only(files)
+    except (OSError, ValueError) as exc:
+        print(f"verifier_options: {exc}", file=sys.stderr)
+        return 2
+    bags = [str(b) for b in args.recordings]
+    todo = []
+    for s in args.seed_sets:
+        for b in bags:
+            out = cache_path(args.cache, s, b)
+            newest = max(p.stat().st_mtime for p in Path(b).iterdir())
+            if not out.exists() or out.stat().st_mtime < newest:
+                todo.append((b, s, str(out)))
+    runs = [(SHIPPED, []), *args.option]
+    out_dir = None if args.detections is None else str(args.detections)
+    tasks = [(n, f, s, b, str(cache_path(args.cache, s, b)), out_dir)
+             for n, f in runs for s in args.seed_sets for b in bags]
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        list(pool.map(record, todo))
+        results = list(pool.map(replay, tasks))
+    pooled = {n: {s: SceneScore("overall") for s in args.seed_sets} for n, _ in runs}
+    for name, s, score in results:
+        pooled[name][s].merge(score)
+    print(table({n: {s: sc.summary() for s, sc in by.items()} for n, by in pooled.items()}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
