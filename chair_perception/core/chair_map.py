@@ -20,7 +20,10 @@ score:
 
 A track is reported (confirmed) once it has been verified ``min_hits`` times, or at once when
 one verification is as strong as ``confirm_vote_score`` (many parts in the model's relation
-are rarely a coincidence; a weak hypothesis must repeat before a robot acts on it).
+are rarely a coincidence; a weak hypothesis must repeat before a robot acts on it). With
+``rival_part_types``, one back belongs to one chair: of two reported tracks whose latest parts
+share one (a back taken for a chair on either side of it), only the one verified more often
+is reported; the other keeps its evidence.
 """
 
 from __future__ import annotations
@@ -402,8 +405,9 @@ class ChairMap:
         ]
 
     def _outranked(self, tracks: Sequence[ChairTrack]) -> set[int]:
-        """Ids of the tracks that share a part of ``rival_part_types`` with a track verified
-        more often (then of more evidence, then older), strongest first."""
+        """Ids of the tracks that share a part of ``rival_part_types`` (centres within
+        ``rival_part_distance_m``) with a stronger reported track: one verified more often,
+        then one of more evidence, then the older."""
         cfg = self._config
         if not cfg.rival_part_types or len(tracks) < 2:
             return set()
