@@ -4,8 +4,8 @@
 ``structure_verifier`` parameters (the verifier's checks, the chair map) leaves the
 preprocessor's voxels and the part filters' estimates as they were. This script runs the
 pipeline once a recording and seed set, keeps what the verifier was given in each frame
-(the part tables as ``/parts/<type>`` carries them, the frame's occupied voxels, the camera
-position, the robot pose) in ``CACHE/<seed set>/<recording>.npz``, and replays only the
+(the part tables as ``/parts/<type>`` carries them, the frame's occupied voxels, the robot
+pose, where time went back) in ``CACHE/<seed set>/<recording>.npz``, and replays only the
 verifier and the chair map for the shipped files and every option: the same figures as
 ``compare_options.py``, in seconds an option instead of minutes.
 
@@ -42,6 +42,15 @@ def cache_path(cache: Path, seed_set: int, bag: str) -> Path:
     return cache / str(seed_set) / f"{bag_path.parent.name}+{bag_path.name}.npz"
 
 
+def is_current(cached: Path) -> bool:
+    """Whether a cache file holds every array this version replays."""
+    try:
+        with np.load(cached) as npz:
+            return {"stamps", "resets", "poses", "occupied", "occupied_n"} <= set(npz.files)
+    except (OSError, ValueError):
+        return False
+
+
 def record(job: tuple[str, int, str]) -> str:
     """Run the pipeline over the recording ``job[0]`` with the seed set ``job[1]`` and save
     what its verifier was given, frame by frame, in ``job[2]``."""
@@ -52,21 +61,28 @@ def record(job: tuple[str, int, str]) -> str:
     pipeline = runner.pipeline
     assert pipeline is not None
     frames: list[dict[str, Any]] = []
+    pending: dict[str, Any] = {"reset": False}
     verify, update = pipeline.verifier.verify, pipeline.chair_map.update_from_base
+    reset = pipeline.reset
+
+    def seen_reset() -> None:
+        pending["reset"] = True  # time went back (a looped recording): the map is cleared
+        reset()
 
     def seen_verify(parts: Any, occupied: Any = None, camera_xyz: Any = None) -> Any:
-        frames.append({"parts": parts, "occupied": np.asarray(occupied, dtype=np.float32),
-                       "camera": np.full(3, np.nan) if camera_xyz is None
-                       else np.asarray(camera_xyz, dtype=np.float64)})
+        pending.update(parts=parts, occupied=np.asarray(occupied, dtype=np.float32))
         return verify(parts, occupied, camera_xyz)
 
     def seen_update(chairs: Any, stamp_s: float, T_odom_base: Any, occupied_m: Any = None
                     ) -> Any:
-        frames[-1]["stamp"] = float(stamp_s)
-        frames[-1]["T"] = (np.full((4, 4), np.nan) if T_odom_base is None
-                           else np.asarray(T_odom_base, dtype=np.float64))
+        # A frame is kept once it reached the map (a frame the pipeline dropped is not).
+        frames.append({**pending, "stamp": float(stamp_s),
+                       "T": np.full((4, 4), np.nan) if T_odom_base is None
+                       else np.asarray(T_odom_base, dtype=np.float64)})
+        pending["reset"] = False
         return update(chairs, stamp_s, T_odom_base, occupied_m)
 
+    pipeline.reset = seen_reset  # type: ignore[method-assign]
     pipeline.verifier.verify = seen_verify  # type: ignore[method-assign]
     pipeline.chair_map.update_from_base = seen_update  # type: ignore[method-assign]
     for _ in runner:
@@ -74,20 +90,25 @@ def record(job: tuple[str, int, str]) -> str:
     types = pipeline.config.part_types
     arrays: dict[str, Any] = {
         "types": np.array(types),
-        "stamps": np.array([f["stamp"] for f in frames]),
-        "poses": np.array([f["T"] for f in frames]).reshape(-1, 4, 4),
-        "cameras": np.array([f["camera"] for f in frames]).reshape(-1, 3),
-        "occupied": np.concatenate([f["occupied"] for f in frames] or [np.zeros((0, 3))]),
+        "stamps": np.array([f["stamp"] for f in frames], dtype=np.float64),
+        "resets": np.array([f["reset"] for f in frames], dtype=bool),
+        "poses": np.array([f["T"] for f in frames], dtype=np.float64).reshape(-1, 4, 4),
+        "occupied": np.concatenate([f["occupied"] for f in frames]
+                                   or [np.zeros((0, 3), dtype=np.float32)]),
         "occupied_n": np.array([len(f["occupied"]) for f in frames], dtype=np.int64),
     }
     for t in types:
         ests = [f["parts"][t] for f in frames]
         arrays[f"{t}/n"] = np.array([len(e) for e in ests], dtype=np.int64)
-        arrays[f"{t}/stamp_s"] = np.array([e.stamp_s for e in ests])
+        arrays[f"{t}/stamp_s"] = np.array([e.stamp_s for e in ests], dtype=np.float64)
         for name in PART_FIELDS:
-            arrays[f"{t}/{name}"] = np.stack([e.count_probabilities for e in ests]) if (
-                name == "count_probabilities") else np.concatenate(
-                [getattr(e, name) for e in ests])
+            if name == "count_probabilities":
+                arrays[f"{t}/{name}"] = np.array([e.count_probabilities for e in ests],
+                                                 dtype=np.float64)
+            else:
+                empty = np.zeros((0,) if name in ("yaws_rad", "probabilities") else (0, 3))
+                arrays[f"{t}/{name}"] = np.concatenate([getattr(e, name) for e in ests]
+                                                       or [empty])
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     part = Path(out).with_suffix(".part.npz")
     np.savez_compressed(part, **arrays)
@@ -126,12 +147,12 @@ def replay(job: tuple[str, list[str], int, str, str, str | None]) -> tuple[str, 
                                      z[f"{t}/count_probabilities"][k])
         a, b = (occ_end[k - 1] if k else 0), occ_end[k]
         occupied = z["occupied"][a:b].astype(np.float64)
-        camera = z["cameras"][k]
-        pose = z["poses"][k]
-        verified = verifier.verify(parts, occupied,
-                                   None if np.isnan(camera).any() else camera)
-        chairs = chair_map.update_from_base(verified, float(stamp),
-                                            None if np.isnan(pose).any() else pose, occupied)
+        pose = None if np.isnan(z["poses"][k]).any() else z["poses"][k]
+        if z["resets"][k]:
+            chair_map.reset()
+        # The camera of the option's mount, as the pipeline has it.
+        verified = verifier.verify(parts, occupied, chair_map.camera_position(pose))
+        chairs = chair_map.update_from_base(verified, float(stamp), pose, occupied)
         lines.append(frame_to_json(FrameResult(float(stamp), None, parts, verified, chairs,
                                                {})))
     if out_dir is not None:
@@ -173,8 +194,10 @@ def main(argv: list[str] | None = None) -> int:
     for s in args.seed_sets:
         for b in bags:
             out = cache_path(args.cache, s, b)
-            newest = max(p.stat().st_mtime for p in Path(b).iterdir())
-            if not out.exists() or out.stat().st_mtime < newest:
+            rec = Path(b)
+            newest = max((p.stat().st_mtime for p in rec.iterdir()), default=0.0) if (
+                rec.is_dir()) else rec.stat().st_mtime
+            if not out.exists() or out.stat().st_mtime < newest or not is_current(out):
                 todo.append((b, s, str(out)))
     runs = [(SHIPPED, []), *args.option]
     out_dir = None if args.detections is None else str(args.detections)

@@ -225,3 +225,16 @@ def _shifted(c: Chair, dy: float) -> Chair:
     parts = tuple(ChairPart(p.part_type, p.center_m + move, p.size_m, p.yaw_rad, p.probability)
                   for p in c.parts)
     return Chair(c.position_m + move, c.yaw_rad, c.score, parts)
+
+
+def test_rivals_verified_in_turn_do_not_swap_every_frame() -> None:
+    """One back taken for a chair facing +x in one frame and -x in the next: their hits lead
+    by one in turn and tie. The chair reported first stays the one reported (a rival must be
+    verified more often to take its place), frame after frame."""
+    m = ChairMap(ChairMapConfig(merge_distance_m=0.4, rival_part_types=("back",)))
+    shown = []
+    for k in range(20):
+        seen = [_with_back(3.0, 0.0, 3.2, 0.0) if k % 2 == 0
+                else _with_back(3.45, 0.0, 3.22, math.pi)]
+        shown.append([c.track_id for c in m.update(seen, 0.1 * k, LOOK, FOV)])
+    assert all(ids == [1] for ids in shown[2:]), shown

@@ -286,6 +286,8 @@ class ChairMap:
         self._tracks: list[ChairTrack] = []
         self._next_id = 1
         self._last_stamp_s: float | None = None
+        self._outranked_ids: set[int] = set()  # rivals not reported (see _outranked)
+        self._shown_ids: set[int] = set()  # the tracks reported after the last update
 
     @property
     def config(self) -> ChairMapConfig:
@@ -303,6 +305,8 @@ class ChairMap:
         self._tracks = []
         self._next_id = 1
         self._last_stamp_s = None
+        self._outranked_ids = set()
+        self._shown_ids = set()
 
     def camera_position(self, T_odom_base: NDArray[np.float64] | None
                         ) -> NDArray[np.float64] | None:
@@ -385,12 +389,14 @@ class ChairMap:
                 tr.score -= cfg.miss_rate_per_s * dt
         self._tracks = [t for t in self._tracks if t.score >= cfg.forget_below]
         self._merge()
-        return self.chairs()
+        self._outranked_ids = self._outranked([t for t in self._tracks if self._confirmed(t)])
+        out = self.chairs()
+        self._shown_ids = {c.track_id for c in out}
+        return out
 
     def chairs(self) -> list[Chair]:
         """The reported tracks as chairs (``score`` = the track's evidence)."""
         reported = [t for t in self._tracks if self._confirmed(t)]
-        outranked = self._outranked(reported)
         return [
             Chair(
                 position_m=t.position_m.copy(),
@@ -401,17 +407,20 @@ class ChairMap:
                 in_view=t.in_view,
             )
             for t in sorted(reported, key=lambda t: t.track_id)
-            if t.track_id not in outranked
+            if t.track_id not in self._outranked_ids
         ]
 
     def _outranked(self, tracks: Sequence[ChairTrack]) -> set[int]:
         """Ids of the tracks that share a part of ``rival_part_types`` (centres within
         ``rival_part_distance_m``) with a stronger reported track: one verified more often,
-        then one of more evidence, then the older."""
+        then the one reported until now (a rival must be verified more often to take its
+        place, or two rivals verified in turn would swap every frame), then one of more
+        evidence, then the older."""
         cfg = self._config
         if not cfg.rival_part_types or len(tracks) < 2:
             return set()
-        order = sorted(tracks, key=lambda t: (-t.hits, -t.score, t.track_id))
+        order = sorted(tracks, key=lambda t: (-t.hits, t.track_id not in self._shown_ids,
+                                              -t.score, t.track_id))
         own = [np.array([p.center_m for p in t.parts if p.part_type in cfg.rival_part_types],
                         dtype=np.float64).reshape(-1, 3) for t in order]
         kept: list[int] = []
