@@ -91,8 +91,6 @@ def compare(bags: list[str], options: list[tuple[str, list[str]]], seed_sets: li
             ) -> dict[str, dict[int, dict[str, Any]]]:
     """option -> seed set -> the pooled summary (``evaluate``'s overall figures); the shipped
     files first unless ``shipped`` is False."""
-    from chair_perception.tools.evaluate import SceneScore
-
     runs = [(SHIPPED, []), *options] if shipped else list(options)
     tasks = [(n, f, s, b, detections) for n, f in runs for s in seed_sets for b in bags]
     for _, files in runs:  # bad files fail here, once, not in every worker
@@ -102,8 +100,15 @@ def compare(bags: list[str], options: list[tuple[str, list[str]]], seed_sets: li
             results = list(pool.map(score_recording, tasks))
     else:
         results = [score_recording(t) for t in tasks]
-    pooled: dict[str, dict[int, SceneScore]] = {n: {s: SceneScore("overall") for s in seed_sets}
-                                               for n, _ in runs}
+    return pool_scores(results, [n for n, _ in runs], seed_sets)
+
+
+def pool_scores(results: list[tuple[str, int, Any]], names: list[str], seed_sets: list[int]
+                ) -> dict[str, dict[int, dict[str, Any]]]:
+    """option -> seed set -> the pooled summary of the (option, seed set, SceneScore) rows."""
+    from chair_perception.tools.evaluate import SceneScore
+
+    pooled = {n: {s: SceneScore("overall") for s in seed_sets} for n in names}
     for name, s, score in results:
         pooled[name][s].merge(score)
     return {n: {s: sc.summary() for s, sc in by_seed.items()} for n, by_seed in pooled.items()}

@@ -30,7 +30,14 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from compare_options import SHIPPED, configure, parse_option, parse_seed_sets, table
+from compare_options import (
+    SHIPPED,
+    configure,
+    parse_option,
+    parse_seed_sets,
+    pool_scores,
+    table,
+)
 
 PART_FIELDS = ("centers_m", "sizes_m", "yaws_rad", "probabilities", "position_std_m",
                "count_probabilities")
@@ -171,8 +178,6 @@ def check_verifier_only(files: list[str]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from chair_perception.tools.evaluate import SceneScore
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("recordings", nargs="+", help="recordings with ground_truth.json")
     ap.add_argument("--cache", type=Path, required=True, help="folder of the cached frames")
@@ -206,10 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         list(pool.map(record, todo))
         results = list(pool.map(replay, tasks))
-    pooled = {n: {s: SceneScore("overall") for s in args.seed_sets} for n, _ in runs}
-    for name, s, score in results:
-        pooled[name][s].merge(score)
-    print(table({n: {s: sc.summary() for s, sc in by.items()} for n, by in pooled.items()}))
+    print(table(pool_scores(results, [n for n, _ in runs], args.seed_sets)))
     return 0
 
 

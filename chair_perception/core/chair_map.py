@@ -286,7 +286,6 @@ class ChairMap:
         self._tracks: list[ChairTrack] = []
         self._next_id = 1
         self._last_stamp_s: float | None = None
-        self._outranked_ids: set[int] = set()  # rivals not reported (see _outranked)
         self._shown_ids: set[int] = set()  # the tracks reported after the last update
 
     @property
@@ -305,7 +304,6 @@ class ChairMap:
         self._tracks = []
         self._next_id = 1
         self._last_stamp_s = None
-        self._outranked_ids = set()
         self._shown_ids = set()
 
     def camera_position(self, T_odom_base: NDArray[np.float64] | None
@@ -389,7 +387,6 @@ class ChairMap:
                 tr.score -= cfg.miss_rate_per_s * dt
         self._tracks = [t for t in self._tracks if t.score >= cfg.forget_below]
         self._merge()
-        self._outranked_ids = self._outranked([t for t in self._tracks if self._confirmed(t)])
         out = self.chairs()
         self._shown_ids = {c.track_id for c in out}
         return out
@@ -397,6 +394,7 @@ class ChairMap:
     def chairs(self) -> list[Chair]:
         """The reported tracks as chairs (``score`` = the track's evidence)."""
         reported = [t for t in self._tracks if self._confirmed(t)]
+        outranked = self._outranked(reported)
         return [
             Chair(
                 position_m=t.position_m.copy(),
@@ -407,7 +405,7 @@ class ChairMap:
                 in_view=t.in_view,
             )
             for t in sorted(reported, key=lambda t: t.track_id)
-            if t.track_id not in self._outranked_ids
+            if t.track_id not in outranked
         ]
 
     def _outranked(self, tracks: Sequence[ChairTrack]) -> set[int]:

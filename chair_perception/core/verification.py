@@ -1499,12 +1499,13 @@ def mirrored_support(centre: NDArray[np.float64], back_center: NDArray[np.float6
     mirror = mirrored_through_back(centre, back_center)
     out = mirror[0:2] - np.asarray(back_center, dtype=np.float64)[0:2]
     norm = float(np.hypot(*out))
-    step = cfg.seat_support_cell_m
-    n = int(cfg.mirror_search_m / step + 1e-9) if norm > 1e-6 else 0
-    best = 0.0
-    for k in range(n + 1):
+    best = seat_support_share(mirror, occupied, cfg)
+    if norm <= 1e-6:  # on the back's centre: no line to search along
+        return best
+    step = out / norm * cfg.seat_support_cell_m
+    for k in range(1, int(cfg.mirror_search_m / cfg.seat_support_cell_m + 1e-9) + 1):
         at = mirror.copy()
-        at[0:2] += out / max(norm, 1e-6) * k * step
+        at[0:2] += k * step
         best = max(best, seat_support_share(at, occupied, cfg))
     return best
 
