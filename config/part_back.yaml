@@ -45,5 +45,5 @@
     tile_size_m: 1.0                   # see part_leg.yaml
     tile_margin_m: 0.1
     tile_min_voxels: 6
-    max_tiles: 16
+    max_tiles: 24                        # a far chair's tile too (16 left it out in busy rooms)
     max_parts_total: 8

@@ -139,8 +139,12 @@
     forget_below: 0.0
     min_hits: 2                         # reported once verified twice (a single strong
     confirm_vote_score: 0.0             #   verification is not enough: a stool, once)
+    confirm_range_m: 4.0                # a verification beyond 4 m counts (4 / range)^2 of
+                                        #   one towards min_hits (5 m: 0.64, 6 m: 0.44): far,
+                                        #   a stool's or a table's legs and frame pass for a
+                                        #   chair more often; 0 = every one counts one
     rival_part_types: [back]            # a back belongs to one chair: of two reported
-    rival_part_distance_m: 0.08         #   chairs with their backs within 8 cm (one back seen
+    rival_part_distance_m: 0.15         #   chairs with their backs within 15 cm (one back seen
                                         #   as two chairs facing either way) only the one
                                         #   verified more often is reported
     occlusion_check: true               # /voxels: a hidden chair does not lose evidence

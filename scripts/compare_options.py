@@ -71,7 +71,8 @@ def configure(files: list[str], seed_set: int) -> Any:
 def score_recording(job: tuple[str, list[str], int, str, str | None]
                     ) -> tuple[str, int, Any]:
     """(option, seed set, the recording's SceneScore): one detect + evaluate; the detections
-    are written to ``DIR/<option>/<seed set>/<recording>.jsonl`` when a DIR is given."""
+    are written to ``DIR/<option>/<seed set>/<folder>+<recording>.jsonl`` when a DIR is given
+    (the folder too: recordings of two sets may share a name)."""
     from chair_perception.core.ground_truth import load_ground_truth
     from chair_perception.tools.detect import frame_to_json
     from chair_perception.tools.evaluate import evaluate_scene
@@ -80,7 +81,9 @@ def score_recording(job: tuple[str, list[str], int, str, str | None]
     name, files, seed_set, bag, out_dir = job
     lines = [frame_to_json(res) for res, _ in FrameRunner(bag, configure(files, seed_set))]
     if out_dir is not None:
-        out = Path(out_dir) / name / str(seed_set) / f"{Path(bag).name}.jsonl"
+        bag_path = Path(bag).resolve()
+        out = (Path(out_dir) / name / str(seed_set)
+               / f"{bag_path.parent.name}+{bag_path.name}.jsonl")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text("".join(json.dumps(line) + "\n" for line in lines))
     return name, seed_set, evaluate_scene(Path(bag).name, lines, load_ground_truth(bag))

@@ -13,14 +13,16 @@ verifier and the chair map for the shipped files and every option: the same figu
         --option looser=looser.yaml --seed-sets 0 --jobs 2
 
 An option that changes any other node's parameters is refused (use ``compare_options.py``).
-The cache is made again when a recording is newer than its file; delete the folder after a
-change to the preprocessor, the part filters or their models.
+The cache is made again when a recording is newer than its file, and when the
+preprocessor's or the part filters' parameters or models are not those it was made with
+(their fingerprint is kept in the file).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -49,11 +51,28 @@ def cache_path(cache: Path, seed_set: int, bag: str) -> Path:
     return cache / str(seed_set) / f"{bag_path.parent.name}+{bag_path.name}.npz"
 
 
-def is_current(cached: Path) -> bool:
-    """Whether a cache file holds every array this version replays."""
+def upstream_fingerprint(seed_set: int) -> str:
+    """SHA-256 of what the cached frames depend on besides the recording: the preprocessor's
+    and the part filters' configuration (seeds of ``seed_set`` included) and the models'
+    bytes."""
+    from chair_perception.core.pipeline import resolve_model_path
+
+    cfg = configure([], seed_set)
+    h = hashlib.sha256(repr((cfg.preprocessor, cfg.part_filters)).encode())
+    for f in cfg.part_filters:
+        h.update(resolve_model_path(f.model_path, cfg.config_dir).read_bytes())
+    return h.hexdigest()
+
+
+def is_current(cached: Path, fingerprint: str | None = None) -> bool:
+    """Whether a cache file holds every array this version replays (and, given one, was
+    made with the upstream ``fingerprint``)."""
     try:
         with np.load(cached) as npz:
-            return {"stamps", "resets", "poses", "occupied", "occupied_n"} <= set(npz.files)
+            if not {"stamps", "resets", "poses", "occupied", "occupied_n"} <= set(npz.files):
+                return False
+            return fingerprint is None or (
+                "upstream" in npz.files and str(npz["upstream"]) == fingerprint)
     except (OSError, ValueError):
         return False
 
@@ -103,6 +122,7 @@ def record(job: tuple[str, int, str]) -> str:
         "occupied": np.concatenate([f["occupied"] for f in frames]
                                    or [np.zeros((0, 3), dtype=np.float32)]),
         "occupied_n": np.array([len(f["occupied"]) for f in frames], dtype=np.int64),
+        "upstream": np.array(upstream_fingerprint(seed_set)),
     }
     for t in types:
         ests = [f["parts"][t] for f in frames]
@@ -197,12 +217,14 @@ def main(argv: list[str] | None = None) -> int:
     bags = [str(b) for b in args.recordings]
     todo = []
     for s in args.seed_sets:
+        fingerprint = upstream_fingerprint(s)
         for b in bags:
             out = cache_path(args.cache, s, b)
             rec = Path(b)
             newest = max((p.stat().st_mtime for p in rec.iterdir()), default=0.0) if (
                 rec.is_dir()) else rec.stat().st_mtime
-            if not out.exists() or out.stat().st_mtime < newest or not is_current(out):
+            if (not out.exists() or out.stat().st_mtime < newest
+                    or not is_current(out, fingerprint)):
                 todo.append((b, s, str(out)))
     runs = [(SHIPPED, []), *args.option]
     out_dir = None if args.detections is None else str(args.detections)

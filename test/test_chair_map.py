@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -162,6 +163,27 @@ def test_strong_verification_is_reported_at_once() -> None:
     assert [c.track_id for c in out] == [2]
     m2 = ChairMap(ChairMapConfig(min_hits=2, confirm_vote_score=0.0))
     assert m2.update([chair(5.0, 1.0, score=60.0)], 0.0, LOOK, FOV) == []
+
+
+def test_far_verifications_count_less_towards_min_hits() -> None:
+    """With confirm_range_m 4, a verification 6 m away counts (4/6)^2 = 0.44 of a hit: a
+    chair seen twice there is not reported yet, a fifth verification reports it; within
+    4 m two verifications report it, as without the option."""
+    cfg = ChairMapConfig(min_hits=2, confirm_vote_score=0.0, confirm_range_m=4.0)
+    far = ChairMap(cfg)
+    for k in range(4):
+        assert far.update([chair(6.0, 0.0)], 0.1 * k, LOOK, FOV) == []
+    assert [c.track_id for c in far.update([chair(6.0, 0.0)], 0.4, LOOK, FOV)] == [1]
+    near = ChairMap(cfg)
+    assert near.update([chair(3.0, 0.0)], 0.0, LOOK, FOV) == []
+    assert len(near.update([chair(3.0, 0.0)], 0.1, LOOK, FOV)) == 1
+    # Without a camera pose the range is unknown: every verification counts one.
+    blind = ChairMap(cfg)
+    blind.update([chair(6.0, 0.0)], 0.0)
+    assert len(blind.update([chair(6.0, 0.0)], 0.1)) == 1
+    off = ChairMap(replace(cfg, confirm_range_m=0.0))
+    off.update([chair(6.0, 0.0)], 0.0, LOOK, FOV)
+    assert len(off.update([chair(6.0, 0.0)], 0.1, LOOK, FOV)) == 1
 
 
 def test_a_wall_of_tall_voxels_has_no_gaps_for_the_occlusion_ray() -> None:

@@ -52,7 +52,8 @@ def test_options_alone_with_their_detections_kept(tmp_path, capsys):
     assert mod.main([str(BAG), "--option", f"never={never}", "--no-shipped", "--json", str(out),
                      "--detections", str(kept)]) == 0
     assert set(json.loads(out.read_text())) == {"never"}
-    lines = (kept / "never" / "0" / f"{BAG.name}.jsonl").read_text().splitlines()
+    name = f"{BAG.resolve().parent.name}+{BAG.name}.jsonl"  # two sets may share a name
+    lines = (kept / "never" / "0" / name).read_text().splitlines()
     assert lines and all(json.loads(line)["chairs"] == [] for line in lines)
     with pytest.raises(SystemExit):
         mod.main([str(BAG), "--no-shipped"])

@@ -21,6 +21,9 @@ score:
 A track is reported (confirmed) once it has been verified ``min_hits`` times, or at once when
 one verification is as strong as ``confirm_vote_score`` (many parts in the model's relation
 are rarely a coincidence; a weak hypothesis must repeat before a robot acts on it). With
+``confirm_range_m``, a verification farther from the camera counts less towards ``min_hits``
+((confirm_range_m / range)^2 of one): far away the voxels are sparse and noisy, and a stool's
+or a table's legs and frame pass for a chair there more often than near. With
 ``rival_part_types``, one back belongs to one chair: of two reported tracks whose latest parts
 share one (a back taken for a chair on either side of it), only the one verified more often
 is reported; the other keeps its evidence.
@@ -84,6 +87,12 @@ class ChairMapConfig:
     )
     min_hits: int = param(
         2, "a track is reported once it has been verified this many times", low=1, high=1000
+    )
+    confirm_range_m: float = param(
+        0.0, "a verification whose seat centre is farther than this from the camera counts "
+        "(confirm_range_m / range)^2 of one towards min_hits: far, the voxels are sparse and "
+        "noisy, and a stool's or a table's legs and frame pass for a chair more often "
+        "(0 = every verification counts one)", low=0.0, high=100.0,
     )
     confirm_vote_score: float = param(
         5.0, "... or once a single verification reaches this vote score (0 = only min_hits)",
@@ -191,6 +200,7 @@ class ChairTrack:
     vote_score: float
     parts: tuple[ChairPart, ...]
     hits: int = 1
+    confirmations: float = 1.0
     first_stamp_s: float = 0.0
     last_seen_s: float = 0.0
     in_view: bool = True
@@ -356,7 +366,8 @@ class ChairMap:
 
         for tr in self._tracks:
             tr.verified_now = False
-        self._associate(list(chairs), stamp_s)
+        self._associate(list(chairs), stamp_s, None if T_odom_camera is None
+                        else np.asarray(T_odom_camera, dtype=np.float64)[:3, 3])
 
         if T_odom_camera is not None and camera_fov is not None and self._tracks:
             pos = np.stack([t.position_m for t in self._tracks])
@@ -435,13 +446,24 @@ class ChairMap:
 
     def _confirmed(self, t: ChairTrack) -> bool:
         cfg = self._config
-        return t.hits >= cfg.min_hits or (
+        return t.confirmations >= cfg.min_hits - 1e-9 or (
             cfg.confirm_vote_score > 0.0 and t.max_vote_score >= cfg.confirm_vote_score
         )
 
     # ------------------------------------------------------------------ internals
 
-    def _associate(self, chairs: list[Chair], stamp_s: float) -> None:
+    def _confirmation(self, ch: Chair, camera_xyz: NDArray[np.float64] | None) -> float:
+        """What one verification of ``ch`` counts towards ``min_hits`` (see
+        ``confirm_range_m``)."""
+        r0 = self._config.confirm_range_m
+        if r0 <= 0.0 or camera_xyz is None:
+            return 1.0
+        r = float(np.linalg.norm(np.asarray(ch.position_m, dtype=np.float64)[:2]
+                                 - camera_xyz[:2]))
+        return 1.0 if r <= r0 else (r0 / r) ** 2
+
+    def _associate(self, chairs: list[Chair], stamp_s: float,
+                   camera_xyz: NDArray[np.float64] | None = None) -> None:
         cfg = self._config
         if not chairs:
             return
@@ -456,7 +478,8 @@ class ChairMap:
             for r, c in zip(rows, cols, strict=True):
                 if cost[r, c] >= big:
                     continue
-                self._hit(self._tracks[int(c)], chairs[int(r)], stamp_s)
+                self._hit(self._tracks[int(c)], chairs[int(r)], stamp_s,
+                          self._confirmation(chairs[int(r)], camera_xyz))
                 unmatched.discard(int(r))
         for r in sorted(unmatched):
             ch = chairs[r]
@@ -469,6 +492,7 @@ class ChairMap:
                 max_vote_score=float(ch.score),
                 parts=ch.parts,
                 hits=1,
+                confirmations=self._confirmation(ch, camera_xyz),
                 first_stamp_s=stamp_s,
                 last_seen_s=stamp_s,
                 verified_now=True,
@@ -477,7 +501,8 @@ class ChairMap:
             self._next_id += 1
             self._tracks.append(tr)
 
-    def _hit(self, tr: ChairTrack, ch: Chair, stamp_s: float) -> None:
+    def _hit(self, tr: ChairTrack, ch: Chair, stamp_s: float, confirmation: float = 1.0
+             ) -> None:
         cfg = self._config
         tr.blend(np.asarray(ch.position_m, np.float64), cfg.position_smoothing,
                  np.array([math.cos(ch.yaw_rad), math.sin(ch.yaw_rad)]), cfg.yaw_smoothing)
@@ -486,6 +511,7 @@ class ChairMap:
         tr.max_vote_score = max(tr.max_vote_score, float(ch.score))
         tr.parts = ch.parts
         tr.hits += 1
+        tr.confirmations += confirmation
         tr.last_seen_s = stamp_s
         tr.verified_now = True
 
@@ -514,6 +540,7 @@ class ChairMap:
                     twin.parts, twin.vote_score = t.parts, t.vote_score
                     twin.last_seen_s = max(twin.last_seen_s, t.last_seen_s)
                 twin.hits += t.hits
+                twin.confirmations += t.confirmations
                 twin.max_vote_score = max(twin.max_vote_score, t.max_vote_score)
                 twin.score = max(twin.score, t.score)
                 twin.in_view = twin.in_view or t.in_view
