@@ -5,7 +5,7 @@
 preprocessor's voxels and the part filters' estimates as they were. This script runs the
 pipeline once a recording and seed set, keeps what the verifier was given in each frame
 (the part tables as ``/parts/<type>`` carries them, the frame's occupied voxels, the robot
-pose, where time went back) in ``CACHE/<seed set>/<recording>.npz``, and replays only the
+pose, where time went back) in ``CACHE/<seed set>/<folder>+<recording>.npz``, and replays only the
 verifier and the chair map for the shipped files and every option: the same figures as
 ``compare_options.py``, in seconds an option instead of minutes.
 

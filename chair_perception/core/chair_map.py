@@ -89,9 +89,10 @@ class ChairMapConfig:
         2, "a track is reported once it has been verified this many times", low=1, high=1000
     )
     confirm_range_m: float = param(
-        0.0, "a verification whose seat centre is farther than this from the camera counts "
-        "(confirm_range_m / range)^2 of one towards min_hits: far, the voxels are sparse and "
-        "noisy, and a stool's or a table's legs and frame pass for a chair more often "
+        0.0, "a verification whose seat centre is farther than this from the camera "
+        "(horizontally) counts (confirm_range_m / range)^2 of one towards min_hits: far, the "
+        "voxels are sparse and noisy, and a stool's or a table's legs and frame pass for a "
+        "chair more often; without a robot pose every verification counts one "
         "(0 = every verification counts one)", low=0.0, high=100.0,
     )
     confirm_vote_score: float = param(

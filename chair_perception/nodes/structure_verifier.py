@@ -333,7 +333,8 @@ class StructureVerifierNode(Node):
         verified, chairs = verify_stamp(self._verifier, self._map, entry.parts, entry.stamp_s,
                                         pose, occupied, voxels_expected=self._voxels.seen)
         if pose is None:
-            self._diag.warn("no odometry at the parts' stamp; in-view test skipped",
+            self._diag.warn("no odometry at the parts' stamp; in-view test skipped, a far "
+                            "verification counts as a near one (confirm_range_m)",
                             key="no_odometry")
             self._diag.count("no_odometry")
         self._publish(verified, chairs, ns_to_stamp(key))
