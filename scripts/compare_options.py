@@ -68,11 +68,25 @@ def configure(files: list[str], seed_set: int) -> Any:
     return cfg
 
 
+def recording_key(bag: str) -> str:
+    """``<folder>+<recording>``: a recording's name in the scripts' files (recordings of two
+    sets may share a name)."""
+    bag_path = Path(bag).resolve()
+    return f"{bag_path.parent.name}+{bag_path.name}"
+
+
+def write_detections(out_dir: str, name: str, seed_set: int, bag: str,
+                     lines: list[dict[str, Any]]) -> None:
+    """``detect``'s lines of one run in ``DIR/<option>/<seed set>/<folder>+<recording>.jsonl``."""
+    out = Path(out_dir) / name / str(seed_set) / f"{recording_key(bag)}.jsonl"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("".join(json.dumps(line) + "\n" for line in lines))
+
+
 def score_recording(job: tuple[str, list[str], int, str, str | None]
                     ) -> tuple[str, int, Any]:
     """(option, seed set, the recording's SceneScore): one detect + evaluate; the detections
-    are written to ``DIR/<option>/<seed set>/<folder>+<recording>.jsonl`` when a DIR is given
-    (the folder too: recordings of two sets may share a name)."""
+    are written with :func:`write_detections` when a DIR is given."""
     from chair_perception.core.ground_truth import load_ground_truth
     from chair_perception.tools.detect import frame_to_json
     from chair_perception.tools.evaluate import evaluate_scene
@@ -81,11 +95,7 @@ def score_recording(job: tuple[str, list[str], int, str, str | None]
     name, files, seed_set, bag, out_dir = job
     lines = [frame_to_json(res) for res, _ in FrameRunner(bag, configure(files, seed_set))]
     if out_dir is not None:
-        bag_path = Path(bag).resolve()
-        out = (Path(out_dir) / name / str(seed_set)
-               / f"{bag_path.parent.name}+{bag_path.name}.jsonl")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text("".join(json.dumps(line) + "\n" for line in lines))
+        write_detections(out_dir, name, seed_set, bag, lines)
     return name, seed_set, evaluate_scene(Path(bag).name, lines, load_ground_truth(bag))
 
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
-import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -38,7 +37,9 @@ from compare_options import (
     parse_option,
     parse_seed_sets,
     pool_scores,
+    recording_key,
     table,
+    write_detections,
 )
 
 PART_FIELDS = ("centers_m", "sizes_m", "yaws_rad", "probabilities", "position_std_m",
@@ -46,9 +47,8 @@ PART_FIELDS = ("centers_m", "sizes_m", "yaws_rad", "probabilities", "position_st
 
 
 def cache_path(cache: Path, seed_set: int, bag: str) -> Path:
-    """``CACHE/<seed set>/<folder>+<recording>.npz`` (sets of recordings share names)."""
-    bag_path = Path(bag).resolve()
-    return cache / str(seed_set) / f"{bag_path.parent.name}+{bag_path.name}.npz"
+    """``CACHE/<seed set>/<folder>+<recording>.npz`` (:func:`recording_key`)."""
+    return cache / str(seed_set) / f"{recording_key(bag)}.npz"
 
 
 def upstream_fingerprint(seed_set: int) -> str:
@@ -77,12 +77,13 @@ def is_current(cached: Path, fingerprint: str | None = None) -> bool:
         return False
 
 
-def record(job: tuple[str, int, str]) -> str:
+def record(job: tuple[str, int, str, str]) -> str:
     """Run the pipeline over the recording ``job[0]`` with the seed set ``job[1]`` and save
-    what its verifier was given, frame by frame, in ``job[2]``."""
+    what its verifier was given, frame by frame, in ``job[2]``, with the seed set's
+    :func:`upstream_fingerprint` ``job[3]``."""
     from chair_perception.tools.frames import FrameRunner
 
-    bag, seed_set, out = job
+    bag, seed_set, out, fingerprint = job
     runner = FrameRunner(bag, configure([], seed_set))
     pipeline = runner.pipeline
     assert pipeline is not None
@@ -122,7 +123,7 @@ def record(job: tuple[str, int, str]) -> str:
         "occupied": np.concatenate([f["occupied"] for f in frames]
                                    or [np.zeros((0, 3), dtype=np.float32)]),
         "occupied_n": np.array([len(f["occupied"]) for f in frames], dtype=np.int64),
-        "upstream": np.array(upstream_fingerprint(seed_set)),
+        "upstream": np.array(fingerprint),
     }
     for t in types:
         ests = [f["parts"][t] for f in frames]
@@ -147,7 +148,7 @@ def replay(job: tuple[str, list[str], int, str, str, str | None]) -> tuple[str, 
     """(option, seed set, the recording's SceneScore): the verifier and the chair map of the
     option's files over the cached frames of one recording; its detect lines are written to
     ``DIR/<option>/<seed set>/<folder>+<recording>.jsonl`` when a DIR is given."""
-    from chair_perception.core.chair_map import ChairMap
+    from chair_perception.core.chair_map import ChairMap, verify_stamp
     from chair_perception.core.ground_truth import load_ground_truth
     from chair_perception.core.parts import PartEstimates
     from chair_perception.core.pipeline import FrameResult
@@ -177,15 +178,13 @@ def replay(job: tuple[str, list[str], int, str, str, str | None]) -> tuple[str, 
         pose = None if np.isnan(z["poses"][k]).any() else z["poses"][k]
         if z["resets"][k]:
             chair_map.reset()
-        # The camera of the option's mount, as the pipeline has it.
-        verified = verifier.verify(parts, occupied, chair_map.camera_position(pose))
-        chairs = chair_map.update_from_base(verified, float(stamp), pose, occupied)
+        # As the graph's verifier does it: the camera of the option's mount, the map after.
+        verified, chairs = verify_stamp(verifier, chair_map, parts, float(stamp), pose,
+                                        occupied, voxels_expected=True)
         lines.append(frame_to_json(FrameResult(float(stamp), None, parts, verified, chairs,
                                                {})))
     if out_dir is not None:
-        out = Path(out_dir) / name / str(seed_set) / f"{Path(cached).stem}.jsonl"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text("".join(json.dumps(line) + "\n" for line in lines))
+        write_detections(out_dir, name, seed_set, bag, lines)
     return name, seed_set, evaluate_scene(Path(bag).name, lines, load_ground_truth(bag))
 
 
@@ -225,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                 rec.is_dir()) else rec.stat().st_mtime
             if (not out.exists() or out.stat().st_mtime < newest
                     or not is_current(out, fingerprint)):
-                todo.append((b, s, str(out)))
+                todo.append((b, s, str(out), fingerprint))
     runs = [(SHIPPED, []), *args.option]
     out_dir = None if args.detections is None else str(args.detections)
     tasks = [(n, f, s, b, str(cache_path(args.cache, s, b)), out_dir)
