@@ -121,6 +121,12 @@
                                         #   at least two layers of its box (not a back its
                                         #   filter keeps from earlier clouds, nor a table's
                                         #   edge a layer thick)
+    back_min_rise_m: 0.26               # a back rises over its seat: the frame's voxels in
+                                        #   its plane reach 26 cm over the seat centre. A bar
+                                        #   stool's upper legs over its foot ring end at its
+                                        #   plate, 20-29 cm over the ring; the true chairs of
+                                        #   the training recordings reach 0.26 m or more
+                                        #   (furniture models 0.28), see README
     open_above_back_max_occupancy: 0.5  # the back ends: 5-35 cm over its top, in its plane, at
     open_above_gap_m: 0.05              #   most half the cells occupied (a wall goes on: the
     open_above_height_m: 0.3            #   shadow of a chair on a wall behind it has "legs"

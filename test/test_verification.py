@@ -16,6 +16,7 @@ from chair_perception.core.verification import (
     StructureVerifier,
     VerifierConfig,
     above_back_share,
+    back_rise,
     back_seen_layers,
     find_voxel_back,
     load_shape_model,
@@ -431,6 +432,31 @@ def test_a_back_the_camera_does_not_see_now_makes_no_chair() -> None:
     # The back's voxels a hand's width behind its plane are not the back's.
     behind = np.concatenate([unseen, _grid((-0.45, -0.41), (-0.2, 0.2), (0.55, 0.95))])
     assert back_seen_layers(back, size, yaw, behind, cfg) == 0
+
+
+def test_a_back_that_ends_near_the_seat_is_a_stools_frame() -> None:
+    """A bar stool's upper legs between its foot ring and its plate pass for a back over a
+    "seat" at the ring, and end at the plate, some 0.2 m over it; a chair's back rises
+    higher over its seat."""
+    parts = as_estimates([chair_parts(0.0, 0.0, 0.0)])
+    chair = _chair_voxels()
+    on = {**CHECKS, "back_min_rise_m": 0.26}
+    assert VerifierConfig(back_min_rise_m=0.26).uses_voxels
+    assert len(verifier(**on).verify(parts, chair)) == 1
+    low = chair[~((chair[:, 0] < -0.19) & (chair[:, 2] > SEAT_H + 0.2))]
+    v = verifier(**on)
+    v.trace = []
+    assert v.verify(parts, low) == []
+    assert "back too low" in [o for _, o in v.trace]
+    assert len(verifier(**CHECKS).verify(parts, low)) == 1  # the check off (the default)
+    [back] = parts["back"].centers_m
+    size, yaw = parts["back"].sizes_m[0], float(parts["back"].yaws_rad[0])
+    seat = np.array([0.0, 0.0, SEAT_H])
+    cfg = VerifierConfig(**on)
+    assert back_rise(back, size, yaw, seat, chair, cfg) == pytest.approx(0.95 - 0.07 / 2 - SEAT_H,
+                                                                          abs=0.04)
+    assert back_rise(back, size, yaw, seat, low, cfg) < 0.2
+    assert back_rise(back, size, yaw, seat, chair[chair[:, 0] > 0.0], cfg) == -math.inf
 
 
 def test_room_to_sit_is_also_checked_over_the_legs() -> None:

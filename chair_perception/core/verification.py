@@ -286,6 +286,14 @@ class VerifierConfig:
         "makes no chair in this frame. 0 = no check. Needs the occupied voxels",
         low=0, high=100,
     )
+    back_min_rise_m: float = param(
+        0.0, "a chair's back rises over its seat: the frame's occupied voxels in the back's "
+        "plane (as open_below_back_max_occupancy's region, at any height) reach at least "
+        "this far above the seat centre. A bar stool's upper legs between its foot ring and "
+        "its plate pass for a back over a seat at the ring, and end at the plate, 0.2-0.3 m "
+        "over it. 0 = no check. Needs the occupied voxels",
+        low=0.0, high=2.0,
+    )
     open_above_gap_m: float = param(
         0.05, "bottom of the region checked above the back, over the back's top (m)",
         low=0.0, high=2.0,
@@ -456,6 +464,7 @@ class VerifierConfig:
                 or self.open_below_back_max_occupancy < 1.0
                 or self.open_above_back_max_occupancy < 1.0
                 or self.back_seen_min_layers > 0
+                or self.back_min_rise_m > 0.0
                 or self.voxel_back_min_share > 0.0)
 
     def __post_init__(self) -> None:
@@ -1173,6 +1182,10 @@ class StructureVerifier:
             return back_seen_layers(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
                                     occupied, cfg) < cfg.back_seen_min_layers
 
+        def low(i: int) -> bool:
+            return back_rise(votes.centers[i], votes.sizes[i], float(votes.yaws[i]), centre,
+                             occupied, cfg) < cfg.back_min_rise_m
+
         def open_below(i: int) -> bool:
             return below_back_share(votes.centers[i], votes.sizes[i], float(votes.yaws[i]),
                                     centre, occupied, cfg) > cfg.open_below_back_max_occupancy
@@ -1184,6 +1197,7 @@ class StructureVerifier:
         # The best-placed back decides each check: it fails when every back fails it (one
         # back of the chair is enough).
         checks = (("back unseen", cfg.back_seen_min_layers > 0, unseen),
+                  ("back too low", cfg.back_min_rise_m > 0.0, low),
                   ("open below back", cfg.open_below_back_max_occupancy < 1.0, open_below),
                   ("open above back", cfg.open_above_back_max_occupancy < 1.0, open_above))
         for name, on, fails in checks:
@@ -1383,6 +1397,18 @@ def back_seen_layers(back_center: NDArray[np.float64], back_size: NDArray[np.flo
         return 0
     # Voxel centres of one layer share their height (to the millimetre after /voxels).
     return int(np.unique(np.round(occupied[inside, 2], 3)).size)
+
+
+def back_rise(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
+              back_yaw: float, centre: NDArray[np.float64], occupied: NDArray[np.float64],
+              cfg: VerifierConfig) -> float:
+    """How far the back rises over the seat centre ``centre``: the highest occupied voxel
+    centre in the back's plane (the region of :func:`below_back_share`, at any height) less
+    the seat's height (m); -inf when no voxel is there."""
+    _, _, in_plane = _back_plane(back_center, back_size, back_yaw, occupied, cfg)
+    if not in_plane.any():
+        return -math.inf
+    return float(occupied[in_plane, 2].max()) - float(centre[2])
 
 
 def above_back_share(back_center: NDArray[np.float64], back_size: NDArray[np.float64],
