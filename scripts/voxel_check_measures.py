@@ -3,7 +3,8 @@
 Runs the offline pipeline over recordings with the voxel checks switched off and, for every
 chair the verifier returns (before the chair map), computes what the checks look at — the seat
 support (also with the cells the camera cannot see counted by ``seat_hidden_weight``), the
-clearance above the seat, the occupancy under the back — and whether the chair is
+clearance above the seat, the occupancy under the back and over it, how far the back rises
+over the seat — and whether the chair is
 true (seat centre within 0.3 m of a true chair's) or false (and near which kind of object).
 Prints the distributions of each measure for true and false verifications, and for given
 thresholds the share of each that passes all checks.
@@ -38,6 +39,7 @@ from chair_perception.core.ground_truth import load_ground_truth
 from chair_perception.core.verification import (
     LineOfSight,
     above_back_share,
+    back_rise,
     below_back_share,
     room_to_sit_share,
     seat_support_share,
@@ -48,7 +50,7 @@ from chair_perception.tools.frames import FrameRunner
 OFF = {"seat_support_min_share": 0.0, "seat_clearance_max_share": 1.0,
        "seat_over_clearance_min": -1.0, "seatless_over_clearance_min": -1.0,
        "open_below_back_max_occupancy": 1.0,
-       "open_above_back_max_occupancy": 1.0}
+       "open_above_back_max_occupancy": 1.0, "back_min_rise_m": 0.0}
 
 
 def measure(bags: list[Path], params: list[str]
@@ -78,6 +80,9 @@ def measure(bags: list[Path], params: list[str]
                              for b in backs), default=0.0)
                 above = min((above_back_share(b.center_m, b.size_m, b.yaw_rad, occ, vcfg)
                              for b in backs), default=0.0)
+                # How far the best back rises over the seat (-1 without a back's voxels).
+                rise = max((back_rise(b.center_m, b.size_m, b.yaw_rad, p, occ, vcfg)
+                            for b in backs), default=-1.0)
                 legs = np.array([q.center_m for q in ch.parts if q.part_type == "leg"])
                 kinds.append("chair" if d_chair <= 0.3 else near.kind)
                 seated = any(q.part_type == vcfg.seat_part_type for q in ch.parts)
@@ -90,7 +95,8 @@ def measure(bags: list[Path], params: list[str]
                              # With the cells the camera cannot see (seat_hidden_weight).
                              "support_unseen": seat_support_share(p, occ, vcfg, view),
                              "clear": room_to_sit_share(p, legs.reshape(-1, 3), occ, vcfg),
-                             "below": below, "above": above})
+                             "below": below, "above": above,
+                             "rise": max(rise, -1.0)})
     return rows, kinds
 
 
@@ -103,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--below", type=float, default=0.35)
     parser.add_argument("--above", type=float, default=1.0,
                         help="open_above_back_max_occupancy (1 = no check)")
+    parser.add_argument("--rise", type=float, default=0.0,
+                        help="back_min_rise_m: the best back's voxels reach this far over "
+                        "the seat (0 = no check)")
     parser.add_argument("--margin", type=float, default=-1.0,
                         help="seat_over_clearance_min: support - clearance at least this")
     parser.add_argument("--seatless-margin", type=float, default=-1.0,
@@ -120,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     near = collections.Counter(k for k, r in zip(kinds, rows, strict=True) if not r["true"])
     print(f"{len(good)} true and {len(bad)} false verifications; false ones near: "
           f"{dict(near)}")
-    for key in ("support", "support_unseen", "clear", "below", "above"):
+    for key in ("support", "support_unseen", "clear", "below", "above", "rise"):
         text = []
         for rs in (good, bad):
             v = np.percentile([float(r[key]) for r in rs], [10, 25, 50, 75, 90]) if rs else []
@@ -135,12 +144,18 @@ def main(argv: list[str] | None = None) -> int:
         support = r["support_unseen"]
         return (support >= args.support and r["clear"] <= args.clear
                 and r["below"] <= args.below and r["above"] <= args.above
-                and support - r["clear"] >= margin(r))
+                and r["rise"] >= args.rise and support - r["clear"] >= margin(r))
 
+    rises = [r["rise"] for r in good]
+    if rises:
+        low = collections.Counter(k for k, r in zip(kinds, rows, strict=True)
+                                  if not r["true"] and r["rise"] < args.rise)
+        print(f"back rise: true verifications least {min(rises):.3f} m, 1st percentile "
+              f"{np.percentile(rises, 1):.3f} m; false ones under {args.rise} m: {dict(low)}")
     kept_good = sum(passes(r) for r in good) / max(len(good), 1)
     kept_bad = sum(passes(r) for r in bad) / max(len(bad), 1)
     print(f"support >= {args.support}, clearance <= {args.clear}, below back <= {args.below}, "
-          f"above back <= {args.above}, "
+          f"above back <= {args.above}, back rises >= {args.rise} m, "
           f"support - clearance >= {args.margin} ({args.seatless_margin} without a seat): "
           f"{100 * kept_good:.1f} % of the true and {100 * kept_bad:.1f} % of the false pass")
     for seated, name in ((1.0, "with a seat estimate"), (0.0, "without")):
@@ -154,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     for r, k in zip(rows, kinds, strict=True):
         if not r["true"] and passes(r):
             print(f"  false, passes: near a {k}: support {r['support_unseen']:.2f}, clearance "
-                  f"{r['clear']:.2f}, below back {r['below']:.2f}, above {r['above']:.2f}")
+                  f"{r['clear']:.2f}, below back {r['below']:.2f}, above {r['above']:.2f}, "
+                  f"rise {r['rise']:.2f}")
     return 0
 
 

@@ -1140,9 +1140,10 @@ class StructureVerifier:
                             sight: LineOfSight | None = None) -> str:
         """The voxel checks of a hypothesis: something to sit on at the seat centre
         (:func:`seat_support_share`; with ``sight``, the cells the camera cannot see count
-        ``seat_hidden_weight``), room above it (:func:`seat_clearance_share`), open space
-        under its back (:func:`below_back_share`) and over it. The name of the first check
-        that fails, "" when all pass."""
+        ``seat_hidden_weight``), room above it (:func:`seat_clearance_share`), and of its
+        backs: seen now (:func:`back_seen_layers`), rising over the seat
+        (:func:`back_rise`), open space under it (:func:`below_back_share`) and over it.
+        The name of the first check that fails, "" when all pass."""
         cfg = self._config
         # Every check looks at the seat's square or under a matched back: crop once.
         reach = max(self._reach_m + 0.5, cfg.seat_support_half_m)
