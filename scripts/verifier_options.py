@@ -64,15 +64,13 @@ def upstream_fingerprint(seed_set: int) -> str:
     return h.hexdigest()
 
 
-def is_current(cached: Path, fingerprint: str | None = None) -> bool:
-    """Whether a cache file holds every array this version replays (and, given one, was
-    made with the upstream ``fingerprint``)."""
+def is_current(cached: Path, fingerprint: str) -> bool:
+    """Whether a cache file holds every array this version replays and was made with the
+    upstream ``fingerprint``."""
     try:
         with np.load(cached) as npz:
-            if not {"stamps", "resets", "poses", "occupied", "occupied_n"} <= set(npz.files):
-                return False
-            return fingerprint is None or (
-                "upstream" in npz.files and str(npz["upstream"]) == fingerprint)
+            wanted = {"stamps", "resets", "poses", "occupied", "occupied_n", "upstream"}
+            return wanted <= set(npz.files) and str(npz["upstream"]) == fingerprint
     except (OSError, ValueError):
         return False
 
