@@ -124,9 +124,10 @@
     back_min_rise_m: 0.26               # a back rises over its seat: the frame's voxels in
                                         #   its plane reach 26 cm over the seat centre. A bar
                                         #   stool's upper legs over its foot ring end at its
-                                        #   plate, 20-29 cm over the ring; the true chairs of
-                                        #   the training recordings reach 0.26 m or more
-                                        #   (furniture models 0.28), see README
+                                        #   plate, 18-29 cm over the ring; every true chair of
+                                        #   the training recordings the other checks pass
+                                        #   reaches 0.26 m (furniture models: 2 of 2650
+                                        #   refused), see README
     open_above_back_max_occupancy: 0.5  # the back ends: 5-35 cm over its top, in its plane, at
     open_above_gap_m: 0.05              #   most half the cells occupied (a wall goes on: the
     open_above_height_m: 0.3            #   shadow of a chair on a wall behind it has "legs"
