@@ -245,3 +245,32 @@ def test_a_node_behind_its_frames_keeps_taking_its_odometry(executor):
         assert kind == "SingleThreadedExecutor"
         assert odom_during <= frames + 5, out.stdout
         assert odom_in_all < 110, out.stdout
+
+
+REFUSING = textwrap.dedent("""
+    import atexit, sys, threading
+    import rclpy
+    from rclpy.node import Node
+    from chair_perception.errors import ConfigError
+    from chair_perception.nodes import common
+
+    # A teardown that never ends, as the middleware's has been seen to do.
+    rclpy.try_shutdown = lambda *a, **k: threading.Event().wait()
+    common.rclpy.try_shutdown = rclpy.try_shutdown
+    atexit.register(lambda: threading.Event().wait())
+
+    class Refusing(Node):
+        def __init__(self):
+            super().__init__("refusing")
+            raise ConfigError("parameter 'max_parts' is 0; allowed: >= 1")
+
+    sys.exit(common.run_node(Refusing, [], name="refusing"))
+""")
+
+
+def test_a_node_that_refuses_to_start_exits_without_the_middleware_teardown():
+    out = subprocess.run([sys.executable, "-c", REFUSING], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 2, out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert lines == ["[FATAL] refusing: parameter 'max_parts' is 0; allowed: >= 1"], lines

@@ -536,6 +536,18 @@ class ThreadedExecutor(Executor):
         return finished
 
 
+def _refuse_to_start(code: int) -> None:
+    """End the process now with ``code``: what it printed is flushed, nothing else runs (no
+    ``finally`` blocks, no atexit handlers, no middleware teardown). Only for a process whose
+    node was never built (see :func:`run_node`)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
+            pass
+    os._exit(code)
+
+
 def run_node(
     factory: Callable[[], Node],
     args: Sequence[str] | None = None,
@@ -555,6 +567,13 @@ def run_node(
     Bad ROS arguments and bad parameters (our ``ConfigError``, or rclpy's own range and type
     checks) are printed in one line and exit 2; a recording that cannot be read exits
     ``bag_error_code``. Ctrl-C, also while a compiled kernel runs, is a clean stop with 0.
+
+    A node that refuses to start (its constructor raised one of those errors) has sent
+    nothing and holds nothing to save: on the process's main thread the process then ends
+    at once with its code (:func:`_refuse_to_start`), without rclpy's shutdown and the
+    middleware's teardown, which has been seen to block when many processes of a domain start
+    and stop together (twice in the test suite's runs: the FATAL line printed, the process
+    still there 90 s later).
     """
     prefix = f"[FATAL] {name}: " if name else "[FATAL] "
     # SIGINT / SIGTERM set a flag that the spin loop reads between callbacks, so a stop never
@@ -613,10 +632,14 @@ def run_node(
     except BagError as exc:
         print(f"{prefix}{exc}", file=sys.stderr, flush=True)
         code = bag_error_code
+        if node is None and own_signals:
+            _refuse_to_start(code)
     except (ChairPerceptionError, ParameterException, NameValidationException) as exc:
         text = " ".join(str(exc).split())
         print(f"{prefix}{text}", file=sys.stderr, flush=True)
         code = 2
+        if node is None and own_signals:
+            _refuse_to_start(code)
     finally:
         if executor is not None:  # first, so no callback runs on as the node is destroyed
             try:
