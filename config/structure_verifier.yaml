@@ -154,6 +154,12 @@
     rival_part_distance_m: 0.15         #   chairs with their backs within 15 cm (one back seen
                                         #   as two chairs facing either way) only the one
                                         #   verified more often is reported
+    rival_front_distance_m: 0.48        # ... and of two one in front of the other within 48 cm:
+                                        #   a chair's front legs and arm seen again as another
+                                        #   chair's rear legs and back (the papers' cafeteria:
+                                        #   precision 0.880 -> 1.000); back to back, two chairs'
+                                        #   seats are about 0.5 m apart or more (each 0.22 m or
+                                        #   more from its back); side by side they may be closer
     occlusion_check: true               # /voxels: a hidden chair does not lose evidence
     occlusion_radius_m: 0.3
     occlusion_max_voxels: 2

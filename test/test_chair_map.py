@@ -260,3 +260,27 @@ def test_rivals_verified_in_turn_do_not_swap_every_frame() -> None:
                 else _with_back(3.45, 0.0, 3.22, math.pi)]
         shown.append([c.track_id for c in m.update(seen, 0.1 * k, LOOK, FOV)])
     assert all(ids == [1] for ids in shown[2:]), shown
+
+
+def test_one_chair_in_front_of_another_is_one_chair_seen_twice() -> None:
+    """rival_front_distance_m: a chair facing +y at (3, 0), verified every frame, and a
+    "chair" 0.43 m in front of it (its front legs and arm seen again), verified every
+    second frame: only the first is reported; with the option off, both. Two chairs side by
+    side 0.43 m apart (along x, both facing +y) are both reported with it on."""
+    def run(cfg: ChairMapConfig, second: Chair) -> list[Chair]:
+        m, out = ChairMap(cfg), []
+        for k in range(8):
+            seen = [chair(3.0, 0.0, math.pi / 2)] + ([second] if k % 2 == 0 else [])
+            out = m.update(seen, 0.1 * k)
+        return out
+
+    on = ChairMapConfig(merge_distance_m=0.4, rival_front_distance_m=0.48)
+    off = ChairMapConfig(merge_distance_m=0.4)
+    ahead = chair(3.02, 0.43, math.pi / 2 - 0.5)  # in front, turned 30 degrees
+    beside = chair(3.43, 0.0, math.pi / 2)
+    assert [(round(float(c.position_m[0]), 2), round(float(c.position_m[1]), 2))
+            for c in run(on, ahead)] == [(3.0, 0.0)]
+    assert len(run(off, ahead)) == 2
+    assert len(run(on, beside)) == 2
+    # Beyond the distance, one in front of the other: two chairs.
+    assert len(run(on, chair(3.0, 0.5, math.pi / 2))) == 2

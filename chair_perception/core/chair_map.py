@@ -26,7 +26,10 @@ are rarely a coincidence; a weak hypothesis must repeat before a robot acts on i
 or a table's legs and frame pass for a chair there more often than near. With
 ``rival_part_types``, one back belongs to one chair: of two reported tracks whose latest parts
 share one (a back taken for a chair on either side of it), only the one verified more often
-is reported; the other keeps its evidence.
+is reported; the other keeps its evidence. With ``rival_front_distance_m``, the same for two
+reported tracks one in front of the other, closer than that: two chairs cannot stand so
+close along their seats' depth (side by side they can), but a chair's front legs and arm
+seen again as another chair's rear legs and back make such a double.
 """
 
 from __future__ import annotations
@@ -108,6 +111,12 @@ class ChairMapConfig:
     )
     rival_part_distance_m: float = param(
         0.08, "parts of rival_part_types closer than this (m) are one part", low=0.0, high=1.0,
+    )
+    rival_front_distance_m: float = param(
+        0.0, "two reported tracks whose seat centres are closer than this (m) and one in "
+        "front of the other (the offset nearer the heading axis of either than its "
+        "sideways axis) are rivals as two sharing a part: one chair seen twice, not two "
+        "chairs (0 = off)", low=0.0, high=2.0,
     )
     occlusion_check: bool = param(
         True, "with the frame's voxels, a track whose place is hidden does not lose evidence"
@@ -219,6 +228,24 @@ class ChairTrack:
         self._yaw_vec = (1.0 - b) * self._yaw_vec + b * yaw_vec
         if float(np.hypot(*self._yaw_vec)) > 1e-9:
             self.yaw_rad = math.atan2(float(self._yaw_vec[1]), float(self._yaw_vec[0]))
+
+
+def one_in_front(a: ChairTrack | Chair, b: ChairTrack | Chair, distance_m: float) -> bool:
+    """Whether the seat centres of ``a`` and ``b`` are closer than ``distance_m``
+    horizontally with one in front of the other: the offset between them nearer the
+    heading axis (forwards or backwards) of either than its sideways axis. Chairs side by
+    side can stand that close; one in front of the other cannot (False for 0)."""
+    if distance_m <= 0.0:
+        return False
+    d = np.asarray(a.position_m, dtype=np.float64)[:2] - np.asarray(b.position_m,
+                                                                      dtype=np.float64)[:2]
+    if float(np.hypot(d[0], d[1])) >= distance_m:
+        return False
+    for yaw in (a.yaw_rad, b.yaw_rad):
+        c, s = math.cos(yaw), math.sin(yaw)
+        if abs(d[0] * c + d[1] * s) >= abs(-d[0] * s + d[1] * c):
+            return True
+    return False
 
 
 def hidden_from_camera(
@@ -421,25 +448,30 @@ class ChairMap:
         ]
 
     def _outranked(self, tracks: Sequence[ChairTrack]) -> set[int]:
-        """Ids of the tracks that share a part of ``rival_part_types`` (centres within
-        ``rival_part_distance_m``) with a stronger reported track: one verified more often,
-        then the one reported until now (a rival must be verified more often to take its
-        place, or two rivals verified in turn would swap every frame), then one of more
-        evidence, then the older."""
+        """Ids of the tracks that have a stronger reported rival: one sharing a part of
+        ``rival_part_types`` (centres within ``rival_part_distance_m``), or one in front or
+        behind within ``rival_front_distance_m`` (:func:`one_in_front`). Stronger: verified
+        more often, then the one reported until now (a rival must be verified more often to
+        take its place, or two rivals verified in turn would swap every frame), then one of
+        more evidence, then the older."""
         cfg = self._config
-        if not cfg.rival_part_types or len(tracks) < 2:
+        if (not cfg.rival_part_types and cfg.rival_front_distance_m <= 0.0) or len(tracks) < 2:
             return set()
         order = sorted(tracks, key=lambda t: (-t.hits, t.track_id not in self._shown_ids,
                                               -t.score, t.track_id))
         own = [np.array([p.center_m for p in t.parts if p.part_type in cfg.rival_part_types],
                         dtype=np.float64).reshape(-1, 3) for t in order]
+
+        def rivals(i: int, k: int) -> bool:
+            if len(own[i]) and len(own[k]) and float(np.min(np.linalg.norm(
+                    own[i][:, None, :] - own[k][None, :, :], axis=2))) < cfg.rival_part_distance_m:
+                return True
+            return one_in_front(order[i], order[k], cfg.rival_front_distance_m)
+
         kept: list[int] = []
         out: set[int] = set()
         for i, t in enumerate(order):
-            if len(own[i]) and any(
-                    len(own[k]) and float(np.min(np.linalg.norm(
-                        own[i][:, None, :] - own[k][None, :, :], axis=2)))
-                    < cfg.rival_part_distance_m for k in kept):
+            if any(rivals(i, k) for k in kept):
                 out.add(t.track_id)
             else:
                 kept.append(i)
