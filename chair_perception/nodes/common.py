@@ -632,15 +632,13 @@ def run_node(
     except BagError as exc:
         print(f"{prefix}{exc}", file=sys.stderr, flush=True)
         code = bag_error_code
-        if node is None and own_signals:
-            _refuse_to_start(code)
     except (ChairPerceptionError, ParameterException, NameValidationException) as exc:
         text = " ".join(str(exc).split())
         print(f"{prefix}{text}", file=sys.stderr, flush=True)
         code = 2
-        if node is None and own_signals:
-            _refuse_to_start(code)
     finally:
+        if node is None and code != 0 and own_signals:  # the node refused to start
+            _refuse_to_start(code)
         if executor is not None:  # first, so no callback runs on as the node is destroyed
             try:
                 executor.shutdown(timeout_sec=CALLBACK_DRAIN_S)
