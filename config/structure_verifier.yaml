@@ -51,6 +51,12 @@
     refit_without_seat: true            # a failed hypothesis fitted again without its seat
                                         #   estimate (a far seat slid beside its place pulls
                                         #   it off the chair), see README "Quality"
+    max_verify_range_m: 6.5             # no hypothesis farther from the camera: at the end of
+                                        #   its 7.5 m range a wall's points scatter half a
+                                        #   metre deep (the first paper's room: a "leg" and a
+                                        #   "back" in them at 7.5 m, precision 0.472 -> 1.000);
+                                        #   no true chair of the benchmark sets is lost. Set it
+                                        #   about 1 m short of your camera's range; 0 = off
     # voxel checks (skipped for a stamp whose /voxels did not arrive): chosen on TRAIN-design
     # recordings from the measures of every verified hypothesis (of 523 true and 240 false
     # verifications, 80 % of the true and 0.8 % of the false ones pass all three)
@@ -90,6 +96,11 @@
                                         #   side: the same back, the chair facing the other
                                         #   way (a dining chair at half the camera's noise,
                                         #   placed 0.4 m behind itself; see README)
+    mirror_on_back_axis: true           # ... the other side's seat on the back's axis, as far
+                                        #   from the back's plane as the hypothesis: a
+                                        #   hypothesis of one back and one leg, pulled sideways
+                                        #   by the leg, mirrors beside the true seat (the demo's
+                                        #   Windsor chair; see README)
     mirror_search_m: 0.15               # ... the other side's seat looked for up to 15 cm
                                         #   farther from the back than the mirror point (a
                                         #   hypothesis hugging a folding chair's back mirrors

@@ -25,13 +25,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.reader import make_reader
 
 from chair_perception.core.chair_map import ChairMap, verify_stamp
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.part_sync import PartSync, VoxelFrames
 from chair_perception.core.verification import StructureVerifier, load_shape_model
 from chair_perception.errors import ChairPerceptionError
-from chair_perception.io.bags import BagReader
+from chair_perception.io.bags import BagMessage, BagReader
 from chair_perception.io.messages import odometry_to_pose
 from chair_perception.io.pointcloud import read_table
 from chair_perception.nodes.structure_verifier import (
@@ -47,21 +48,77 @@ def stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
+def recorded_messages(recording: Path, topics: list[str]) -> list[tuple[str, int, Any]]:
+    """``(topic, log time ns, message)`` of ``topics``, in the order they were written.
+
+    Not in log-time order: the recorder logs sim time, so the laps of a looping run share
+    their log times and sorting by them would interleave the laps.
+    """
+    with BagReader(recording, topics=topics) as reader:
+        files = [recording] if recording.is_file() else sorted(recording.glob("*.mcap"))
+        out = []
+        for path in files:
+            with open(path, "rb") as f:
+                for _, channel, record in make_reader(f).iter_messages(
+                        topics=topics, log_time_order=False):
+                    m = BagMessage(channel.topic, reader.topics[channel.topic],
+                                   record.log_time, bytes(record.data))
+                    out.append((m.topic, m.stamp_ns, reader.deserialize(m)))
+    return out
+
+
+def laps(messages: list[tuple[str, int, Any]], jump_s: float = 1.0) -> list[list]:
+    """``messages`` cut into laps: a topic's lap ends where its stamps jump back by more
+    than ``jump_s``.
+
+    A looping run (``launch`` with a ``--duration`` longer than its scene, or a looping bag)
+    starts again at the same stamps; the verifier node clears its map then, so each lap is
+    replayed on its own. Each topic is cut by its own stamps, as each node input is: a node
+    still finishing the last lap's cloud writes it after the other topics' jump, and it
+    stays in its lap.
+    """
+    jump = round(jump_s * 1e9)
+    newest: dict[str, int] = {}
+    lap_of: dict[str, int] = {}
+    out: list[list] = []
+    for item in messages:
+        topic, key = item[0], stamp_ns(item[2])
+        if topic in newest and key < newest[topic] - jump:
+            lap_of[topic] += 1
+            newest[topic] = key
+        else:
+            lap_of.setdefault(topic, 0)
+            newest[topic] = max(newest.get(topic, key), key)
+        while len(out) <= lap_of[topic]:
+            out.append([])
+        out[lap_of[topic]].append(item)
+    return out
+
+
 def replay(recording: Path, params: list[str], lead_s: float = 0.1) -> list[dict]:
     """The detection lines (one a verified stamp) of the verifier replayed on ``recording``."""
     cfg = recorded_mount(recording, load_pipeline_config(params), "replay_verifier",
                          quiet=True)
     node = VerifierNodeConfig()
     verifier = StructureVerifier(cfg.verifier, load_shape_model(cfg.verifier))
+    part_topics = {f"/parts/{t}": t for t in cfg.verifier.part_types}
+    messages = recorded_messages(recording, ["/odom", "/voxels", *part_topics])
+    lines: list[dict] = []
+    for lap in laps(messages):
+        lines.extend(replay_lap(lap, verifier, cfg, node, part_topics, lead_s))
+    return lines
+
+
+def replay_lap(messages: list[tuple[str, int, Any]], verifier: StructureVerifier, cfg: Any,
+               node: VerifierNodeConfig, part_topics: dict[str, str],
+               lead_s: float) -> list[dict]:
+    """The detection lines of one lap, from a fresh map, sync and buffers."""
     chair_map = ChairMap(cfg.chair_map)
     sync = PartSync(cfg.verifier.part_types, sync_timeout_s=node.sync_timeout_s,
                     hold_parts_s=node.hold_parts_s, max_pending=node.max_pending_stamps)
     voxels = VoxelFrames(node.hold_voxels_s, node.max_pending_stamps)
     odom = OdometryBuffer(node.odom_buffer_s, node.max_interpolation_gap_s,
                           node.max_extrapolation_s)
-    part_topics = {f"/parts/{t}": t for t in cfg.verifier.part_types}
-    with BagReader(recording, topics=["/odom", "/voxels", *part_topics]) as reader:
-        messages = [(m.topic, m.stamp_ns, reader.deserialize(m)) for m in reader.messages()]
     inputs = sorted(((stamp_ns(msg), topic, msg) for topic, _, msg in messages
                      if topic not in part_topics), key=lambda item: item[0])
     lines: list[dict] = []

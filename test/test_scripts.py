@@ -114,9 +114,10 @@ def test_verified_parts_lists_every_verification_by_its_parts(tmp_path, capsys):
 
 
 def test_replay_verifier_runs_the_verifier_on_recorded_part_tables(tmp_path):
-    """Three part tables of a chair at two stamps, and odometry, as a live graph's recording
-    holds them: the replay verifies the chair (the map reports it once seen twice) and a
-    parameter file that raises the threshold out of reach verifies nothing."""
+    """Three part tables of a chair at three stamps, and odometry, as a live graph's
+    recording holds them: the replay verifies the chair (the map reports it once seen twice)
+    and a parameter file that raises the threshold out of reach verifies nothing. The same
+    run looped: each lap on its own."""
     pytest.importorskip("rclpy")
     from rclpy.serialization import serialize_message
     from test_verifier_node import SEAT, chair_tables
@@ -127,24 +128,28 @@ def test_replay_verifier_runs_the_verifier_on_recorded_part_tables(tmp_path):
 
     rec = tmp_path / "graph"
     tables = chair_tables()
-    with BagWriter(rec) as writer:
-        writer.add_topic("/odom", "nav_msgs/msg/Odometry", offered_qos=[])
-        for t in tables:
-            writer.add_topic(f"/parts/{t}", "sensor_msgs/msg/PointCloud2", offered_qos=[])
-        for k in range(12):
+
+    def lap(writer: BagWriter) -> None:
+        for k in range(36):
             s = 10.0 + 0.05 * k
             odom = pose_to_odometry(s, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
             writer.write_raw("/odom", "nav_msgs/msg/Odometry", serialize_message(odom),
                              round(s * 1e9))
-        for k, s in enumerate((10.1, 10.2, 10.3)):
+        for k, s in enumerate((10.1, 10.2, 11.6)):
             for t, table in tables.items():
                 cloud = make_cloud(table, make_header("odom", s))
                 writer.write_raw(f"/parts/{t}", "sensor_msgs/msg/PointCloud2",
                                  serialize_message(cloud), round((s + 0.3) * 1e9) + k)
+
+    with BagWriter(rec) as writer:
+        writer.add_topic("/odom", "nav_msgs/msg/Odometry", offered_qos=[])
+        for t in tables:
+            writer.add_topic(f"/parts/{t}", "sensor_msgs/msg/PointCloud2", offered_qos=[])
+        lap(writer)
     mod = _load_script("replay_verifier")
     assert mod.main([str(rec), "--output", str(tmp_path / "a")]) == 0
     lines = [json.loads(x) for x in (tmp_path / "a" / "detections.jsonl").read_text().splitlines()]
-    assert [line["stamp"] for line in lines] == pytest.approx([10.1, 10.2, 10.3])
+    assert [line["stamp"] for line in lines] == pytest.approx([10.1, 10.2, 11.6])
     assert lines[0]["chairs"] == []  # seen once
     chair = lines[-1]["chairs"][0]
     assert chair["position"] == pytest.approx(list(SEAT), abs=0.03)
@@ -153,6 +158,21 @@ def test_replay_verifier_runs_the_verifier_on_recorded_part_tables(tmp_path):
     assert mod.main([str(rec), "--output", str(tmp_path / "b"), "--params", str(never)]) == 0
     assert all(not json.loads(x)["chairs"]
                for x in (tmp_path / "b" / "detections.jsonl").read_text().splitlines())
+
+    # A looping run: the same lap recorded again after it, the recorder's log times (sim
+    # time) jumping back with the stamps. Each lap is replayed from a fresh map, in the order
+    # written (sorted by log time, the laps would interleave).
+    looped = tmp_path / "looped"
+    with BagWriter(looped) as writer:
+        writer.add_topic("/odom", "nav_msgs/msg/Odometry", offered_qos=[])
+        for t in tables:
+            writer.add_topic(f"/parts/{t}", "sensor_msgs/msg/PointCloud2", offered_qos=[])
+        lap(writer)
+        lap(writer)
+    assert mod.main([str(looped), "--output", str(tmp_path / "c")]) == 0
+    lines = [json.loads(x) for x in (tmp_path / "c" / "detections.jsonl").read_text().splitlines()]
+    assert [line["stamp"] for line in lines] == pytest.approx([10.1, 10.2, 11.6] * 2)
+    assert [bool(line["chairs"]) for line in lines] == [False, True, True] * 2
 
 
 def test_without_odometry_keeps_every_topic_but_the_odometry(tmp_path):

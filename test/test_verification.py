@@ -16,6 +16,7 @@ from chair_perception.core.verification import (
     StructureVerifier,
     VerifierConfig,
     above_back_share,
+    back_normal,
     back_rise,
     back_seen_layers,
     find_voxel_back,
@@ -1013,3 +1014,40 @@ def test_the_mirror_check_looks_farther_out_behind_the_back() -> None:
     near = mirrored_support(centre, back, seat, VerifierConfig(**CHECKS))
     far = mirrored_support(centre, back, seat, VerifierConfig(**CHECKS, mirror_search_m=0.15))
     assert near == pytest.approx(0.4) and far == pytest.approx(0.8)
+
+
+def test_the_mirror_check_on_the_back_axis_finds_a_seat_beside_the_point_mirror() -> None:
+    """mirror_on_back_axis: a back at the origin, its plane along y (0.4 m wide, 4 cm deep);
+    a hypothesis 0.22 m in front of it and 0.3 m to the side (one leg pulled it there). The
+    seat behind the back stands on the back's axis (x from -0.42 to -0.02, y within 0.2 m).
+    Reflected through the back's centre, the hypothesis lands 0.3 m to the other side and
+    one of its square's five columns holds seat; on the back's axis, all of them. A back as deep as
+    it is wide has no plane: the point reflection again."""
+    seat = _grid((-0.42, -0.02), (-0.2, 0.2), (0.44, 0.46))
+    centre, back = np.array([0.22, 0.3, SEAT_H]), np.array([0.0, 0.0, 0.65])
+    cfg = VerifierConfig(**CHECKS)
+    normal = back_normal(np.array([0.04, 0.4, 0.4]), 0.0, cfg.tangential_min_elongation)
+    np.testing.assert_allclose(np.abs(normal), [1.0, 0.0], atol=1e-12)
+    # The same back described the other way round (its box turned a quarter): the same plane.
+    turned = back_normal(np.array([0.4, 0.04, 0.4]), 0.5 * np.pi, cfg.tangential_min_elongation)
+    np.testing.assert_allclose(np.abs(turned), [1.0, 0.0], atol=1e-12)
+    point = mirrored_support(centre, back, seat, cfg)
+    axis = mirrored_support(centre, back, seat, cfg, normal)
+    assert point == pytest.approx(0.2) and axis == pytest.approx(1.0)
+    assert back_normal(np.array([0.3, 0.3, 0.4]), 0.0, cfg.tangential_min_elongation) is None
+
+
+
+def test_a_hypothesis_beyond_max_verify_range_is_not_examined() -> None:
+    """max_verify_range_m: a chair 7 m from the camera (horizontally) is not examined at 6.5
+    (the trace says why); 6 m away, or with the limit off, or without a camera position, it
+    is verified."""
+    parts = as_estimates([chair_parts(7.0, 0.0, 0.0)])
+    far = verifier(max_verify_range_m=6.5)
+    far.trace = []
+    assert far.verify(parts, None, np.array([0.0, 0.0, 1.1])) == []
+    assert "beyond range" in [o for _, o in far.trace]
+    assert "verified" not in [o for _, o in far.trace]
+    assert len(far.verify(parts, None, np.array([1.0, 0.0, 1.1]))) == 1
+    assert len(far.verify(parts)) == 1
+    assert len(verifier().verify(parts, None, np.array([0.0, 0.0, 1.1]))) == 1

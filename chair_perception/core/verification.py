@@ -374,6 +374,19 @@ class VerifierConfig:
         "mirrored through a matched back's centre (the back's other side) shows more seat "
         "than its own, by a cell or more: the chair stands there, facing the other way"
     )
+    max_verify_range_m: float = param(
+        0.0, "a hypothesis whose seat centre is farther than this from the camera "
+        "(horizontally) is not examined: near the end of a time-of-flight camera's range a "
+        "wall's points scatter half a metre deep, and any part can be seen in them; 0 = off "
+        "(needs the camera's position)", low=0.0, high=100.0,
+    )
+    mirror_on_back_axis: bool = param(
+        False, "the mirror check's other side on the back's axis: the hypothesis' distance "
+        "from an elongated back's plane (tangential_min_elongation) taken to the other side "
+        "along the line through the back's centre square to the back, not the hypothesis "
+        "reflected through the back's centre. A hypothesis pulled sideways by one leg "
+        "mirrors beside the true chair's seat; the seat stands on the back's axis"
+    )
     mirror_search_m: float = param(
         0.0, "the mirror checks also look for the other side's seat up to this much farther "
         "from the back than the hypothesis (in steps of seat_support_cell_m): a hypothesis "
@@ -649,6 +662,11 @@ class StructureVerifier:
             found = self._voxel_backs(votes, occ)
             if found is not None:
                 votes = self._collect(parts, {"back": found})
+        # (camera x, y, range): hypotheses farther than max_verify_range_m are not examined.
+        far = None
+        if (cfg.max_verify_range_m > 0.0 and camera is not None and camera.size == 3
+                and np.all(np.isfinite(camera))):
+            far = np.array([camera[0], camera[1], cfg.max_verify_range_m])
         taken = np.zeros(len(votes), dtype=bool)
         chairs: list[Chair] = []
         examined: list[NDArray[np.float64]] = []
@@ -671,6 +689,9 @@ class StructureVerifier:
                 self._note(centre, "suppressed")
                 continue
             examined.append(centre)
+            if far is not None and float(np.hypot(*(centre[0:2] - far[0:2]))) > far[2]:
+                self._note(centre, "beyond range")
+                continue
             chair, members = self._verify_hypothesis(votes, centre, taken, occ, sight)
             if chair is not None:
                 taken[members] = True
@@ -1173,7 +1194,14 @@ class StructureVerifier:
                 # A back hides this square, and the camera sees more seat on the back's
                 # other side: the chair is there, facing the other way.
                 cell = 1.0 / _square_side(cfg) ** 2
-                if any(mirrored_support(centre, votes.centers[i], occupied, cfg)
+
+                def normal(i: int) -> NDArray[np.float64] | None:
+                    if not cfg.mirror_on_back_axis:
+                        return None
+                    return back_normal(votes.sizes[i], float(votes.yaws[i]),
+                                       cfg.tangential_min_elongation)
+
+                if any(mirrored_support(centre, votes.centers[i], occupied, cfg, normal(i))
                        >= seen + cell - 1e-9 for i in backs):
                     return "mirrored seat"
         if support < needed:
@@ -1509,21 +1537,42 @@ def _seat_support_at(z: float, centre: NDArray[np.float64], occupied: NDArray[np
     return share + cfg.seat_hidden_weight * n_hidden / held.size
 
 
-def mirrored_through_back(centre: NDArray[np.float64], back_center: NDArray[np.float64]
-                          ) -> NDArray[np.float64]:
-    """``centre`` reflected horizontally through a back's centre: where the seat of the same
-    back facing the other way would be (at the same height)."""
+def mirrored_through_back(centre: NDArray[np.float64], back_center: NDArray[np.float64],
+                          normal: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Where the seat of the same back facing the other way would be (at ``centre``'s
+    height): ``centre`` reflected horizontally through the back's centre, or with
+    ``normal`` (a horizontal unit vector square to the back's plane) on the line through the
+    back's centre along ``normal``, as far from the back's plane as ``centre`` on its other
+    side."""
     out = np.asarray(centre, dtype=np.float64).copy()
-    out[0:2] = 2.0 * back_center[0:2] - out[0:2]
+    back = np.asarray(back_center, dtype=np.float64)[0:2]
+    if normal is None:
+        out[0:2] = 2.0 * back - out[0:2]
+    else:
+        n = np.asarray(normal, dtype=np.float64)[0:2]
+        out[0:2] = back - float(np.dot(out[0:2] - back, n)) * n
     return out
 
 
+def back_normal(size: NDArray[np.float64], yaw_rad: float,
+                min_elongation: float) -> NDArray[np.float64] | None:
+    """The horizontal unit vector square to a back's plane, from its box (``size`` (3,)
+    along the box axes, turned ``yaw_rad``): across its long horizontal side; None for a box
+    less elongated than ``min_elongation`` (its plane is not known)."""
+    sx, sy = abs(float(size[0])), abs(float(size[1]))
+    if max(sx, sy) < min_elongation * max(min(sx, sy), 1e-3):
+        return None
+    across = yaw_rad + (0.5 * math.pi if sx >= sy else 0.0)
+    return np.array([math.cos(across), math.sin(across)])
+
+
 def mirrored_support(centre: NDArray[np.float64], back_center: NDArray[np.float64],
-                     occupied: NDArray[np.float64], cfg: VerifierConfig) -> float:
+                     occupied: NDArray[np.float64], cfg: VerifierConfig,
+                     normal: NDArray[np.float64] | None = None) -> float:
     """The best seat support (:func:`seat_support_share`, seen cells only) on the back's
-    other side: at :func:`mirrored_through_back` and up to ``mirror_search_m`` farther out
-    from the back along the same line."""
-    mirror = mirrored_through_back(centre, back_center)
+    other side: at :func:`mirrored_through_back` (with ``normal``, on the back's axis) and
+    up to ``mirror_search_m`` farther out from the back along the same line."""
+    mirror = mirrored_through_back(centre, back_center, normal)
     out = mirror[0:2] - np.asarray(back_center, dtype=np.float64)[0:2]
     norm = float(np.hypot(*out))
     best = seat_support_share(mirror, occupied, cfg)
