@@ -171,6 +171,10 @@
                                         #   precision 0.880 -> 1.000); back to back, two chairs'
                                         #   seats are about 0.5 m apart or more (each 0.22 m or
                                         #   more from its back); side by side they may be closer
+    rival_hidden_until_verified: true   # an outranked track stays unreported until verified
+                                        #   again: the demo's Windsor chair's double came
+                                        #   back when the chair's place drifted 8 cm off, to
+                                        #   0.52 m (see README)
     occlusion_check: true               # /voxels: a hidden chair does not lose evidence
     occlusion_radius_m: 0.3
     occlusion_max_voxels: 2

@@ -284,3 +284,30 @@ def test_one_chair_in_front_of_another_is_one_chair_seen_twice() -> None:
     assert len(run(on, beside)) == 2
     # Beyond the distance, one in front of the other: two chairs.
     assert len(run(on, chair(3.0, 0.5, math.pi / 2))) == 2
+
+
+def test_an_outranked_chair_stays_hidden_until_verified_again() -> None:
+    """rival_hidden_until_verified: a double 0.45 m in front of a chair, verified twice while
+    the chair is verified every frame, is outranked. Then the chair's place drifts 8 cm away
+    (its seat centre 0.53 m from the double, no longer rivals): without the option the
+    double comes back although it was not seen again; with it, it stays hidden until it is
+    verified again."""
+    def run(cfg: ChairMapConfig, again: bool) -> list[list[Chair]]:
+        m, outs = ChairMap(cfg), []
+        for k in range(12):
+            x = 3.0 if k < 6 else 2.92
+            seen = [chair(x, 0.0, 0.0)]
+            if k in (2, 3) or (again and k == 10):
+                seen.append(chair(3.45, 0.0, math.pi))
+            outs.append(m.update(seen, 0.1 * k))
+        return outs
+
+    base = dict(merge_distance_m=0.4, rival_front_distance_m=0.48, position_smoothing=1.0)
+    plain = ChairMapConfig(**base)
+    held = ChairMapConfig(**base, rival_hidden_until_verified=True)
+    for cfg in (plain, held):
+        assert all(len(out) == 1 for out in run(cfg, again=False)[1:6])  # outranked
+    assert len(run(plain, again=False)[-1]) == 2  # back, never seen again
+    assert len(run(held, again=False)[-1]) == 1
+    outs = run(held, again=True)
+    assert len(outs[9]) == 1 and len(outs[10]) == 2  # verified again: reported

@@ -29,7 +29,9 @@ share one (a back taken for a chair on either side of it), only the one verified
 is reported; the other keeps its evidence. With ``rival_front_distance_m``, the same for two
 reported tracks one in front of the other, closer than that: two chairs cannot stand so
 close along their seats' depth (side by side they can), but a chair's front legs and arm
-seen again as another chair's rear legs and back make such a double.
+seen again as another chair's rear legs and back make such a double. With
+``rival_hidden_until_verified``, an outranked track stays unreported until it is verified
+again, even after its rival has moved a few centimetres off or gone.
 """
 
 from __future__ import annotations
@@ -117,6 +119,10 @@ class ChairMapConfig:
         "front of the other (the offset nearer the heading axis of either than its "
         "sideways axis) are rivals as two sharing a part: one chair seen twice, not two "
         "chairs (0 = off)", low=0.0, high=2.0,
+    )
+    rival_hidden_until_verified: bool = param(
+        False, "a track outranked by a rival stays unreported until it is verified again, "
+        "even once the rival has moved or gone: its evidence was the rival's, seen twice"
     )
     occlusion_check: bool = param(
         True, "with the frame's voxels, a track whose place is hidden does not lose evidence"
@@ -325,6 +331,8 @@ class ChairMap:
         self._next_id = 1
         self._last_stamp_s: float | None = None
         self._shown_ids: set[int] = set()  # the tracks reported after the last update
+        # Outranked tracks (rival_hidden_until_verified): id -> its hits when outranked.
+        self._beaten: dict[int, int] = {}
 
     @property
     def config(self) -> ChairMapConfig:
@@ -343,6 +351,7 @@ class ChairMap:
         self._next_id = 1
         self._last_stamp_s = None
         self._shown_ids = set()
+        self._beaten = {}
 
     def camera_position(self, T_odom_base: NDArray[np.float64] | None
                         ) -> NDArray[np.float64] | None:
@@ -426,6 +435,12 @@ class ChairMap:
                 tr.score -= cfg.miss_rate_per_s * dt
         self._tracks = [t for t in self._tracks if t.score >= cfg.forget_below]
         self._merge()
+        if cfg.rival_hidden_until_verified:
+            hits = {t.track_id: t.hits for t in self._tracks}
+            self._beaten = {i: h for i, h in self._beaten.items() if hits.get(i) == h}
+            confirmed = [t for t in self._tracks if self._confirmed(t)]
+            for i in self._outranked(confirmed):
+                self._beaten[i] = hits[i]
         out = self.chairs()
         self._shown_ids = {c.track_id for c in out}
         return out
@@ -433,6 +448,8 @@ class ChairMap:
     def chairs(self) -> list[Chair]:
         """The reported tracks as chairs (``score`` = the track's evidence)."""
         reported = [t for t in self._tracks if self._confirmed(t)]
+        if self._config.rival_hidden_until_verified:  # beaten, not verified since
+            reported = [t for t in reported if self._beaten.get(t.track_id) != t.hits]
         outranked = self._outranked(reported)
         return [
             Chair(
