@@ -311,3 +311,25 @@ def test_an_outranked_chair_stays_hidden_until_verified_again() -> None:
     assert len(run(held, again=False)[-1]) == 1
     outs = run(held, again=True)
     assert len(outs[9]) == 1 and len(outs[10]) == 2  # verified again: reported
+
+
+def test_a_verification_facing_the_other_way_does_not_drag_a_track() -> None:
+    """association_max_turn_rad: a chair facing +x verified ten times, then three
+    verifications 0.3 m off facing -x (its seat and legs with a table's edge taken for a
+    back on the other side). Associated, they drag the track 0.2 m and turn it round; with
+    the limit they are another hypothesis, folded in by merging with the weight of their few
+    verifications: the track moves a third as far (7 cm), still facing +x."""
+    def run(cfg: ChairMapConfig) -> Chair:
+        m = ChairMap(cfg)
+        for k in range(10):
+            m.update([chair(3.0, 0.0, 0.0)], 0.1 * k)
+        for k in range(10, 13):
+            out = m.update([chair(3.0, 0.3, math.pi)], 0.1 * k)
+        (c,) = out
+        return c
+
+    plain = run(ChairMapConfig(merge_distance_m=0.4))
+    held = run(ChairMapConfig(merge_distance_m=0.4, association_max_turn_rad=math.pi / 2))
+    assert float(plain.position_m[1]) > 0.15
+    assert float(held.position_m[1]) < 0.08
+    assert abs(math.remainder(held.yaw_rad, 2 * math.pi)) < 0.1

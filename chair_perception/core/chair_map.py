@@ -63,6 +63,13 @@ class ChairMapConfig:
         0.35, "a verified chair feeds the track whose seat centre is within this distance (m)",
         low=0.01, high=5.0,
     )
+    association_max_turn_rad: float = param(
+        0.0, "a verified chair does not feed a track whose heading differs from its own by "
+        "more than this (rad): a chair does not turn round between two frames; the "
+        "same parts with the back on the other side (a table's edge taken for a back) are "
+        "another hypothesis, a new track that merging (merge_distance_m) folds in by its few "
+        "verifications, not by position_smoothing; 0 = off", low=0.0, high=math.pi,
+    )
     merge_distance_m: float = param(
         0.25, "two tracks closer than this (m) are merged (one chair cannot stand in another)",
         low=0.0, high=5.0,
@@ -524,6 +531,11 @@ class ChairMap:
             dist = np.linalg.norm(det[:, None, :] - trk[None, :, :], axis=2)
             big = 1e6
             cost = np.where(dist <= cfg.association_distance_m, dist, big)
+            if cfg.association_max_turn_rad > 0.0:
+                turn = np.abs(np.angle(np.exp(1j * (
+                    np.array([c.yaw_rad for c in chairs], dtype=np.float64)[:, None]
+                    - np.array([t.yaw_rad for t in self._tracks])[None, :]))))
+                cost = np.where(turn > cfg.association_max_turn_rad, big, cost)
             rows, cols = linear_sum_assignment(cost)
             for r, c in zip(rows, cols, strict=True):
                 if cost[r, c] >= big:

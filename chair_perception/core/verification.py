@@ -249,6 +249,12 @@ class VerifierConfig:
         "estimate slid beside its place pulls the hypothesis off the chair, and the back "
         "then fails the box check there"
     )
+    max_verify_range_m: float = param(
+        0.0, "a hypothesis whose seat centre is farther than this from the camera "
+        "(horizontally) is not examined: near the end of a time-of-flight camera's range a "
+        "wall's points scatter half a metre deep, and any part can be seen in them; 0 = off "
+        "(needs the camera's position)", low=0.0, high=100.0,
+    )
     open_below_back_max_occupancy: float = param(
         1.0, "a chair's back stands on legs: below it, between open_below_floor_m and "
         "open_below_seat_gap_m under the seat, at most this share of the cells across the "
@@ -373,12 +379,6 @@ class VerifierConfig:
         False, "a seat that passes only through hidden cells is refused when the square "
         "mirrored through a matched back's centre (the back's other side) shows more seat "
         "than its own, by a cell or more: the chair stands there, facing the other way"
-    )
-    max_verify_range_m: float = param(
-        0.0, "a hypothesis whose seat centre is farther than this from the camera "
-        "(horizontally) is not examined: near the end of a time-of-flight camera's range a "
-        "wall's points scatter half a metre deep, and any part can be seen in them; 0 = off "
-        "(needs the camera's position)", low=0.0, high=100.0,
     )
     mirror_on_back_axis: bool = param(
         False, "the mirror check's other side on the back's axis: the hypothesis' distance "
