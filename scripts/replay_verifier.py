@@ -25,14 +25,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.reader import make_reader
 
 from chair_perception.core.chair_map import ChairMap, verify_stamp
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.part_sync import PartSync, VoxelFrames
 from chair_perception.core.verification import StructureVerifier, load_shape_model
 from chair_perception.errors import ChairPerceptionError
-from chair_perception.io.bags import BagMessage, BagReader
+from chair_perception.io.bags import BagReader
 from chair_perception.io.messages import odometry_to_pose
 from chair_perception.io.pointcloud import read_table
 from chair_perception.nodes.structure_verifier import (
@@ -55,16 +54,8 @@ def recorded_messages(recording: Path, topics: list[str]) -> list[tuple[str, int
     their log times and sorting by them would interleave the laps.
     """
     with BagReader(recording, topics=topics) as reader:
-        files = [recording] if recording.is_file() else sorted(recording.glob("*.mcap"))
-        out = []
-        for path in files:
-            with open(path, "rb") as f:
-                for _, channel, record in make_reader(f).iter_messages(
-                        topics=topics, log_time_order=False):
-                    m = BagMessage(channel.topic, reader.topics[channel.topic],
-                                   record.log_time, bytes(record.data))
-                    out.append((m.topic, m.stamp_ns, reader.deserialize(m)))
-    return out
+        return [(m.topic, m.stamp_ns, reader.deserialize(m))
+                for m in reader.messages_as_written()]
 
 
 def laps(messages: list[tuple[str, int, Any]], jump_s: float = 1.0) -> list[list]:

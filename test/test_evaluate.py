@@ -172,3 +172,42 @@ def test_parts_of_a_chair_without_part_boxes_are_not_scored() -> None:
     s = evaluate_scene("s", lines, gt).summary()
     assert s["in_view_recall"] == 1.0 and s["precision"] == 1.0
     assert s["parts"] == {}
+
+
+def test_a_looping_run_is_scored_pass_by_pass(tmp_path: Path) -> None:
+    """A recording of a looping run: two passes over the same 20 frames, written one after
+    the other with the same log times (sim time). The first finds the chair at frame 10, the
+    second at frame 12 and stops after frame 15 (the run's time limit). Each pass is scored
+    from its own start and up to its own last line: frames to the first find 10 and 12, the
+    chair known at the end of both; sorted by log time the two passes would interleave."""
+    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.io.messages import pose_array
+    from chair_perception.tools.cli import main
+    from chair_perception.tools.evaluate import passes, read_detections
+
+    rec = _saved_truth(tmp_path / "truth")
+    first = [line(1.0 + 0.1 * k, [{"position": [2.12, 0.0, 0.45], "yaw": 0.5}] if k >= 10
+                  else []) for k in range(20)]
+    second = [line(1.0 + 0.1 * k, [{"position": [2.12, 0.0, 0.45], "yaw": 0.5}] if k >= 12
+                   else []) for k in range(16)]
+    graph = tmp_path / "graph"
+    with BagWriter(graph) as w:
+        w.add_topic("/chairs", "geometry_msgs/msg/PoseArray")
+        for d in first + second:
+            msg = pose_array([c["position"] for c in d["chairs"]],
+                             [c["yaw"] for c in d["chairs"]], "odom", d["stamp"])
+            w.write("/chairs", msg, int(d["stamp"] * 1e9))
+    with BagReader(graph, topics=["/chairs"]) as reader:
+        logged = [m.stamp_ns for m in reader.messages()]
+        written = [m.stamp_ns for m in reader.messages_as_written()]
+    assert logged == sorted(logged) and written != logged
+    back = read_detections(graph)
+    assert [len(p) for p in passes(back)] == [20, 16]
+    out = tmp_path / "a.json"
+    assert main(["evaluate", str(graph), "--truth", str(rec), "--json", str(out)]) == 0
+    s = json.loads(out.read_text())["overall"]
+    assert s["counts"]["expected"] == 13 + 9
+    assert s["in_view_recall"] == pytest.approx((10 + 4) / (13 + 9))
+    assert s["chairs_known_at_end"] == 1.0
+    assert s["missed_chair_frames"]["after_first_detection"] == 0
+    assert s["frames_to_first_detection_median"] == pytest.approx(11.0)

@@ -467,6 +467,11 @@ class _Source:
     def iter_entries(self, channel_ids: set[int], start_ns: int | None) -> Iterator[_Entry]:
         raise NotImplementedError
 
+    def iter_written(self, channel_ids: set[int]) -> Iterator[_Entry]:
+        """The messages in the order they were written (log-time order where the storage
+        keeps no other)."""
+        return self.iter_entries(channel_ids, None)
+
     def close(self) -> None:
         pass
 
@@ -622,6 +627,25 @@ class _McapSource(_Source):
                         )
             if heap:
                 yield heapq.heappop(heap)
+
+    def iter_written(self, channel_ids: set[int]) -> Iterator[_Entry]:
+        if self._salvaged is not None:
+            yield from sorted((e for e in self._salvaged if e.channel_id in channel_ids),
+                              key=lambda e: e.order)
+            return
+        order = itertools.count()
+        for index in sorted(self._chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                records = self._read_chunk(index)
+            except Exception as exc:  # skip one damaged chunk
+                self.problems.append(
+                    f"{self.path.name}: skipped a damaged chunk at byte "
+                    f"{index.chunk_start_offset} ({_describe(exc)})"
+                )
+                continue
+            for r in records:
+                if isinstance(r, Message) and r.channel_id in channel_ids:
+                    yield _Entry(r.log_time, next(order), r.channel_id, bytes(r.data))
 
     def close(self) -> None:
         self._file.close()
@@ -857,6 +881,18 @@ class BagReader:
             if ids:
                 streams.append(self._decorate(src, ids, start_ns))
         yield from heapq.merge(*streams, key=lambda m: m.stamp_ns)
+
+    def messages_as_written(self) -> Iterator[BagMessage]:
+        """Messages of the selected topics in the order they were written, file after file
+        (MCAP; a SQLite recording in log-time order). A recording of a looping run logs
+        each lap at the same sim times: sorted by log time the laps interleave, as written
+        they follow each other."""
+        for src, ids in zip(self._sources, self._wanted, strict=True):
+            if ids:
+                channels = src.channels
+                for e in src.iter_written(ids):
+                    topic, type_name = channels[e.channel_id]
+                    yield BagMessage(topic, type_name, e.stamp_ns, e.data)
 
     @staticmethod
     def _decorate(src: _Source, ids: set[int], start_ns: int | None) -> Iterator[BagMessage]:

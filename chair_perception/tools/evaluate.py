@@ -26,6 +26,11 @@ chairs and true chairs are paired (Hungarian, seat-centre distance at most
 - parts: the reported parts of paired chairs against the true part boxes (a leg within 8 cm
   horizontally, a seat within 10 cm, a back within 15 cm): precision and recall by type (not
   scored for a chair whose truth has no part boxes, a furniture model's).
+
+A looping run (``make demo``: the simulator starts again every scene; a looping bag) is
+scored pass by pass, each from its own start (the graph cleared its map when time went back),
+and pooled: the lines, in the order they were written, are cut where the stamps jump back by
+more than a second.
 """
 
 from __future__ import annotations
@@ -162,7 +167,7 @@ def detections_from_recording(path: Path, topic: str = "/chairs") -> list[dict[s
     out: list[dict[str, Any]] = []
     try:
         with BagReader(path, topics=[topic]) as reader:
-            for m in reader.messages():
+            for m in reader.messages_as_written():
                 msg: Any = reader.deserialize(m)
                 stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
                 chairs = []
@@ -228,6 +233,32 @@ def _match_parts(score: SceneScore, reported: list[dict[str, Any]], truth: Any) 
         score.parts_found[t] = score.parts_found.get(t, 0) + len(pairs)
 
 
+def passes(lines: Sequence[dict[str, Any]], jump_s: float = 1.0) -> list[list[dict[str, Any]]]:
+    """``lines`` (in the order they were written) cut where the stamps jump back by more
+    than ``jump_s``: the passes of a looping run (``make demo``, a looping bag), each of
+    which the graph began from an empty map."""
+    out: list[list[dict[str, Any]]] = []
+    newest = None
+    for line in lines:
+        stamp = float(line["stamp"])
+        if newest is None or stamp < newest - jump_s:
+            out.append([])
+            newest = stamp
+        out[-1].append(line)
+        newest = max(newest, stamp)
+    return out
+
+
+def evaluate_passes(name: str, lines: Sequence[dict[str, Any]], truth: Any,
+                    **kwargs: Any) -> SceneScore:
+    """:func:`evaluate_scene` of each pass of ``lines`` (:func:`passes`) against the same
+    truth, pooled: a chair's first find and what is known at the end are each pass's own."""
+    score = SceneScore(name)
+    for part in passes(lines):
+        score.merge(evaluate_scene(name, part, truth, **kwargs))
+    return score
+
+
 def evaluate_scene(
     name: str,
     lines: Sequence[dict[str, Any]],
@@ -244,6 +275,12 @@ def evaluate_scene(
         raise ValueError(f"{name}: ground truth has no frames")
     stamps = np.array([f.stamp_s for f in frames])
     period = float(np.median(np.diff(stamps))) if len(stamps) > 1 else 1.0
+    if lines:
+        # A run stopped early (a pass cut by --duration) is scored up to its last line: the
+        # chairs it never came to are not missed at its end.
+        end = max(float(line["stamp"]) for line in lines) + 0.5 * period
+        keep = max(1, int(np.count_nonzero(stamps <= end)))
+        frames, stamps = frames[:keep], stamps[:keep]
     chairs = [o for o in truth.objects if o.kind == "chair"]
     others = [o for o in truth.objects if o.kind != "chair"]
     chair_ids = [c.object_id for c in chairs]
@@ -401,9 +438,13 @@ def run(args: argparse.Namespace) -> int:
         for name, det, tru in pairs:
             truth = load_ground_truth(tru)
             lines = read_detections(det)
-            scores.append(evaluate_scene(name, lines, truth,
-                                         match_distance_m=args.match_distance_m,
-                                         min_view_frames=args.min_view_frames))
+            n = len(passes(lines))
+            if n > 1:
+                print(f"evaluate: {det}: {n} passes (the stamps start again: a looping run), "
+                      "each scored from its own start")
+            scores.append(evaluate_passes(name, lines, truth,
+                                          match_distance_m=args.match_distance_m,
+                                          min_view_frames=args.min_view_frames))
     except (OSError, ValueError) as exc:
         msg = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         where = f" {exc.filename}" if isinstance(exc, OSError) and exc.filename else ""
