@@ -591,6 +591,17 @@ class _McapSource(_Source):
         chunk = Chunk.read(ReadDataStream(self._file))
         return breakup_chunk(chunk, validate_crc=True)
 
+    def _chunk_records(self, index: ChunkIndex) -> list[Any]:
+        """The records of one chunk; none for a damaged one (said in :attr:`problems`)."""
+        try:
+            return self._read_chunk(index)
+        except Exception as exc:  # skip one damaged chunk
+            self.problems.append(
+                f"{self.path.name}: skipped a damaged chunk at byte "
+                f"{index.chunk_start_offset} ({_describe(exc)})"
+            )
+            return []
+
     def iter_entries(self, channel_ids: set[int], start_ns: int | None) -> Iterator[_Entry]:
         if self._salvaged is not None:
             for e in self._salvaged:
@@ -608,15 +619,7 @@ class _McapSource(_Source):
             while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
                 index = chunks[i]
                 i += 1
-                try:
-                    records = self._read_chunk(index)
-                except Exception as exc:  # skip one damaged chunk
-                    self.problems.append(
-                        f"{self.path.name}: skipped a damaged chunk at byte "
-                        f"{index.chunk_start_offset} ({_describe(exc)})"
-                    )
-                    continue
-                for r in records:
+                for r in self._chunk_records(index):
                     if (
                         isinstance(r, Message)
                         and r.channel_id in channel_ids
@@ -635,15 +638,7 @@ class _McapSource(_Source):
             return
         order = itertools.count()
         for index in sorted(self._chunk_indexes, key=lambda c: c.chunk_start_offset):
-            try:
-                records = self._read_chunk(index)
-            except Exception as exc:  # skip one damaged chunk
-                self.problems.append(
-                    f"{self.path.name}: skipped a damaged chunk at byte "
-                    f"{index.chunk_start_offset} ({_describe(exc)})"
-                )
-                continue
-            for r in records:
+            for r in self._chunk_records(index):
                 if isinstance(r, Message) and r.channel_id in channel_ids:
                     yield _Entry(r.log_time, next(order), r.channel_id, bytes(r.data))
 
