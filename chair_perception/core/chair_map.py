@@ -445,8 +445,9 @@ class ChairMap:
         if cfg.rival_hidden_until_verified:
             hits = {t.track_id: t.hits for t in self._tracks}
             self._beaten = {i: h for i, h in self._beaten.items() if hits.get(i) == h}
-            confirmed = [t for t in self._tracks if self._confirmed(t)]
-            for i in self._outranked(confirmed):
+            shown = [t for t in self._tracks
+                     if self._confirmed(t) and self._beaten.get(t.track_id) != t.hits]
+            for i in self._outranked(shown):
                 self._beaten[i] = hits[i]
         out = self.chairs()
         self._shown_ids = {c.track_id for c in out}

@@ -688,10 +688,10 @@ class StructureVerifier:
                     value < retry and near(centre, failed)):
                 self._note(centre, "suppressed")
                 continue
-            examined.append(centre)
             if far is not None and float(np.hypot(*(centre[0:2] - far[0:2]))) > far[2]:
-                self._note(centre, "beyond range")
+                self._note(centre, "beyond range")  # suppresses no nearer neighbour
                 continue
+            examined.append(centre)
             chair, members = self._verify_hypothesis(votes, centre, taken, occ, sight)
             if chair is not None:
                 taken[members] = True
