@@ -29,6 +29,7 @@ import numpy as np
 from chair_perception.core.chair_map import ChairMap, verify_stamp
 from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.part_sync import PartSync, VoxelFrames
+from chair_perception.core.stamps import StampGuard
 from chair_perception.core.verification import StructureVerifier, load_shape_model
 from chair_perception.errors import ChairPerceptionError
 from chair_perception.io.bags import BagReader
@@ -60,7 +61,7 @@ def recorded_messages(recording: Path, topics: list[str]) -> list[tuple[str, int
 
 def laps(messages: list[tuple[str, int, Any]], jump_s: float = 1.0) -> list[list]:
     """``messages`` cut into laps: a topic's lap ends where its stamps jump back by more
-    than ``jump_s``.
+    than ``jump_s`` (:class:`~chair_perception.core.stamps.StampGuard`, as a node sees it).
 
     A looping run (``launch`` with a ``--duration`` longer than its scene, or a looping bag)
     starts again at the same stamps; the verifier node clears its map then, so each lap is
@@ -68,18 +69,14 @@ def laps(messages: list[tuple[str, int, Any]], jump_s: float = 1.0) -> list[list
     still finishing the last lap's cloud writes it after the other topics' jump, and it
     stays in its lap.
     """
-    jump = round(jump_s * 1e9)
-    newest: dict[str, int] = {}
+    guards: dict[str, StampGuard] = {}
     lap_of: dict[str, int] = {}
     out: list[list] = []
     for item in messages:
-        topic, key = item[0], stamp_ns(item[2])
-        if topic in newest and key < newest[topic] - jump:
-            lap_of[topic] += 1
-            newest[topic] = key
-        else:
-            lap_of.setdefault(topic, 0)
-            newest[topic] = max(newest.get(topic, key), key)
+        topic = item[0]
+        guard = guards.setdefault(topic, StampGuard(jump_s))
+        jumped = guard.check(stamp_ns(item[2]) * 1e-9) == "jump"
+        lap_of[topic] = lap_of.get(topic, 0) + jumped
         while len(out) <= lap_of[topic]:
             out.append([])
         out[lap_of[topic]].append(item)

@@ -662,11 +662,9 @@ class StructureVerifier:
             found = self._voxel_backs(votes, occ)
             if found is not None:
                 votes = self._collect(parts, {"back": found})
-        # (camera x, y, range): hypotheses farther than max_verify_range_m are not examined.
-        far = None
-        if (cfg.max_verify_range_m > 0.0 and camera is not None and camera.size == 3
-                and np.all(np.isfinite(camera))):
-            far = np.array([camera[0], camera[1], cfg.max_verify_range_m])
+        # Hypotheses farther than max_verify_range_m from the camera are not examined.
+        origin = (camera[0:2] if cfg.max_verify_range_m > 0.0 and camera is not None
+                  and camera.size == 3 and np.all(np.isfinite(camera)) else None)
         taken = np.zeros(len(votes), dtype=bool)
         chairs: list[Chair] = []
         examined: list[NDArray[np.float64]] = []
@@ -688,7 +686,8 @@ class StructureVerifier:
                     value < retry and near(centre, failed)):
                 self._note(centre, "suppressed")
                 continue
-            if far is not None and float(np.hypot(*(centre[0:2] - far[0:2]))) > far[2]:
+            if (origin is not None
+                    and float(np.hypot(*(centre[0:2] - origin))) > cfg.max_verify_range_m):
                 self._note(centre, "beyond range")  # suppresses no nearer neighbour
                 continue
             examined.append(centre)
@@ -1092,9 +1091,7 @@ class StructureVerifier:
                 cue(n, (n * phi - m.direction_mean_rad) / n, float(v[i]) * m.direction_resultant,
                     kappa)
             if t in cfg.tangential_part_types:
-                sx, sy = abs(float(votes.sizes[i, 0])), abs(float(votes.sizes[i, 1]))
-                long_axis = float(votes.yaws[i]) + (0.0 if sx >= sy else 0.5 * math.pi)
-                elong = max(sx, sy) / max(min(sx, sy), 1e-3)
+                long_axis, elong = box_long_axis(votes.sizes[i], float(votes.yaws[i]))
                 w = float(np.clip((elong - 1.2) / 1.3, 0.0, 1.0))
                 cue(2, long_axis + 0.5 * math.pi, w * float(v[i]), cfg.yaw_layout_kappa)
         if members_i:
@@ -1554,15 +1551,23 @@ def mirrored_through_back(centre: NDArray[np.float64], back_center: NDArray[np.f
     return out
 
 
+def box_long_axis(size: NDArray[np.float64], yaw_rad: float) -> tuple[float, float]:
+    """A box's long horizontal axis (rad, about z) and elongation (long side / short side),
+    from ``size`` (3,) along the box axes turned ``yaw_rad``."""
+    sx, sy = abs(float(size[0])), abs(float(size[1]))
+    return (yaw_rad + (0.0 if sx >= sy else 0.5 * math.pi),
+            max(sx, sy) / max(min(sx, sy), 1e-3))
+
+
 def back_normal(size: NDArray[np.float64], yaw_rad: float,
                 min_elongation: float) -> NDArray[np.float64] | None:
-    """The horizontal unit vector square to a back's plane, from its box (``size`` (3,)
-    along the box axes, turned ``yaw_rad``): across its long horizontal side; None for a box
-    less elongated than ``min_elongation`` (its plane is not known)."""
-    sx, sy = abs(float(size[0])), abs(float(size[1]))
-    if max(sx, sy) < min_elongation * max(min(sx, sy), 1e-3):
+    """The horizontal unit vector square to a back's plane, from its box: across its long
+    horizontal side (:func:`box_long_axis`); None for a box less elongated than
+    ``min_elongation`` (its plane is not known)."""
+    long_axis, elong = box_long_axis(size, yaw_rad)
+    if elong < min_elongation:
         return None
-    across = yaw_rad + (0.5 * math.pi if sx >= sy else 0.0)
+    across = long_axis + 0.5 * math.pi
     return np.array([math.cos(across), math.sin(across)])
 
 

@@ -55,6 +55,7 @@ except ImportError:  # an rclpy without it: the wait-set executor
 
 from chair_perception.core.config import from_mapping, param_spec
 from chair_perception.core.odometry import OdometryBuffer
+from chair_perception.core.stamps import StampGuard
 from chair_perception.errors import BagError, ChairPerceptionError, ConfigError, OdometryError
 from chair_perception.io.messages import odometry_to_pose
 
@@ -335,32 +336,6 @@ class Diagnostics:
             msg.status = [self._status()]
             self._level, self._message = DiagnosticStatus.OK, "ok"
         self._pub.publish(msg)
-
-
-class StampGuard:
-    """Orders the stamps of one input topic.
-
-    ``check(stamp_s)`` returns ``"ok"`` for a newer stamp, ``"old"`` for one older than the
-    previous (drop it), ``"jump"`` for a jump back of more than ``jump_s`` (a looping bag or a
-    restarted simulator: the caller resets its state and takes the message).
-    """
-
-    def __init__(self, jump_s: float = 1.0) -> None:
-        self._jump_s = jump_s
-        self._last: float | None = None
-
-    def check(self, stamp_s: float) -> str:
-        last = self._last
-        if last is None or stamp_s > last:
-            self._last = stamp_s
-            return "ok"
-        if last - stamp_s > self._jump_s:
-            self._last = stamp_s
-            return "jump"
-        return "old"
-
-    def reset(self) -> None:
-        self._last = None
 
 
 def take_odometry(

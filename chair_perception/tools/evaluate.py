@@ -47,6 +47,8 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from chair_perception.core.stamps import StampGuard
+
 #: Part matching tolerance by type: (metres, horizontal only).
 PART_TOLERANCE: dict[str, tuple[float, bool]] = {
     "leg": (0.08, True), "seat": (0.10, False), "back": (0.15, False),
@@ -235,26 +237,24 @@ def _match_parts(score: SceneScore, reported: list[dict[str, Any]], truth: Any) 
 
 def passes(lines: Sequence[dict[str, Any]], jump_s: float = 1.0) -> list[list[dict[str, Any]]]:
     """``lines`` (in the order they were written) cut where the stamps jump back by more
-    than ``jump_s``: the passes of a looping run (``make demo``, a looping bag), each of
-    which the graph began from an empty map."""
+    than ``jump_s`` (:class:`~chair_perception.core.stamps.StampGuard`, as the nodes see
+    it): the passes of a looping run (``make demo``, a looping bag), each of which the graph
+    began from an empty map."""
+    guard = StampGuard(jump_s)
     out: list[list[dict[str, Any]]] = []
-    newest = None
     for line in lines:
-        stamp = float(line["stamp"])
-        if newest is None or stamp < newest - jump_s:
+        if guard.check(float(line["stamp"])) == "jump" or not out:
             out.append([])
-            newest = stamp
         out[-1].append(line)
-        newest = max(newest, stamp)
     return out
 
 
-def evaluate_passes(name: str, lines: Sequence[dict[str, Any]], truth: Any,
+def evaluate_passes(name: str, cut: Sequence[Sequence[dict[str, Any]]], truth: Any,
                     **kwargs: Any) -> SceneScore:
-    """:func:`evaluate_scene` of each pass of ``lines`` (:func:`passes`) against the same
-    truth, pooled: a chair's first find and what is known at the end are each pass's own."""
+    """:func:`evaluate_scene` of each pass (:func:`passes`) against the same truth, pooled:
+    a chair's first find and what is known at the end are each pass's own."""
     score = SceneScore(name)
-    for part in passes(lines):
+    for part in cut:
         score.merge(evaluate_scene(name, part, truth, **kwargs))
     return score
 
@@ -438,11 +438,11 @@ def run(args: argparse.Namespace) -> int:
         for name, det, tru in pairs:
             truth = load_ground_truth(tru)
             lines = read_detections(det)
-            n = len(passes(lines))
-            if n > 1:
-                print(f"evaluate: {det}: {n} passes (the stamps start again: a looping run), "
-                      "each scored from its own start")
-            scores.append(evaluate_passes(name, lines, truth,
+            cut = passes(lines)
+            if len(cut) > 1:
+                print(f"evaluate: {det}: {len(cut)} passes (the stamps start again: a looping "
+                      "run), each scored from its own start")
+            scores.append(evaluate_passes(name, cut, truth,
                                           match_distance_m=args.match_distance_m,
                                           min_view_frames=args.min_view_frames))
     except (OSError, ValueError) as exc:
