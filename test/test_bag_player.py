@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -188,7 +189,7 @@ def test_sigint_while_looping_exits_cleanly_and_recorder_finalises(
 ) -> None:
     out = tmp_path / "recorded"
     recorder = start("recorder", f"output:={out}", "poll_period_s:=0.2",
-                     "topics:=[/odom, /clock]")
+                     "topics:=[/odom, /clock]", "use_sim_time:=true")
     player = start("bag_player", f"bag:={sample_bag}", "rate:=4.0", "loop:=true",
                    "wait_for_subscribers_s:=15.0", "topics:=[/odom]")
     jumped = listener.spin_until(
@@ -224,6 +225,15 @@ def test_sigint_while_looping_exits_cleanly_and_recorder_finalises(
                 static.append((ts.child_frame_id, ts.transform.translation.z))
     assert tf_x == odom_x  # one /tf a recorded odometry message, the same pose
     assert static == [("camera_optical_frame", pytest.approx(1.1))]
+    # The recorded /clock jumps back with the loop; the log times never do, so the loops
+    # follow each other in log time as they were written (players and Foxglove see them so).
+    written = list(r.messages_as_written())
+    log_ns = [m.stamp_ns for m in written]
+    assert all(b >= a for a, b in pairwise(log_ns))
+    clock_ns = [r.deserialize(m).clock.sec * 10**9 + r.deserialize(m).clock.nanosec
+                for m in written if m.topic == "/clock"]
+    assert any(b < a - 10**9 for a, b in pairwise(clock_ns))
+    assert [m.stamp_ns for m in r.messages()] == log_ns
 
 
 def test_bad_bag_is_one_line_and_nonzero(tmp_path: Path, ros_domain: int) -> None:

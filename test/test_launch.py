@@ -131,6 +131,33 @@ def test_a_recordings_own_topics_are_played_as_the_graphs_inputs(tmp_path):
         launch.plan(_args(cloud_topic="/depth/points"))
 
 
+def test_a_recording_of_the_graph_has_only_its_inputs_played_again(tmp_path, capsys):
+    """A recording of an earlier run (make demo, launch --record) holds the graph's outputs:
+    the player plays the rest, so that the nodes' new /chairs, /parts/... and /diagnostics
+    are the only ones on their topics."""
+    from chair_perception.io.bags import BagReader, BagWriter
+
+    sample = Path(__file__).resolve().parents[1] / "bags" / "single_chair_short"
+    rec = tmp_path / "rec"
+    outputs = {"/chairs": "geometry_msgs/msg/PoseArray",
+               "/parts/leg/count": "std_msgs/msg/Float32MultiArray",
+               "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
+    with BagReader(sample) as reader, BagWriter(rec) as writer:
+        recorded = set(reader.topics)
+        for m in reader.messages():
+            writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+        for topic, type_name in outputs.items():
+            writer.add_topic(topic, type_name, offered_qos=[])
+    cmd = launch.plan(_args(bag=str(rec), camera_mount="parameters"))[0].command()
+    played = [a for a in cmd if a.startswith("topics:=")]
+    assert played == [f"topics:=[{','.join(repr(t) for t in sorted(recorded))}]"]
+    assert "not playing the recording's /chairs, /diagnostics, /parts/leg/count" in (
+        capsys.readouterr().err)
+    # A recording without them: every topic is played, as before.
+    plain = launch.plan(_args(bag=str(sample), camera_mount="parameters"))[0].command()
+    assert not any(a.startswith("topics:=") for a in plain)
+
+
 def test_a_recording_with_odometry_only_on_tf_has_the_player_make_it(tmp_path):
     """No Odometry topic, a /tf: the player publishes /odom from /tf's odom -> robot
     transforms (odom_from_tf); a recorded /odom of another type moves aside."""

@@ -1,5 +1,6 @@
 """Stamps of one input stream: newer, older, or a jump back (a looping bag, a restarted
-simulator). One rule for the nodes' inputs and for ``evaluate``'s passes of a looping run."""
+simulator). One rule for the nodes' inputs and for ``evaluate``'s passes of a looping run,
+and log times that never go back for the recorder."""
 
 from __future__ import annotations
 
@@ -28,3 +29,32 @@ class StampGuard:
 
     def reset(self) -> None:
         self._last = None
+
+
+class ForwardTime:
+    """A clock's readings made never to go back: a recording's log times.
+
+    ``__call__(now_ns)`` returns ``now_ns`` shifted by the jumps seen so far. A reading more
+    than ``jump_s`` before the last one (a restarted simulator, a looping bag: sim time jumps
+    back) shifts it and every later one to follow the last, so a recording's log times keep
+    the order its messages came in and a player or Foxglove shows each run after the one
+    before, not over it; a smaller step back is held at the last reading. ``jumps`` counts
+    the shifts, ``offset_ns`` is the shift now.
+    """
+
+    def __init__(self, jump_s: float = 1.0) -> None:
+        self._jump_ns = round(jump_s * 1e9)
+        self._last_ns: int | None = None
+        self.offset_ns = 0
+        self.jumps = 0
+
+    def __call__(self, now_ns: int) -> int:
+        t = now_ns + self.offset_ns
+        last = self._last_ns
+        if last is not None and t < last:
+            if last - t > self._jump_ns:
+                self.offset_ns += last - t
+                self.jumps += 1
+            t = last
+        self._last_ns = t
+        return t

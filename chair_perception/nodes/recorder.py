@@ -3,7 +3,11 @@
 Subscribes to the listed topics as they appear (the graph is polled every ``poll_period_s``),
 each with raw (serialized) delivery and a QoS that matches its publishers, and writes the bytes
 through :class:`~chair_perception.io.bags.BagWriter` with the receive time of the node's clock
-as log time (sim time with ``use_sim_time``, as ``ros2 bag record --use-sim-time``). The
+as log time (sim time with ``use_sim_time``, as ``ros2 bag record --use-sim-time``). Log times
+never go back: when the clock jumps back (``camera_sim`` starting its run again, a looping
+player), the later ones are shifted to follow the last
+(:class:`~chair_perception.core.stamps.ForwardTime`), so the recording holds each run after
+the one before, as it came; the messages' own stamps are kept as they were. The
 publishers' offered QoS profiles are recorded so that ``bag_player`` can offer them again.
 
 The MCAP is finalised (summary, CRCs, ``metadata.yaml``) in the shutdown path: Ctrl-C, SIGTERM,
@@ -41,6 +45,7 @@ from rclpy.serialization import deserialize_message
 
 from chair_perception.core.config import param, validate
 from chair_perception.core.geometry import camera_mount_transform
+from chair_perception.core.stamps import ForwardTime
 from chair_perception.errors import BagError, ConfigError, OdometryError
 from chair_perception.io import tf_static as tf
 from chair_perception.io.bags import BagWriter, QosDict, message_class
@@ -174,6 +179,8 @@ class Recorder(Node):
         self._static_written = False
         self._graph_tf = False
         self.diagnostics = Diagnostics(self)
+        self._log_time = ForwardTime()
+        self._log_time_lock = threading.Lock()
         # (topic, type, CDR bytes, receive time ns); None asks the writer thread to stop.
         self._queue: queue.Queue[tuple[str, str, bytes, int] | None] = queue.Queue(
             cfg.write_queue_messages)
@@ -232,7 +239,14 @@ class Recorder(Node):
 
     def _enqueue(self, topic: str, type_name: str, data: bytes) -> None:
         """A received message, stamped with the receive time, for the writer thread."""
-        stamp_ns = max(0, self.get_clock().now().nanoseconds)
+        with self._log_time_lock:
+            jumps = self._log_time.jumps
+            stamp_ns = self._log_time(max(0, self.get_clock().now().nanoseconds))
+            if self._log_time.jumps != jumps:
+                self.diagnostics.count("clock_jumps")
+                self.get_logger().info(
+                    f"the clock went back: log times go on from "
+                    f"{stamp_ns * 1e-9:.3f} s (shifted {self._log_time.offset_ns * 1e-9:.3f} s)")
         try:
             self._queue.put_nowait((topic, type_name, data, stamp_ns))
         except queue.Full:

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from chair_perception.core.pipeline import FrameResult, Pipeline, PipelineConfig
+from chair_perception.core.stamps import StampGuard
 from chair_perception.errors import BagError, CloudFormatError, OdometryError
 
 CLOUD_TOPIC = "/camera/points"
@@ -115,7 +116,7 @@ class FrameRunner:
             if not static and tf is None and topics[odom_topic] != ODOM_TYPE:
                 raise BagError(f"{self.bag}: {odom_topic} holds {topics[odom_topic]}, not "
                                f"{ODOM_TYPE} (or {TF_TYPE} to take the odometry from)")
-            last_cloud_s: float | None = None
+            cloud_stamps = StampGuard()  # the nodes' rule for a jump back in time
             for m in reader.messages():
                 receive_s = m.stamp_ns * 1e-9
                 try:
@@ -147,11 +148,10 @@ class FrameRunner:
                 else:
                     stamp = msg.header.stamp
                     stamp_s = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-                    if last_cloud_s is not None and last_cloud_s - stamp_s > 1.0:
+                    if cloud_stamps.check(stamp_s) == "jump":
                         if pipeline is not None:
                             pipeline.reset()  # time jumped back: a looped recording
                         registrar = CloudRegistrar(self.config.preprocessor)
-                    last_cloud_s = stamp_s
                     if depth is not None and depth.intrinsics is None:
                         self._drop("no_camera_info")  # (none yet, or none usable)
                         continue

@@ -226,6 +226,15 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
 #: The graph's inputs (DESIGN.md's topic contract), as the bag player publishes them.
 CLOUD_TOPIC = "/camera/points"
 ODOM_TOPIC = "/odom"
+#: What the graph's nodes publish (besides ``/parts/<type>...``): a recording of an earlier
+#: run (``make demo``, ``launch --record``) holds them, and the graph publishes them anew.
+GRAPH_OUTPUTS = frozenset({"/voxels", "/voxels/markers", "/chairs", "/chairs/markers",
+                           "/diagnostics"})
+
+
+def graph_output(topic: str) -> bool:
+    """A topic the graph's nodes publish (``GRAPH_OUTPUTS``, every ``/parts/...`` topic)."""
+    return topic in GRAPH_OUTPUTS or topic.startswith("/parts/")
 
 
 def _topic(args: argparse.Namespace, name: str, default: str) -> str:
@@ -303,7 +312,9 @@ def _player_inputs(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
     """The player's parameters that play a recording's clouds and odometry on the graph's
     input topics. ``remap``: ``cloud_topic:=/camera/points`` and ``odom_topic:=/odom``
     where they differ, and a recorded topic of the graph's input name that is not the input
-    moves aside to ``/recorded/<name>`` (two streams never share a topic). An input the
+    moves aside to ``/recorded/<name>`` (two streams never share a topic). The graph's own
+    outputs in a recording of an earlier run (``graph_output``) are not played (``topics``:
+    the rest): the nodes publish them again, and a recorder would take both. An input the
     player makes instead: depth images as clouds (``cloud_from_depth``, with the camera_info
     beside them), ``/tf`` as odometry (``odom_from_tf``). Raises ``ConfigError`` when the
     recording lacks either topic or holds it with another type."""
@@ -350,6 +361,12 @@ def _player_inputs(bag: Path, cloud_topic: str, odom_topic: str) -> list[str]:
                 remap.append(f"{dst}:=/recorded{dst}")
     if remap:
         made += ["-p", f"remap:=[{','.join(repr(r) for r in remap)}]"]
+    outputs = sorted(t for t in recorded if graph_output(t) and t not in (cloud_topic, odom_topic))
+    if outputs:
+        played = sorted(t for t in recorded if t not in outputs)
+        made += ["-p", f"topics:=[{','.join(repr(t) for t in played)}]"]
+        print(f"launch: not playing the recording's {', '.join(outputs)}: the graph publishes "
+              "them again", file=sys.stderr)
     return made
 
 
