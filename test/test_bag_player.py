@@ -274,6 +274,14 @@ def test_recorder_writes_what_its_callbacks_queued_in_order(tmp_path) -> None:
     with BagReader(out, topics=["/odom"]) as reader:
         xs = [reader.deserialize(m).pose.pose.position.x for m in reader.messages()]
     assert xs == [0.01 * k for k in range(300)]
+    # Chunks compressed with lz4 by default (a quarter of zstd's CPU for the graph's output).
+    from mcap.reader import make_reader
+
+    (mcap_file,) = out.glob("*.mcap")
+    with mcap_file.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.chunk_indexes
+    assert {c.compression for c in summary.chunk_indexes} == {"lz4"}
 
 
 def test_odometry_made_from_tf(tmp_path: Path, listener: Listener) -> None:

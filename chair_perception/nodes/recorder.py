@@ -16,7 +16,10 @@ an external shutdown or the end of ``duration_s`` all leave a valid recording.
 A callback only stamps a message and queues it; a thread of its own writes (and compresses)
 the queue. rclpy takes one message a subscription each time it waits, so with the writing in
 the callbacks the small, frequent topics (``/odom``, ``/clock``) waited behind the clouds'
-compression, fell seconds behind, overflowed their queues and got late log times.
+compression, fell seconds behind, overflowed their queues and got late log times. The
+chunks are lz4-compressed by default: the graph publishes some 35 MB/s (the voxels and their
+markers most), which zstd took half a core to compress on a 2-core machine and lz4 takes a
+quarter as long (``compression``).
 
 With ``tf_from_odom`` (default), while no node of the graph publishes ``/tf`` itself, each
 recorded ``/odom`` message is also written as ``/tf`` (odom → base_link at the odometry's
@@ -98,6 +101,10 @@ class RecorderConfig:
         1 << 20, "MCAP chunk size: the most a crash can lose", low=4096, high=1 << 30,
         read_only=True,
     )
+    compression: str = param(
+        "lz4", "chunk compression: lz4 (a quarter of zstd's CPU, a third more bytes), zstd "
+        "or none", choices=("lz4", "zstd", "none"), read_only=True,
+    )
     tf_from_odom: bool = param(
         True, "also write /odom as /tf and the camera mount as /tf_static (while nothing "
         "else publishes /tf)", read_only=True,
@@ -170,7 +177,8 @@ class Recorder(Node):
         cfg = self.config
         self.finished = False
         self.writer = BagWriter(
-            cfg.output, overwrite=cfg.overwrite, chunk_size=cfg.chunk_size_bytes
+            cfg.output, overwrite=cfg.overwrite, chunk_size=cfg.chunk_size_bytes,
+            compression=cfg.compression,
         )
         self._wanted = {self.resolve_topic_name(t) for t in cfg.topics}
         self._subscribed: dict[str, str] = {}
