@@ -22,7 +22,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")
+         + ["config/chair_perception.rviz", "config/foxglove_layout.json"]),
         (f"share/{PACKAGE}/config/models", glob("config/models/*.json")),
     ],
     package_data={PACKAGE: ["py.typed"]},
