@@ -274,7 +274,7 @@ def test_recorder_writes_what_its_callbacks_queued_in_order(tmp_path) -> None:
     with BagReader(out, topics=["/odom"]) as reader:
         xs = [reader.deserialize(m).pose.pose.position.x for m in reader.messages()]
     assert xs == [0.01 * k for k in range(300)]
-    # Chunks compressed with lz4 by default (a quarter of zstd's CPU for the graph's output).
+    # Chunks compressed with lz4 by default (less than half of zstd's CPU for the graph's output).
     from mcap.reader import make_reader
 
     (mcap_file,) = out.glob("*.mcap")

@@ -157,6 +157,35 @@ def test_a_recording_of_the_graph_has_only_its_inputs_played_again(tmp_path, cap
     plain = launch.plan(_args(bag=str(sample), camera_mount="parameters"))[0].command()
     assert not any(a.startswith("topics:=") for a in plain)
 
+    # With the inputs the player makes: /tf for odom_from_tf, the camera_info beside depth
+    # images for cloud_from_depth stay among the played topics.
+    from test_tf_odometry import tf_recording
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import as_depth_images
+
+    def with_outputs(src: Path, dst: Path) -> set[str]:
+        with BagReader(src, typestore_types=True) as reader, BagWriter(dst) as writer:
+            kept = set(reader.topics)
+            for m in reader.messages():
+                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+            for topic, type_name in outputs.items():
+                writer.add_topic(topic, type_name, offered_qos=[])
+        return kept
+
+    tf_recording(tmp_path / "tf")
+    assert as_depth_images.main([str(sample), str(tmp_path / "depth")]) == 0
+    for name, made in (("tf", "odom_from_tf:=/odom"),
+                       ("depth", "cloud_from_depth:=/camera/depth/image_rect_raw")):
+        kept = with_outputs(tmp_path / name, tmp_path / f"{name}_out")
+        cmd = launch.plan(_args(bag=str(tmp_path / f"{name}_out"),
+                                camera_mount="parameters"))[0].command()
+        assert made in cmd
+        assert [a for a in cmd if a.startswith("topics:=")] == [
+            f"topics:=[{','.join(repr(t) for t in sorted(kept))}]"]
+    assert "/tf" in with_outputs(tmp_path / "tf", tmp_path / "again")
+    assert "/camera/depth/camera_info" in kept
+
 
 def test_a_recording_with_odometry_only_on_tf_has_the_player_make_it(tmp_path):
     """No Odometry topic, a /tf: the player publishes /odom from /tf's odom -> robot

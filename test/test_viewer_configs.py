@@ -32,7 +32,7 @@ def test_rviz_config_shows_every_marker_topic_in_the_odom_frame() -> None:
         if "Topic" in d:
             topics[d["Topic"]["Value"]] = d
     assert set(topics) <= set(DEFAULT_TOPICS), set(topics) - set(DEFAULT_TOPICS)
-    assert MARKERS <= set(topics) and "/chairs" in topics
+    assert MARKERS <= set(topics) and "/chairs" in topics and "/camera/points" in topics
     for name, d in topics.items():
         if name in BEST_EFFORT_ONLY:
             assert d["Topic"]["Reliability Policy"] == "Best Effort", name
@@ -58,6 +58,19 @@ def test_foxglove_layout_names_the_graphs_topics_and_its_panels() -> None:
 
 
 def test_the_viewer_configs_are_installed() -> None:
-    setup = (CONFIG.parent / "setup.py").read_text(encoding="utf-8")
-    for name in ("chair_perception.rviz", "foxglove_layout.json"):
-        assert f"config/{name}" in setup
+    """setup.py's data_files put both into share/chair_perception/config (read from the
+    file's syntax tree, not its text)."""
+    import ast
+
+    tree = ast.parse((CONFIG.parent / "setup.py").read_text(encoding="utf-8"))
+    (call,) = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+               and getattr(n.func, "id", "") == "setup"]
+    (data_files,) = [k.value for k in call.keywords if k.arg == "data_files"]
+    installed = set()
+    for entry in data_files.elts:
+        target, files = entry.elts
+        if "config" in ast.unparse(target) and "models" not in ast.unparse(target):
+            installed |= {c.value for c in ast.walk(files) if isinstance(c, ast.Constant)}
+    assert {"config/chair_perception.rviz", "config/foxglove_layout.json"} <= installed
+    for name in installed - {"config/*.yaml"}:
+        assert (CONFIG.parent / name).is_file(), name

@@ -36,10 +36,16 @@ class ForwardTime:
 
     ``__call__(now_ns)`` returns ``now_ns`` shifted by the jumps seen so far. A reading more
     than ``jump_s`` before the last one (a restarted simulator, a looping bag: sim time jumps
-    back) shifts it and every later one to follow the last, so a recording's log times keep
-    the order its messages came in and a player or Foxglove shows each run after the one
-    before, not over it; a smaller step back is held at the last reading. ``jumps`` counts
-    the shifts, ``offset_ns`` is the shift now.
+    back) shifts it and every later one to follow the last (the first reading after the
+    jump gets the last one's time), so a recording's log times keep the order its messages
+    came in and a player or Foxglove shows each run after the one before, not over it; a
+    smaller step back is held at the last reading (so a run shorter than ``jump_s``, looped,
+    piles up at one time). ``jumps`` counts the shifts, ``offset_ns`` is the shift now.
+
+    The shifted times are no longer the messages' stamps: a player's ``/clock``, which
+    follows the log times, runs ahead of the stamps from the first jump on (by the runs
+    before), so a clock-minus-stamp figure such as a node's ``odometry_age_s`` shows the
+    shift while replaying such a recording.
     """
 
     def __init__(self, jump_s: float = 1.0) -> None:

@@ -18,15 +18,17 @@ the queue. rclpy takes one message a subscription each time it waits, so with th
 the callbacks the small, frequent topics (``/odom``, ``/clock``) waited behind the clouds'
 compression, fell seconds behind, overflowed their queues and got late log times. The
 chunks are lz4-compressed by default: the graph publishes some 35 MB/s (the voxels and their
-markers most), which zstd took half a core to compress on a 2-core machine and lz4 takes a
-quarter as long (``compression``).
+markers most), which zstd took half a core to compress on a 2-core machine and lz4 less than
+half as long (11.4 s against 25.3 s for a 60 s ``make demo``; ``compression``).
 
 With ``tf_from_odom`` (default), while no node of the graph publishes ``/tf`` itself, each
 recorded ``/odom`` message is also written as ``/tf`` (odom → base_link at the odometry's
 stamp) and the camera mount parameters once as ``/tf_static`` (base_link → the camera's
 optical frame): what rviz and Foxglove need to place the cloud among the markers (tf2 is not
 available to the nodes, so nothing else publishes them). Both are serialized with rosbags'
-``tf2_msgs`` definitions.
+``tf2_msgs`` definitions. A graph's own ``/tf`` and ``/tf_static`` (a robot's; a recording's,
+replayed by ``bag_player`` on a full ROS install) are recorded as they come instead, where
+``tf2_msgs`` can be imported (else a warning says they are not recorded).
 """
 
 from __future__ import annotations
@@ -76,6 +78,8 @@ DEFAULT_TOPICS: tuple[str, ...] = (
     "/chairs/markers",
     "/diagnostics",
     "/ground_truth/markers",
+    "/tf",
+    "/tf_static",
 )
 
 
@@ -102,8 +106,8 @@ class RecorderConfig:
         read_only=True,
     )
     compression: str = param(
-        "lz4", "chunk compression: lz4 (a quarter of zstd's CPU, a third more bytes), zstd "
-        "or none", choices=("lz4", "zstd", "none"), read_only=True,
+        "lz4", "chunk compression: lz4 (less than half of zstd's CPU, a third more bytes), "
+        "zstd or none", choices=("lz4", "zstd", "none"), read_only=True,
     )
     tf_from_odom: bool = param(
         True, "also write /odom as /tf and the camera mount as /tf_static (while nothing "
@@ -247,17 +251,22 @@ class Recorder(Node):
 
     def _enqueue(self, topic: str, type_name: str, data: bytes) -> None:
         """A received message, stamped with the receive time, for the writer thread."""
+        # One lock over the log time and the queueing: the queue holds the messages in the
+        # order of their log times, whatever thread a callback runs on.
         with self._log_time_lock:
             jumps = self._log_time.jumps
             stamp_ns = self._log_time(max(0, self.get_clock().now().nanoseconds))
-            if self._log_time.jumps != jumps:
-                self.diagnostics.count("clock_jumps")
-                self.get_logger().info(
-                    f"the clock went back: log times go on from "
-                    f"{stamp_ns * 1e-9:.3f} s (shifted {self._log_time.offset_ns * 1e-9:.3f} s)")
-        try:
-            self._queue.put_nowait((topic, type_name, data, stamp_ns))
-        except queue.Full:
+            jumped, offset_ns = self._log_time.jumps != jumps, self._log_time.offset_ns
+            try:
+                self._queue.put_nowait((topic, type_name, data, stamp_ns))
+                queued = True
+            except queue.Full:
+                queued = False
+        if jumped:
+            self.diagnostics.count("clock_jumps")
+            self.get_logger().info(f"the clock went back: log times go on from "
+                                   f"{stamp_ns * 1e-9:.3f} s (shifted {offset_ns * 1e-9:.3f} s)")
+        if not queued:
             self.diagnostics.count("queue_full")
             self.diagnostics.warn(f"{topic}: writing falls behind; message dropped",
                                   key="queue_full")
