@@ -48,3 +48,34 @@ def test_evaluate_parts_on_a_tiny_recording(tmp_path):
     assert sum(v["parts"] for v in by_range.values()) == leg["established_chair_parts"]
     assert by_range["0-3 m"]["parts"] + by_range["3-5 m"]["parts"] > 0  # a chair ~3 m ahead
     assert evaluate_parts.main([str(tmp_path / "missing")]) == 2
+
+
+def test_a_looping_recording_is_loaded_loop_by_loop(tmp_path):
+    """The same 1.6 s run twice, its stamps starting again (a jump back of more than 1 s, as
+    the recorder writes a looping run): the voxels start again with it, and both loops give
+    the same frames."""
+    import shutil
+
+    from chair_perception.io.bags import BagReader, BagWriter
+    from chair_perception.tools.detect import load_pipeline_config
+
+    bag = tmp_path / "rec"
+    parser = argparse.ArgumentParser()
+    simulate.add_arguments(parser)
+    args = parser.parse_args(["--scene", "single_chair", "--seed", "3", "--frames", "24",
+                              "--output", str(bag), "--quiet"])
+    assert simulate.run(args) == 0
+    looped = tmp_path / "looped"
+    with BagReader(bag) as reader, BagWriter(looped) as writer:
+        messages = list(reader.messages())
+        shift = messages[-1].stamp_ns - messages[0].stamp_ns + 10_000_000
+        for k in range(2):
+            for m in messages:
+                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns + k * shift)
+    shutil.copy(bag / "ground_truth.json", looped / "ground_truth.json")
+    cfg = load_pipeline_config([]).preprocessor
+    one = evaluate_parts.load_recording(bag, cfg, ["leg"])
+    two = evaluate_parts.load_recording(looped, cfg, ["leg"])
+    assert len(one) > 0 and len(two) == 2 * len(one)
+    for a, b in zip(two[: len(one)], two[len(one):], strict=True):
+        np.testing.assert_array_equal(a.voxels.centers_m, b.voxels.centers_m)
