@@ -185,16 +185,11 @@ def test_a_looping_runs_recording_is_read_loop_by_loop(tmp_path: Path) -> None:
     """A recording of a looping run, as the recorder writes it: the stamps start again, the
     log times go on. Each loop starts the pipeline again (on the odometry's jump, which comes
     before the loop's first cloud, as on the cloud's), and no cloud is lost at the seam."""
-    from chair_perception.io.bags import BagReader, BagWriter
+    from recording_helpers import write_looped
 
     sample = REPO / "bags" / "single_chair_short"
     looped = tmp_path / "looped"
-    with BagReader(sample) as reader, BagWriter(looped) as writer:
-        messages = list(reader.messages())
-        shift = messages[-1].stamp_ns - messages[0].stamp_ns + 10_000_000
-        for k in range(2):
-            for m in messages:
-                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns + k * shift)
+    write_looped(sample, looped)
     one, two = tmp_path / "one.jsonl", tmp_path / "two.jsonl"
     assert run_detect(str(sample), "-o", str(one), "--threads", "1", "--quiet").returncode == 0
     res = run_detect(str(looped), "-o", str(two), "--threads", "1")

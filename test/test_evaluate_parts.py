@@ -28,13 +28,18 @@ def test_matching_is_one_to_one_and_gated():
     assert GATES["leg"][0] == 0.08
 
 
-def test_evaluate_parts_on_a_tiny_recording(tmp_path):
-    bag = tmp_path / "rec"
+def _simulated(bag, frames):
+    """A single-chair recording of ``frames`` clouds at ``bag``."""
     parser = argparse.ArgumentParser()
     simulate.add_arguments(parser)
-    args = parser.parse_args(["--scene", "single_chair", "--seed", "3", "--frames", "14",
+    args = parser.parse_args(["--scene", "single_chair", "--seed", "3", "--frames", str(frames),
                               "--output", str(bag), "--quiet"])
     assert simulate.run(args) == 0
+    return bag
+
+
+def test_evaluate_parts_on_a_tiny_recording(tmp_path):
+    bag = _simulated(tmp_path / "rec", 14)
     out = tmp_path / "parts.json"
     assert evaluate_parts.main([str(bag), "--json", str(out), "--settle", "3",
                                 "--types", "leg"]) == 0
@@ -56,22 +61,13 @@ def test_a_looping_recording_is_loaded_loop_by_loop(tmp_path):
     the same frames."""
     import shutil
 
-    from chair_perception.io.bags import BagReader, BagWriter
+    from recording_helpers import write_looped
+
     from chair_perception.tools.detect import load_pipeline_config
 
-    bag = tmp_path / "rec"
-    parser = argparse.ArgumentParser()
-    simulate.add_arguments(parser)
-    args = parser.parse_args(["--scene", "single_chair", "--seed", "3", "--frames", "24",
-                              "--output", str(bag), "--quiet"])
-    assert simulate.run(args) == 0
+    bag = _simulated(tmp_path / "rec", 24)
     looped = tmp_path / "looped"
-    with BagReader(bag) as reader, BagWriter(looped) as writer:
-        messages = list(reader.messages())
-        shift = messages[-1].stamp_ns - messages[0].stamp_ns + 10_000_000
-        for k in range(2):
-            for m in messages:
-                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns + k * shift)
+    write_looped(bag, looped)
     shutil.copy(bag / "ground_truth.json", looped / "ground_truth.json")
     cfg = load_pipeline_config([]).preprocessor
     one = evaluate_parts.load_recording(bag, cfg, ["leg"])
