@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ from chair_perception.core.odometry import OdometryBuffer
 from chair_perception.core.parts import PartEstimates
 from chair_perception.core.preprocess import Preprocessor, PreprocessorConfig
 from chair_perception.core.shape_model import ShapeModel
+from chair_perception.core.stamps import StampGuard
 from chair_perception.core.verification import (
     Chair,
     StructureVerifier,
@@ -287,32 +288,51 @@ class CloudRegistrar:
     buffer) are dropped (``stale``); the newest cloud whose stamp is covered is released with
     its pose, and waiting clouds older than it are dropped (``overrun``), as are the oldest
     when more than ``max_pending_clouds`` wait. Old stamps (older than the previous message on
-    the same input) are dropped (``old_stamp``).
+    the same input) are dropped (``old_stamp``). A jump back of either input's stamps
+    (:class:`~chair_perception.core.stamps.StampGuard`: a looping run's next loop, whose
+    odometry may come before its first cloud) starts again, as the node does: the odometry
+    and the waiting clouds (``no_odometry``) are cleared, the other input's guard too, and
+    ``on_jump`` is called (the caller resets what it built from the clouds).
     """
 
-    def __init__(self, config: PreprocessorConfig) -> None:
+    def __init__(self, config: PreprocessorConfig,
+                 on_jump: Callable[[], None] | None = None) -> None:
         self.config = config
         self.odometry = OdometryBuffer(
             config.odom_buffer_s, config.max_interpolation_gap_s, config.max_extrapolation_s
         )
         self._pending: list[tuple[float, float, NDArray[Any]]] = []
-        self._last_cloud_s: float | None = None
-        self._last_odom_s: float | None = None
+        self._cloud_stamps = StampGuard()
+        self._odom_stamps = StampGuard()
+        self._on_jump = on_jump
         self.dropped: dict[str, int] = {}
 
     def _drop(self, reason: str, n: int = 1) -> None:
         if n:
             self.dropped[reason] = self.dropped.get(reason, 0) + n
 
+    def _take(self, guard: StampGuard, other: StampGuard, stamp_s: float) -> bool:
+        """Whether a message of ``stamp_s`` is taken (not an old stamp); a jump back starts
+        again first."""
+        check = guard.check(stamp_s)
+        if check == "old":
+            self._drop("old_stamp")
+            return False
+        if check == "jump":
+            other.reset()
+            self.finish()
+            self.odometry.clear()
+            if self._on_jump is not None:
+                self._on_jump()
+        return True
+
     def add_odometry(self, stamp_s: float, position: Any, quat: Any,
                      receive_s: float | None = None) -> list[ReadyCloud]:
         """One odometry sample (``OdometryError`` if unusable); returns released clouds."""
         now = stamp_s if receive_s is None else receive_s
         out = self._expire(now)
-        if self._last_odom_s is not None and stamp_s <= self._last_odom_s:
-            self._drop("old_stamp")
+        if not self._take(self._odom_stamps, self._cloud_stamps, stamp_s):
             return out
-        self._last_odom_s = stamp_s
         self.odometry.add(stamp_s, position, quat)
         return out + self._drain()
 
@@ -321,10 +341,8 @@ class CloudRegistrar:
         """One cloud; returns released clouds (this one if odometry already covers it)."""
         now = stamp_s if receive_s is None else receive_s
         out = self._expire(now)
-        if self._last_cloud_s is not None and stamp_s <= self._last_cloud_s:
-            self._drop("old_stamp")
+        if not self._take(self._cloud_stamps, self._odom_stamps, stamp_s):
             return out
-        self._last_cloud_s = stamp_s
         if self.config.static_base:  # the robot stands still: the identity at every stamp
             self.odometry.add(stamp_s, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
         self._pending.append((float(stamp_s), now, points_optical))
@@ -334,7 +352,7 @@ class CloudRegistrar:
         return out + self._drain()
 
     def finish(self) -> None:
-        """End of the recording: clouds still waiting are dropped."""
+        """End of the recording (or of a loop): clouds still waiting are dropped."""
         self._drop("no_odometry", len(self._pending))
         self._pending.clear()
 

@@ -136,7 +136,6 @@ def load_recording(bag: str | Path, preprocessor_config: Any,
     from chair_perception.core.ground_truth import load_ground_truth
     from chair_perception.core.pipeline import CloudRegistrar
     from chair_perception.core.preprocess import Preprocessor
-    from chair_perception.core.stamps import StampGuard
     from chair_perception.io.bags import BagReader
     from chair_perception.io.messages import odometry_to_pose
     from chair_perception.io.pointcloud import read_xyz
@@ -150,25 +149,19 @@ def load_recording(bag: str | Path, preprocessor_config: Any,
                          f"its chairs")
     camera = from_mapping(CameraModel, gt.camera, strict=False)
     T_bo = camera_mount_transform(gt.mount_xyz, gt.mount_rpy)
-    reg = CloudRegistrar(preprocessor_config)
     pre = Preprocessor(preprocessor_config)
     # Time going back (a looping recording) starts the voxels again, as in detect.
-    guards = {"/odom": StampGuard(), "/camera/points": StampGuard()}
+    reg = CloudRegistrar(preprocessor_config, on_jump=pre.reset)
     out: list[LoadedFrame] = []
     with BagReader(bag, topics=["/camera/points", "/odom"]) as reader:
         for m in reader.messages():
             msg: Any = reader.deserialize(m)
             if m.topic == "/odom":
                 s, p, q = odometry_to_pose(msg)
-            else:
-                s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            if guards[m.topic].check(s) == "jump":
-                guards["/camera/points" if m.topic == "/odom" else "/odom"].reset()
-                reg, pre = CloudRegistrar(preprocessor_config), Preprocessor(preprocessor_config)
-            if m.topic == "/odom":
                 ready = reg.add_odometry(s, p, q, m.stamp_ns * 1e-9)
             else:
-                ready = reg.add_cloud(s, read_xyz(msg), m.stamp_ns * 1e-9)
+                st = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+                ready = reg.add_cloud(st, read_xyz(msg), m.stamp_ns * 1e-9)
             for c in ready:
                 vf = pre.process(c.points_optical, c.T_odom_base, c.stamp_s)
                 fr = gt.frame_at(c.stamp_s)

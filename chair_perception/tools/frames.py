@@ -21,7 +21,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from chair_perception.core.pipeline import CloudRegistrar, FrameResult, Pipeline, PipelineConfig
-from chair_perception.core.stamps import StampGuard
 from chair_perception.errors import BagError, CloudFormatError, OdometryError
 
 CLOUD_TOPIC = "/camera/points"
@@ -83,17 +82,6 @@ class FrameRunner:
     def _drop(self, reason: str) -> None:
         self.drops[reason] = self.drops.get(reason, 0) + 1
 
-    def _start_again(self, pipeline: Pipeline | None,
-                     registrar: CloudRegistrar) -> CloudRegistrar:
-        """Time jumped back (a looping run's next loop): the pipeline starts again with a new
-        cloud registrar; the old one's waiting clouds are dropped and its drops kept."""
-        if pipeline is not None:
-            pipeline.reset()
-        registrar.finish()
-        for k, v in registrar.dropped.items():
-            self.drops[k] = self.drops.get(k, 0) + v
-        return CloudRegistrar(self.config.preprocessor)
-
     def __iter__(self) -> Iterator[tuple[Any, FrameExtras]]:
         from chair_perception.io.bags import ODOM_TYPE, BagReader
         from chair_perception.io.depth_image import depth_source
@@ -103,7 +91,9 @@ class FrameRunner:
         from chair_perception.io.tf_odometry import TfOdometry
 
         pipeline = self.pipeline
-        registrar = CloudRegistrar(self.config.preprocessor)
+        # A jump back in time (a looping run's next loop) starts the pipeline again.
+        registrar = CloudRegistrar(self.config.preprocessor,
+                                   on_jump=None if pipeline is None else pipeline.reset)
         processed = 0
         read_s = 0.0
         t_read = time.perf_counter()
@@ -126,10 +116,6 @@ class FrameRunner:
             if not static and tf is None and topics[odom_topic] != ODOM_TYPE:
                 raise BagError(f"{self.bag}: {odom_topic} holds {topics[odom_topic]}, not "
                                f"{ODOM_TYPE} (or {TF_TYPE} to take the odometry from)")
-            # The nodes' rule for a jump back in time (a looping run's next loop), on the
-            # odometry and on the clouds, as the voxel preprocessor has it: either jump starts
-            # the pipeline again, and the other stream's guard with it.
-            cloud_stamps, odom_stamps = StampGuard(), StampGuard()
             for m in reader.messages():
                 receive_s = m.stamp_ns * 1e-9
                 try:
@@ -154,9 +140,6 @@ class FrameRunner:
                                 self._drop("bad_odometry")
                         ready = []
                         for stamp_s, position, quat in poses:
-                            if odom_stamps.check(stamp_s) == "jump":
-                                cloud_stamps.reset()
-                                registrar = self._start_again(pipeline, registrar)
                             ready += registrar.add_odometry(stamp_s, position, quat, receive_s)
                     except OdometryError:
                         self._drop("bad_odometry")
@@ -164,9 +147,6 @@ class FrameRunner:
                 else:
                     stamp = msg.header.stamp
                     stamp_s = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-                    if cloud_stamps.check(stamp_s) == "jump":
-                        odom_stamps.reset()
-                        registrar = self._start_again(pipeline, registrar)
                     if depth is not None and depth.intrinsics is None:
                         self._drop("no_camera_info")  # (none yet, or none usable)
                         continue
