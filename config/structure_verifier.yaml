@@ -192,11 +192,12 @@
     view_min_range_m: 0.3
     view_margin_rad: 0.05
     # --- node plumbing (nodes.structure_verifier.VerifierNodeConfig)
-    sync_timeout_s: 0.5
+    sync_timeout_s: 0.5                 # a stamp missing a type, or whose tables are in
+                                        #   but not its /voxels, waits at most 0.5 s
     hold_parts_s: 0.5                   # a filter that skipped a stamp (it published a later
                                         #   one): its nearest table within 0.5 s stands in
-    hold_voxels_s: 0.5                  # a stamp without its /voxels: the newest earlier ones
-                                        #   within 0.5 s; none: no chair verified (the voxel
+    hold_voxels_s: 0.5                  # a stamp still without its /voxels: the newest earlier
+                                        #   ones within 0.5 s; none: no chair verified (voxel
                                         #   checks keep tables out)
     publish_map: true                   # /chairs: all chairs of the map (false: verified now)
     odom_buffer_s: 5.0

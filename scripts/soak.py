@@ -1,15 +1,16 @@
 #!/usr/bin/env python3
 """Long run: loop a recording through the whole graph and watch memory, drops and detections.
 
-Starts ``chair-perception launch --bag BAG --loop --rate R`` on a private ROS domain, and from
-this process listens to ``/clock`` (sim time covered, loop passes), ``/chairs`` (detections a
-pass) and ``/diagnostics`` (every node's counters). Every ``--sample-s`` wall seconds it reads
-the resident memory (``VmRSS`` in ``/proc/<pid>/status``) of every node process (the launcher's
-children). It stops when ``--sim-hours`` of sim time have been played (or at ``--max-wall-s``),
-stops the graph with SIGINT, and reports per node: RSS at start, at the warm-up point, peak
-after warm-up and at the end, and the peak growth from the warm-up point (target < 10 %); the
-drops by reason; the rate the graph sustained (clouds processed / clouds played); and whether
-the detections of the last complete pass match those of the first.
+Starts ``chair-perception launch --bag BAG --loop --rate R --realtime`` on a private ROS domain
+(the recording's clock, never held for the graph), and from this process listens to ``/clock``
+(sim time covered, loop passes), ``/chairs`` (detections a pass) and ``/diagnostics`` (every
+node's counters). Every ``--sample-s`` wall seconds it reads the resident memory (``VmRSS`` in
+``/proc/<pid>/status``) of every node process (the launcher's children). It stops when
+``--sim-hours`` of sim time have been played (or at ``--max-wall-s``), stops the graph with
+SIGINT, and reports per node: RSS at start, at the warm-up point, peak after warm-up and at the
+end, and the peak growth from the warm-up point (target < 10 %); the drops by reason; the rate
+the graph sustained (clouds processed / clouds played); and whether the detections of the last
+complete pass match those of the first.
 
 Not part of the test suite. Example (about 15 minutes of wall time for an hour of sim time)::
 
@@ -204,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     domain = args.domain_id if args.domain_id is not None else \
         random.SystemRandom().randint(100, 230)
     cmd = [sys.executable, "-m", "chair_perception.tools.cli", "launch", "--bag", args.bag,
-           "--loop", "--rate", str(args.rate), "--domain-id", str(domain)]
+           "--loop", "--rate", str(args.rate), "--realtime", "--domain-id", str(domain)]
     if args.graph:
         cmd.insert(5, args.graph)
     env = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from itertools import pairwise
+from itertools import groupby, pairwise
 from pathlib import Path
 
 import numpy as np
@@ -236,6 +236,70 @@ def test_sigint_while_looping_exits_cleanly_and_recorder_finalises(
     assert [m.stamp_ns for m in r.messages()] == log_ns
 
 
+def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(sample_bag: Path,
+                                                                 listener: Listener) -> None:
+    """``pace_topic``: the second cloud is held until the first is answered (a PoseArray of
+    its stamp), the odometry before it still flows and ``/clock`` stands meanwhile; answered
+    cloud by cloud, every cloud is played, in order, and the player ends after the last
+    answer. At rate 4 the 2 s recording would take half a second unheld."""
+    from geometry_msgs.msg import PoseArray
+
+    answers = listener.node.create_publisher(PoseArray, "/answers_test", 10)
+    answering = {"on": False}
+
+    def answer(stamp_ns: int) -> None:
+        msg = PoseArray()
+        msg.header.stamp = Time(sec=stamp_ns // S, nanosec=stamp_ns % S)
+        answers.publish(msg)
+
+    def on_cloud(m: PointCloud2) -> None:
+        if answering["on"]:
+            answer(m.header.stamp.sec * S + m.header.stamp.nanosec)
+
+    listener.node.create_subscription(PointCloud2, "/camera/points", on_cloud,
+                                      qos_profile_sensor_data)
+    proc = start("bag_player", f"bag:={sample_bag}", "rate:=4.0", "wait_for_subscribers_s:=15.0",
+                 "wait_for_topics:=[/answers_test]", "pace_topic:=/answers_test",
+                 "pace_timeout_s:=60.0")
+    try:
+        assert listener.spin_until(lambda: len(listener.clouds) == 1, 20.0)
+        listener.spin_until(lambda: False, 2.0)  # four times the whole recording's length
+        assert listener.clouds == [START_NS] and proc.poll() is None
+        # The odometry up to the second cloud's log time (the 5th message at 20 Hz comes
+        # before it in the recording), not after.
+        assert listener.odom == [START_NS + i * S // 20 for i in range(5)]
+        held = listener.clock[-20:]
+        assert len(set(held)) == 1 and START_NS + S // 5 <= held[0] < START_NS + S // 4
+        answering["on"] = True
+        answer(START_NS)
+        listener.spin_while(proc, 30.0)
+    finally:
+        code, err = stop(proc)
+    assert code == 0, err
+    assert listener.clouds == [START_NS + i * S // 5 for i in range(11)]
+    assert len(listener.odom) == 41 and listener.odom == sorted(listener.odom)
+    clock = np.array(listener.clock)
+    assert np.all(np.diff(clock) >= 0) and clock.max() == START_NS + 2 * S
+
+
+def test_a_graph_that_never_answers_is_not_waited_for_cloud_by_cloud(
+        sample_bag: Path, listener: Listener) -> None:
+    """No answer ever on ``pace_topic`` (a graph that drops every cloud): three clouds are
+    held ``pace_timeout_s`` each, then the rest play on the recording's clock, with a
+    warning, and the player ends."""
+    proc = start("bag_player", f"bag:={sample_bag}", "rate:=4.0", "wait_for_subscribers_s:=15.0",
+                 "pace_topic:=/answers_test", "pace_timeout_s:=1.0")
+    listener.spin_while(proc, 40.0)
+    code, err = stop(proc)
+    assert code == 0, err
+    assert listener.clouds == [START_NS + i * S // 5 for i in range(11)]
+    assert "no answer on /answers_test for 3 clouds in a row" in err
+    # /clock (about 100 messages a wall second) stood still three times for about a second;
+    # unheld, a cloud's 0.2 s pass in a twentieth of a second at rate 4.
+    runs = [len(list(g)) for _, g in groupby(listener.clock)]
+    assert sum(n > 40 for n in runs) == 3, runs
+
+
 def test_bad_bag_is_one_line_and_nonzero(tmp_path: Path, ros_domain: int) -> None:
     garbage = tmp_path / "bad.mcap"
     garbage.write_bytes(b"not a recording at all" * 10)
@@ -366,3 +430,31 @@ def test_clouds_made_from_depth_images(tmp_path: Path, listener: Listener) -> No
                                    rtol=1e-5)
     code, err = stop(start("bag_player", f"bag:={path}", "cloud_from_depth:=/nothing"))
     assert code == 1 and "not an Image topic" in err
+
+    # Paced by the answers to the clouds made: the image before any camera_info made none,
+    # so none is awaited for it (with a 30 s hold the run would not end in time).
+    from geometry_msgs.msg import PoseArray
+
+    answers = listener.node.create_publisher(PoseArray, "/answers_test", 10)
+
+    def answer(m: PointCloud2) -> None:
+        msg = PoseArray()
+        msg.header.stamp = m.header.stamp
+        answers.publish(msg)
+
+    paced: list[int] = []
+    listener.node.create_subscription(
+        PointCloud2, "/depth_clouds",
+        lambda m: (paced.append(m.header.stamp.sec * S + m.header.stamp.nanosec), answer(m)),
+        qos_profile_sensor_data)
+    proc = start("bag_player", f"bag:={path}", "cloud_from_depth:=/cam/depth/image_rect_raw",
+                 "cloud_from_depth_topic:=/depth_clouds", "wait_for_subscribers_s:=15.0",
+                 "wait_for_every_topic:=false", "wait_for_topics:=[/depth_clouds,/answers_test]",
+                 "rate:=10.0", "pace_topic:=/answers_test", "pace_inputs:=[/depth_clouds]",
+                 "pace_timeout_s:=30.0")
+    listener.spin_while(proc, 20.0)
+    ended = proc.poll() is not None
+    code, err = stop(proc, 60.0)
+    assert ended and code == 0, err
+    assert paced == [START_NS + i * S // 10 for i in range(1, 11)]
+    assert "no answer" not in err

@@ -91,6 +91,40 @@ def test_launch_replays_a_recording_of_other_topics(tmp_path, ros_domain):
     assert counts["/depth/points"] == 0, dict(counts)
 
 
+def test_a_replay_through_the_graph_gives_detects_chairs(tmp_path, ros_domain):
+    """`launch --bag` at 50 times the recording's rate (its 34 clouds in a quarter second,
+    far faster than the graph): each cloud waits for the graph's /chairs of the one before,
+    so every cloud reaches /chairs, and the chairs are those `detect` writes for the same
+    recording, cloud by cloud."""
+    import json
+
+    import numpy as np
+
+    from chair_perception.tools.evaluate import read_detections
+
+    sample = Path(__file__).resolve().parents[1] / "bags" / "cafeteria_short"
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "chair_perception.tools.cli", "launch", "--bag", str(sample),
+           "--rate", "50", "--domain-id", str(ros_domain), "--record", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-3000:]
+    lines = tmp_path / "detect.jsonl"
+    done = subprocess.run([sys.executable, "-m", "chair_perception.tools.cli", "detect",
+                           str(sample), "-o", str(lines), "--quiet"],
+                          capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    offline = [json.loads(x) for x in lines.read_text().splitlines()]
+    graph = read_detections(out)
+    assert len(offline) == 34
+    assert [d["stamp"] for d in graph] == pytest.approx([d["stamp"] for d in offline])
+    assert sum(bool(d["chairs"]) for d in offline) > 5  # chairs to compare
+    for got, want in zip(graph, offline, strict=True):
+        a = np.array([c["position"] for c in got["chairs"]]).reshape(-1, 3)
+        b = np.array([c["position"] for c in want["chairs"]]).reshape(-1, 3)
+        np.testing.assert_allclose(a, b, atol=1e-4)
+
+
 def test_launch_live_runs_the_graph_on_a_robots_topics(tmp_path, ros_domain):
     """`launch --live`: no simulator and no player of its own; the nodes take a running
     robot's topics (here a bag player standing in for it, its clouds on /depth/points, its

@@ -52,6 +52,22 @@ def test_a_recorded_bag_plays_once_the_recorder_takes_the_chairs(tmp_path):
     assert "wait_for_topics:=[/camera/points,/odom]" in unrecorded.command()
 
 
+def test_a_replay_waits_for_the_graph_unless_realtime(tmp_path):
+    """``launch --bag`` holds each cloud until the verifier's /chairs answers the one
+    before; ``--realtime`` plays on the recording's clock; a graph without a verifier has
+    nothing to wait for."""
+    bag = tmp_path / "rec"
+    bag.mkdir()
+    assert "pace_topic:=/chairs" in launch.plan(_args(bag=str(bag)))[0].command()
+    realtime = launch.plan(_args(bag=str(bag), realtime=True))[0]
+    assert not any(a.startswith("pace_topic") for a in realtime.command())
+    graph = tmp_path / "graph.yaml"
+    graph.write_text("nodes:\n  - {name: camera_sim, executable: camera_sim, source: true}\n"
+                     "  - {name: voxel_preprocessor, executable: voxel_preprocessor}\n")
+    player = launch.plan(_args(graph=str(graph), bag=str(bag)))[0]
+    assert not any(a.startswith("pace_topic") for a in player.command())
+
+
 def test_scene_and_record(tmp_path):
     specs = launch.plan(_args(scene="cafeteria", record=str(tmp_path / "out")))
     sim = next(s for s in specs if s.source)

@@ -135,3 +135,20 @@ def test_voxel_frames_give_a_stamp_its_own_or_the_newest_earlier_voxels() -> Non
     assert which == "own" and got[0, 0] == 4
     frames.clear()
     assert frames.take(904 * ms) == (None, "none") and frames.seen
+
+
+def test_voxel_frames_tell_whether_a_stamps_own_frame_may_still_come() -> None:
+    """The preprocessor publishes in stamp order: a stamp's own frame may still come until
+    it or a later one has arrived (taken or not)."""
+    from chair_perception.core.part_sync import VoxelFrames
+
+    frames = VoxelFrames(hold_s=0.5, max_pending=3)
+    assert not frames.arrived(100)
+    frames.add(100, np.zeros((1, 3)))
+    assert frames.arrived(100) and frames.arrived(50) and not frames.arrived(200)
+    frames.take(100)
+    assert frames.arrived(100) and not frames.arrived(200)  # taken: still its own
+    frames.add(300, np.zeros((1, 3)))
+    assert frames.arrived(200)  # a later frame came: 200's will not
+    frames.clear()
+    assert not frames.arrived(100)

@@ -201,3 +201,69 @@ def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
             executor.shutdown(timeout_sec=2.0)
         rclpy.try_shutdown(context=ctx)
         rclpy.try_shutdown()
+
+
+def test_a_stamp_waits_for_its_own_voxels_after_its_last_table() -> None:
+    """The last part table of a frame can be taken before the frame's /voxels (a larger
+    message, or a busy moment): the stamp waits for its own voxels (within sync_timeout_s)
+    rather than being checked against the frame before's. Each stamp's voxels here lie at
+    x = the stamp, published a tenth of a second after its tables."""
+    import threading
+
+    from chair_perception.nodes.common import OUTPUT_QOS, node_executor
+    from chair_perception.nodes.structure_verifier import StructureVerifierNode
+
+    domain = random.Random().randint(100, 230)
+    rclpy.init(args=["--ros-args", "--params-file",
+                     str(REPO / "config" / "structure_verifier.yaml")], domain_id=domain)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    executor = None
+    try:
+        node = StructureVerifierNode()
+        given: list[tuple[float, float]] = []  # (stamp of the tables, x of the voxels)
+
+        def seen_verify(parts: dict, occupied: object = None, camera_xyz: object = None
+                        ) -> list:
+            xs = np.zeros(0) if occupied is None else np.asarray(occupied)[:, 0]
+            given.append((parts["leg"].stamp_s, float(xs.min()) if xs.size else math.nan))
+            return []
+
+        node._verifier.verify = seen_verify  # type: ignore[method-assign]
+        executor = node_executor(node)
+        executor.add_node(node)
+        threading.Thread(target=executor.spin, daemon=True).start()
+
+        source = rclpy.create_node("parts_then_voxels", context=ctx)
+        part_pubs = {t: source.create_publisher(PointCloud2, f"parts/{t}", OUTPUT_QOS)
+                     for t in ("leg", "seat", "back")}
+        voxel_pub = source.create_publisher(PointCloud2, "voxels", OUTPUT_QOS)
+        pubs = [*part_pubs.values(), voxel_pub]
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and any(p.get_subscription_count() == 0
+                                                  for p in pubs):
+            time.sleep(0.05)
+        time.sleep(0.3)
+        tables = chair_tables()
+        stamps = [10.0 + 0.2 * k for k in range(5)]
+        # A frame before, so that the node knows the graph has a voxel stream.
+        voxel_pub.publish(make_cloud({"x": np.full(4, 9.8), "y": np.zeros(4),
+                                      "z": np.zeros(4)}, make_header("odom", 9.8)))
+        time.sleep(0.2)
+        for stamp in stamps:
+            for t, pub in part_pubs.items():
+                pub.publish(make_cloud(tables[t], make_header("odom", stamp)))
+            time.sleep(0.1)
+            voxel_pub.publish(make_cloud({"x": np.full(4, stamp), "y": np.zeros(4),
+                                          "z": np.zeros(4)}, make_header("odom", stamp)))
+            time.sleep(0.3)
+        deadline = time.monotonic() + 5.0
+        while len(given) < len(stamps) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert [s for s, _ in given] == pytest.approx(stamps)
+        assert [x for _, x in given] == pytest.approx(stamps, abs=1e-4)  # each its own
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
+        rclpy.try_shutdown(context=ctx)
+        rclpy.try_shutdown()

@@ -137,6 +137,8 @@ class VoxelFrames:
     """The frames of ``/voxels`` (odom-frame voxel centres, keyed by stamp in ns) waiting for
     the stamp the verifier processes.
 
+    :meth:`arrived` tells whether a stamp's own frame may still come (the verifier waits for
+    it: a frame's last part table can be taken before its voxels, which are larger);
     :meth:`take` gives a stamp its own voxels, else the newest earlier frame within
     ``hold_s`` (the voxels are in odom and the furniture stands still), else None, and names
     which (``"own"``, ``"held"``, ``"none"``); the frames up to the stamp are dropped, the
@@ -157,6 +159,13 @@ class VoxelFrames:
         self.seen = True
         while len(self._pending) > self.max_pending:
             del self._pending[min(self._pending)]
+
+    def arrived(self, key_ns: int) -> bool:
+        """True once the stamp's own frame, or a later one, has arrived: it will not come
+        after a later one (the preprocessor publishes in stamp order)."""
+        if self._held is not None and self._held[0] >= key_ns:
+            return True
+        return any(k >= key_ns for k in self._pending)
 
     def take(self, key_ns: int) -> tuple[NDArray[np.float64] | None, str]:
         earlier = [k for k in self._pending if k <= key_ns]

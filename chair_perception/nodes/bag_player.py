@@ -12,6 +12,15 @@ QoS: the recorded offered profiles when the recording has them (reliable only wh
 recorded publisher was, transient-local likewise), else the sensor-data QoS for PointCloud2 and
 Odometry and reliable depth 10 for the rest.
 
+With ``pace_topic`` (``launch --bag`` sets it to the verifier's ``/chairs``) the player holds
+each cloud until the graph has answered the one before: a message on ``pace_topic`` stamped at
+or after that cloud's stamp (the graph's outputs copy their input's stamp). The recording's
+clock, ``/clock`` with it, stands still while a cloud is held, so a graph slower than the
+recording loses no cloud and sees them at their recorded spacing in sim time; a graph that
+keeps up is never held. A cloud the graph drops gets no answer: it is held ``pace_timeout_s``
+at most, and after ``PACE_MISSES`` such clouds in a row the player stops holding (said once)
+until an answer comes again. At the end the last cloud's answer is waited for as well.
+
 A bad recording stops the node with one line on stderr and exit code 1; a bad parameter with
 exit code 2. With ``exit_on_end`` the process exits 0 when the bag ends (and ``loop`` is off).
 """
@@ -24,6 +33,7 @@ import time
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node, NodeNameNonExistentError
@@ -41,6 +51,7 @@ from chair_perception.io.pointcloud import make_cloud
 from chair_perception.io.tf_names import TF_TOPIC, TF_TYPE
 from chair_perception.io.tf_odometry import TfOdometry
 from chair_perception.nodes.common import (
+    OUTPUT_QOS,
     SENSOR_QOS,
     Diagnostics,
     declare_config,
@@ -59,6 +70,25 @@ _MAX_TICK_WORK_S = 0.05
 _NOT_THE_NODES_OWN = frozenset({"/clock", "/parameter_events"})
 #: Time given to reliable subscribers to receive the last messages before the process exits.
 _LINGER_S = 0.5
+#: Clouds in a row held to ``pace_timeout_s`` without an answer before the player stops
+#: holding (a graph that answers no cloud, e.g. one without odometry, is not waited for
+#: cloud by cloud).
+PACE_MISSES = 3
+
+
+def header_stamp_ns(data: bytes | memoryview) -> int | None:
+    """The header stamp (ns) of a serialised message whose first field is a
+    ``std_msgs/Header`` (PointCloud2, Image): CDR's 4-byte encapsulation, then the stamp's
+    int32 seconds and uint32 nanoseconds. None when ``data`` is too short or not CDR."""
+    raw = bytes(data[:12])
+    if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
+        return None
+    order = "little" if raw[1] == 1 else "big"
+    sec = int.from_bytes(raw[4:8], order, signed=True)
+    nanosec = int.from_bytes(raw[8:12], order)
+    if nanosec >= 1_000_000_000:
+        return None
+    return sec * 1_000_000_000 + nanosec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +129,12 @@ class BagPlayerConfig:
         "(false: only on wait_for_topics and for wait_for_nodes, so that a recording's topics "
         "nobody takes do not hold it back)", read_only=True,
     )
+    wait_settle_s: float = param(
+        1.0, "with wait_for_subscribers_s: once the subscribers are there, wait this much "
+        "longer before playing (a subscription is seen before every publisher of the graph "
+        "has matched it: a node's first outputs, or a recorder's first /chairs, were lost)",
+        low=0.0, high=60.0, read_only=True,
+    )
     exit_on_end: bool = param(True, "exit (code 0) when the recording ends and loop is off")
     cloud_from_depth: str = param(
         "", "a recorded topic of depth images (sensor_msgs/Image, 16UC1, mono16, 32FC1 or "
@@ -111,6 +147,25 @@ class BagPlayerConfig:
         "", "also publish the recorded /tf's odom -> robot frame transforms as "
         "nav_msgs/Odometry on this topic (a recording without odometry); empty = off",
         read_only=True,
+    )
+
+    pace_topic: str = param(
+        "", "hold each cloud until the graph has answered the one before on this topic "
+        "(geometry_msgs/PoseArray stamped with its input's stamp: the verifier's /chairs), "
+        "the recording's clock standing still meanwhile, so that a graph slower than the "
+        "recording loses no cloud; empty = play on the recording's clock alone",
+        read_only=True,
+    )
+    pace_inputs: tuple[str, ...] = param(
+        ("/camera/points",), "with pace_topic: the published topics whose messages are "
+        "held (the graph's cloud input; with cloud_from_depth, the depth images are held "
+        "when cloud_from_depth_topic is one of these)", read_only=True,
+    )
+    pace_timeout_s: float = param(
+        5.0, "with pace_topic: the longest a cloud is held (one the graph dropped gets no "
+        "answer; a reliable message the transport lost is sent again at the writer's next "
+        "heartbeat, Fast DDS's 3 s by default)",
+        low=0.01, high=600.0, read_only=True,
     )
 
     def __post_init__(self) -> None:
@@ -227,6 +282,28 @@ class BagPlayer(Node):
             else None
         )
 
+        # Pacing by the graph's answers (pace_topic): which recorded topics are held, the
+        # stamp of the last held message published and not yet answered, the newest answer.
+        self._held_topics: frozenset[str] = frozenset()
+        self._awaiting_ns: int | None = None
+        self._answered_ns = -1
+        self._held_since: float | None = None
+        self._held_bag_ns = 0
+        self._held_total_s = 0.0
+        self._misses = 0
+        if cfg.pace_topic.strip():
+            inputs = set(cfg.pace_inputs)
+            held = {t for t in self._topic_pubs if remaps.get(t, t) in inputs}
+            if self._depth is not None and cfg.cloud_from_depth_topic in inputs:
+                held.add(cfg.cloud_from_depth)
+            self._held_topics = frozenset(held)
+            self.create_subscription(PoseArray, cfg.pace_topic.strip(), self._on_answer,
+                                     OUTPUT_QOS)
+            if not held:
+                self.get_logger().warning(
+                    f"pace_topic {cfg.pace_topic}: none of pace_inputs "
+                    f"{list(cfg.pace_inputs)} is played; playing on the recording's clock")
+
         self.diagnostics = Diagnostics(self)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._iter: Iterator[BagMessage] | None = None
@@ -236,6 +313,7 @@ class BagPlayer(Node):
         self._loops = 0
         self._published = 0
         self._waiting_since = time.monotonic()
+        self._ready_since: float | None = None
         self._end_time = 0.0
         self._state = "waiting" if cfg.wait_for_subscribers_s > 0 else "starting"
         self._timer = self.create_timer(1.0 / cfg.clock_rate_hz, self._tick, clock=self._steady)
@@ -244,6 +322,8 @@ class BagPlayer(Node):
             f"playing {cfg.bag}: {len(self._topic_pubs)} topics, {self.reader.message_count} "
             f"messages, {self.reader.duration_ns * 1e-9:.2f} s at rate {cfg.rate:g}"
             + (", looping" if cfg.loop else "")
+            + (f", each cloud held until {cfg.pace_topic} answers the one before"
+               if self._held_topics else "")
         )
 
     # -- playback
@@ -257,9 +337,56 @@ class BagPlayer(Node):
         self._next = next(self._iter, None)
         self._wall_ref = now
         self._bag_ref_ns = self._begin_ns
+        self._awaiting_ns, self._answered_ns, self._held_since = None, -1, None
 
     def _bag_now_ns(self, now: float) -> int:
+        if self._held_since is not None:  # the recording's clock stands while a cloud waits
+            return self._held_bag_ns
         return self._bag_ref_ns + round((now - self._wall_ref) * self.config.rate * 1e9)
+
+    # -- pacing by the graph's answers
+
+    def _on_answer(self, msg: PoseArray) -> None:
+        self._answered_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if self._misses >= PACE_MISSES:
+            self.get_logger().info(f"{self.config.pace_topic} answers again: holding clouds "
+                                   "for the graph again")
+        self._misses = 0
+
+    def _must_hold(self, now: float, bag_now: int) -> bool:
+        """True while the cloud before is unanswered (and within ``pace_timeout_s``); the
+        recording's clock then stands at ``bag_now``. Starts and ends holds."""
+        if self._awaiting_ns is None or self._answered_ns >= self._awaiting_ns:
+            self._resume(now)
+            return False
+        if self._misses >= PACE_MISSES:  # the graph answers nothing: not waited for
+            self._awaiting_ns = None
+            return False
+        if self._held_since is None:
+            self._held_since, self._held_bag_ns = now, bag_now
+            return True
+        if now - self._held_since < self.config.pace_timeout_s:
+            return True
+        self.diagnostics.count("pace_timeouts")
+        self.diagnostics.warn(
+            f"no answer on {self.config.pace_topic} to the cloud of "
+            f"{self._awaiting_ns * 1e-9:.3f} s within {self.config.pace_timeout_s:g} s: "
+            "played on", key="pace_timeout")
+        self._misses += 1
+        if self._misses == PACE_MISSES:
+            self.diagnostics.warn(
+                f"no answer on {self.config.pace_topic} for {PACE_MISSES} clouds in a row "
+                f"({self.config.pace_timeout_s:g} s each): playing on the recording's clock "
+                "until one comes")
+        self._resume(now)
+        return False
+
+    def _resume(self, now: float) -> None:
+        self._awaiting_ns = None
+        if self._held_since is not None:
+            self._held_total_s += now - self._held_since
+            self._bag_ref_ns, self._wall_ref = self._held_bag_ns, now
+            self._held_since = None
 
     def _set_config(self, cfg: BagPlayerConfig) -> None:
         # Rebase so that a new rate changes the speed from now on, not the position.
@@ -306,6 +433,11 @@ class BagPlayer(Node):
             ready = self._subscribers_ready()
             if not ready and waited < self.config.wait_for_subscribers_s:
                 return
+            if ready:
+                if self._ready_since is None:
+                    self._ready_since = now
+                if now - self._ready_since < self.config.wait_settle_s:
+                    return
             self.get_logger().info(
                 f"starting after {waited:.1f} s" + ("" if ready else
                                                     ": not every subscriber is there yet"))
@@ -322,6 +454,9 @@ class BagPlayer(Node):
         deadline = now + _MAX_TICK_WORK_S
         while self._next is not None and self._next.stamp_ns <= bag_now:
             m = self._next
+            held = m.topic in self._held_topics
+            if held and self._must_hold(now, bag_now):
+                break
             pub = self._topic_pubs.get(m.topic)
             if pub is not None:
                 pub.publish(m.data)
@@ -329,9 +464,14 @@ class BagPlayer(Node):
                 self.diagnostics.tick(m.topic)
             if self._tf is not None and m.topic == TF_TOPIC:
                 self._publish_tf_odometry(m)
+            made = False
             if self._depth is not None and m.topic in (self.config.cloud_from_depth,
                                                        self._depth[1]):
-                self._publish_depth_cloud(m)
+                made = self._publish_depth_cloud(m)
+            if held:  # a cloud went out (a depth image: once made into one), answer awaited
+                depth = self._depth is not None and m.topic == self.config.cloud_from_depth
+                if made if depth else pub is not None:
+                    self._awaiting_ns = header_stamp_ns(m.data)
             self._next = next(self._iter, None) if self._iter is not None else None
             if time.monotonic() > deadline:
                 self.diagnostics.count("late_ticks")
@@ -341,34 +481,39 @@ class BagPlayer(Node):
         self.diagnostics.set("bag_time_s", f"{bag_now * 1e-9:.3f}")
         self.diagnostics.set("published", self._published)
         self.diagnostics.set("loops", self._loops)
+        if self._held_topics:
+            self.diagnostics.set("held_s", f"{self._held_total_s:.1f}")
+        if self._next is None and self._held_topics and self._must_hold(now, bag_now):
+            return  # the last cloud's answer, before the end
         if self._next is None:
             self._publish_clock(self.reader.end_ns)
             self._at_end()
 
-    def _publish_depth_cloud(self, m: BagMessage) -> None:
+    def _publish_depth_cloud(self, m: BagMessage) -> bool:
         """``cloud_from_depth``: a camera_info gives the intrinsics; a depth image is
         published as the organised cloud it makes (an unusable one is counted and warned of,
-        never published)."""
+        never published). True when a cloud was published."""
         assert self._depth is not None and self._cloud_pub is not None
         clouds, info = self._depth
         try:
             msg: Any = self.reader.deserialize(m)
             if m.topic == info:
                 clouds.add_info(msg)
-                return
+                return False
             if clouds.intrinsics is None:
                 self.diagnostics.count("no_camera_info")
-                return
+                return False
             points = clouds.points(msg)
         except (BagError, CloudFormatError) as exc:
             self.diagnostics.warn(f"{m.topic}: {exc}")
             self.diagnostics.count("bad_camera_info" if m.topic == info else "bad_depth_image")
-            return
+            return False
         self._cloud_pub.publish(make_cloud(
             {"x": points[..., 0], "y": points[..., 1], "z": points[..., 2]}, msg.header,
             organised_shape=points.shape[:2]))
         self._published += 1
         self.diagnostics.tick(self.config.cloud_from_depth_topic)
+        return True
 
     def _publish_tf_odometry(self, m: BagMessage) -> None:
         """``odom_from_tf``: the odom -> robot transforms of one recorded ``/tf`` message as

@@ -29,8 +29,11 @@ map's in-view test (mount and field of view are parameters) and the verifier's s
 camera cannot see (``seat_hidden_weight``); ``/voxels`` (the preprocessor's
 voxel centres, same stamps as the part tables) the occupied space for the verifier's voxel
 checks (a seat to sit on, room above it, open space under the back) and the map's occlusion
-test (a chair hidden behind a table does not lose evidence). A stamp whose voxels did not
-arrive is checked against the newest earlier ones within ``hold_voxels_s`` (``held_voxels``);
+test (a chair hidden behind a table does not lose evidence). A stamp whose tables are all in
+waits for its own voxels (a frame's last table can be taken before its larger voxel message)
+until they or a later frame's arrive, or ``sync_timeout_s`` after its first table; a stamp
+whose voxels did not arrive then is checked against the newest earlier ones within
+``hold_voxels_s`` (``held_voxels``);
 with none (``no_voxels``) it verifies no chair, as the voxel checks are what keep tables and
 stools out — unless no ``/voxels`` ever arrived (a graph without the preprocessor's stream:
 the parts alone are verified). A backward time jump (a looping bag) clears the map, the
@@ -114,7 +117,8 @@ class VerifierNodeConfig:
 
     sync_timeout_s: float = param(
         0.5, "a stamp missing a part type is processed without it this long after its first "
-        "table, once a newer stamp arrived (s)", low=0.0, high=10.0,
+        "table, once a newer stamp arrived; a stamp whose tables are in waits at most this "
+        "long for its own /voxels (s)", low=0.0, high=10.0,
     )
     hold_parts_s: float = param(
         0.5, "a part type whose filter skipped a stamp (it published a later one) is taken "
@@ -122,7 +126,8 @@ class VerifierNodeConfig:
         low=0.0, high=10.0,
     )
     hold_voxels_s: float = param(
-        0.5, "a stamp whose /voxels did not arrive is checked against the newest voxels "
+        0.5, "a stamp whose /voxels did not arrive (within sync_timeout_s) is checked "
+        "against the newest voxels "
         "received before it, at most this many seconds older (the odom-frame voxels of a "
         "frame before); with none, the voxel checks that keep tables and stools out cannot "
         "run and the stamp verifies no chair, unless no /voxels ever arrived (0: only its "
@@ -215,6 +220,7 @@ class StructureVerifierNode(Node):
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS,
                                  callback_group=MutuallyExclusiveCallbackGroup())
         self._voxels = VoxelFrames(self._ncfg.hold_voxels_s, self._ncfg.max_pending_stamps)
+        self._voxel_wait: list[SyncedStamp] = []  # complete stamps waiting for their voxels
         # /voxels: the verifier's voxel checks and the map's occlusion test.
         self.create_subscription(PointCloud2, "voxels", self._on_voxels, OUTPUT_QOS)
         self.create_timer(0.05, self._flush)
@@ -253,6 +259,7 @@ class StructureVerifierNode(Node):
         self._map.reset()
         self._sync.reset()
         self._voxels.clear()
+        self._voxel_wait = []
         with self._odom_lock:
             self._odom.clear()
             self._odom_guard.reset()
@@ -276,6 +283,8 @@ class StructureVerifierNode(Node):
             self._diag.warn(f"malformed voxels dropped: {exc}", key="bad_voxels")
             return
         self._voxels.add(stamp_to_ns(msg.header.stamp), centres)
+        if self._voxel_wait:
+            self._flush()
 
     def _on_parts(self, part_type: str, msg: PointCloud2) -> None:
         self._diag.tick(f"parts/{part_type}")
@@ -308,7 +317,11 @@ class StructureVerifierNode(Node):
         ready, events = self._sync.ready(now)
         for event in events:
             self._diag.count(event)
-        for entry in ready:
+        queue, self._voxel_wait = self._voxel_wait + ready, []
+        for i, entry in enumerate(queue):
+            if self._awaits_voxels(entry, now):
+                self._voxel_wait = queue[i:]  # in order: the later ones wait behind it
+                break
             if entry.held:
                 self._diag.count("held_parts")
             if entry.missing:
@@ -316,6 +329,14 @@ class StructureVerifierNode(Node):
                 self._diag.warn(f"no {', '.join(entry.missing)} parts at {entry.stamp_s:.3f} s; "
                                 "verified without them", key="incomplete")
             self._process(entry)
+
+    def _awaits_voxels(self, entry: SyncedStamp, now: float) -> bool:
+        """True while the stamp's own /voxels may still come, within ``sync_timeout_s`` of
+        its first table."""
+        if not self._voxels.seen or self._voxels.arrived(entry.key_ns):
+            return False
+        waited = now - entry.first_seen_s
+        return 0.0 <= waited <= self._ncfg.sync_timeout_s
 
     # ------------------------------------------------------------------ processing
 

@@ -318,7 +318,8 @@ def run_graph_bench(args: argparse.Namespace) -> int:
     bag = getattr(args, "bag", None)
     ns = argparse.Namespace(graph=None, bag=str(bag) if bag else None,
                             scene=None if bag else args.scene, seed=None, rate=1.0,
-                            loop=False, record=None, params=list(args.params))
+                            loop=False, record=None, params=list(args.params),
+                            realtime=True)  # timing: the recording's clock, never held
     specs = launch.plan(ns)
     run_s = STARTUP_BUDGET_S + SETTLE_S + args.duration + 10.0
     for s in specs:

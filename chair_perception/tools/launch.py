@@ -159,6 +159,11 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         extra += ["-p", f"wait_for_nodes:=[{','.join(nodes)}]",
                   "-p", f"wait_for_topics:=[{','.join(topics)}]",
                   "-p", "wait_for_every_topic:=false"]
+        if not getattr(args, "realtime", False) and any(
+                s.executable == "structure_verifier" for s in specs):
+            # Each cloud waits for the graph's /chairs of the one before: a replay loses
+            # no cloud on a machine slower than the recording (--realtime: as ros2 bag play).
+            extra += ["-p", "pace_topic:=/chairs"]
         specs.insert(0, NodeSpec("bag_player", "bag_player", player_params, {}, True, extra))
     elif getattr(args, "live", False):
         for flag, given in (("--loop", args.loop), ("--rate", args.rate != 1.0),
@@ -605,6 +610,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=1.0,
                         help="playback rate of the bag, or real-time factor of the simulator")
     parser.add_argument("--loop", action="store_true", help="loop the bag")
+    parser.add_argument("--realtime", action="store_true",
+                        help="with --bag: play on the recording's clock whatever the graph "
+                        "does, as ros2 bag play (the graph drops the clouds it cannot keep "
+                        "up with); without it each cloud waits until the graph has published "
+                        "/chairs for the one before")
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for every node (0-232)")
     parser.add_argument("--record", metavar="OUT", help="record what the graph publishes to MCAP")
