@@ -12,4 +12,9 @@
     wait_for_subscribers_s: 0.0  # wait up to this long for subscribers before playing
     wait_for_every_topic: true   # ... on every played topic (launch --bag: only the graph's
                                  #   inputs and nodes, so unused recorded topics do not count)
+    wait_settle_s: 1.0           # then this much longer, while the graph's nodes match
+    pace_topic: ""               # "" = the recording's clock; launch --bag: /chairs, each
+                                 #   cloud held until the graph has answered the one before
+    pace_inputs: [/camera/points]  # the published topics held
+    pace_timeout_s: 5.0          # the longest a cloud is held (a dropped one gets no answer)
     exit_on_end: true            # exit with code 0 when the recording ends (loop off)

@@ -9,8 +9,12 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -130,16 +134,13 @@ def test_verifier_node_publishes_chairs_with_input_stamp() -> None:
     assert float(report[2]) > 0 and int(report[3]) >= 3
 
 
-def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
-    """rclpy takes one message a subscription each time it waits, so behind a slow
-    verification a 30 Hz /odom fell behind and overflowed its queue; on its own callback group
-    and thread it keeps being taken while a stamp is verified."""
-    import threading
-
-    from nav_msgs.msg import Odometry
-
-    from chair_perception.io.messages import pose_to_odometry
-    from chair_perception.nodes.common import ODOM_QOS, OUTPUT_QOS, node_executor
+@contextmanager
+def verifier_in_process(make_verify: Callable[[Any], Callable[..., list]]
+                        ) -> Iterator[rclpy.context.Context]:
+    """A StructureVerifierNode (the shipped parameter file) spinning on its own threads in
+    this process, its verifier's ``verify`` replaced by ``make_verify(node)``; yields a
+    second context on the same domain for the test's own nodes."""
+    from chair_perception.nodes.common import node_executor
     from chair_perception.nodes.structure_verifier import StructureVerifierNode
 
     domain = random.Random().randint(100, 230)
@@ -150,19 +151,38 @@ def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
     executor = None
     try:
         node = StructureVerifierNode()
-        taken_while_verifying: list[int] = []
+        node._verifier.verify = make_verify(node)  # type: ignore[method-assign]
+        executor = node_executor(node)
+        executor.add_node(node)
+        threading.Thread(target=executor.spin, daemon=True).start()
+        yield ctx
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
+        rclpy.try_shutdown(context=ctx)
+        rclpy.try_shutdown()
 
+
+def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
+    """rclpy takes one message a subscription each time it waits, so behind a slow
+    verification a 30 Hz /odom fell behind and overflowed its queue; on its own callback group
+    and thread it keeps being taken while a stamp is verified."""
+    from nav_msgs.msg import Odometry
+
+    from chair_perception.io.messages import pose_to_odometry
+    from chair_perception.nodes.common import ODOM_QOS, OUTPUT_QOS
+
+    taken_while_verifying: list[int] = []
+
+    def make_slow_verify(node: Any) -> Callable[..., list]:
         def slow_verify(*args: object) -> list:
             before = len(node._odom)
             time.sleep(1.0)
             taken_while_verifying.append(len(node._odom) - before)
             return []
+        return slow_verify
 
-        node._verifier.verify = slow_verify  # type: ignore[method-assign]
-        executor = node_executor(node)
-        executor.add_node(node)
-        threading.Thread(target=executor.spin, daemon=True).start()
-
+    with verifier_in_process(make_slow_verify) as ctx:
         source = rclpy.create_node("odom_and_parts", context=ctx)
         odom_pub = source.create_publisher(Odometry, "odom", ODOM_QOS)
         part_pubs = {t: source.create_publisher(PointCloud2, f"parts/{t}", OUTPUT_QOS)
@@ -196,11 +216,6 @@ def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
         assert taken_while_verifying, "the parts' stamp was never verified"
         # About 50 messages arrive during the second the verification sleeps.
         assert taken_while_verifying[0] >= 30, taken_while_verifying
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=2.0)
-        rclpy.try_shutdown(context=ctx)
-        rclpy.try_shutdown()
 
 
 def test_a_stamp_waits_for_its_own_voxels_after_its_last_table() -> None:
@@ -208,32 +223,16 @@ def test_a_stamp_waits_for_its_own_voxels_after_its_last_table() -> None:
     message, or a busy moment): the stamp waits for its own voxels (within sync_timeout_s)
     rather than being checked against the frame before's. Each stamp's voxels here lie at
     x = the stamp, published a tenth of a second after its tables."""
-    import threading
+    from chair_perception.nodes.common import OUTPUT_QOS
 
-    from chair_perception.nodes.common import OUTPUT_QOS, node_executor
-    from chair_perception.nodes.structure_verifier import StructureVerifierNode
+    given: list[tuple[float, float]] = []  # (stamp of the tables, x of the voxels)
 
-    domain = random.Random().randint(100, 230)
-    rclpy.init(args=["--ros-args", "--params-file",
-                     str(REPO / "config" / "structure_verifier.yaml")], domain_id=domain)
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    executor = None
-    try:
-        node = StructureVerifierNode()
-        given: list[tuple[float, float]] = []  # (stamp of the tables, x of the voxels)
+    def seen_verify(parts: dict, occupied: object = None, camera_xyz: object = None) -> list:
+        xs = np.zeros(0) if occupied is None else np.asarray(occupied)[:, 0]
+        given.append((parts["leg"].stamp_s, float(xs.min()) if xs.size else math.nan))
+        return []
 
-        def seen_verify(parts: dict, occupied: object = None, camera_xyz: object = None
-                        ) -> list:
-            xs = np.zeros(0) if occupied is None else np.asarray(occupied)[:, 0]
-            given.append((parts["leg"].stamp_s, float(xs.min()) if xs.size else math.nan))
-            return []
-
-        node._verifier.verify = seen_verify  # type: ignore[method-assign]
-        executor = node_executor(node)
-        executor.add_node(node)
-        threading.Thread(target=executor.spin, daemon=True).start()
-
+    with verifier_in_process(lambda _node: seen_verify) as ctx:
         source = rclpy.create_node("parts_then_voxels", context=ctx)
         part_pubs = {t: source.create_publisher(PointCloud2, f"parts/{t}", OUTPUT_QOS)
                      for t in ("leg", "seat", "back")}
@@ -260,10 +259,5 @@ def test_a_stamp_waits_for_its_own_voxels_after_its_last_table() -> None:
         deadline = time.monotonic() + 5.0
         while len(given) < len(stamps) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert [s for s, _ in given] == pytest.approx(stamps)
-        assert [x for _, x in given] == pytest.approx(stamps, abs=1e-4)  # each its own
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=2.0)
-        rclpy.try_shutdown(context=ctx)
-        rclpy.try_shutdown()
+    assert [s for s, _ in given] == pytest.approx(stamps)
+    assert [x for _, x in given] == pytest.approx(stamps, abs=1e-4)  # each its own
