@@ -236,12 +236,14 @@ def test_sigint_while_looping_exits_cleanly_and_recorder_finalises(
     assert [m.stamp_ns for m in r.messages()] == log_ns
 
 
-def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(sample_bag: Path,
-                                                                 listener: Listener) -> None:
-    """``pace_topic``: the second cloud is held until the first is answered (a PoseArray of
-    its stamp), the odometry before it still flows and ``/clock`` stands meanwhile; answered
-    cloud by cloud, every cloud is played, in order, and the player ends after the last
-    answer. At rate 4 the 2 s recording would take half a second unheld."""
+@pytest.mark.parametrize("via", ["node", "play"])
+def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
+        sample_bag: Path, listener: Listener, via: str) -> None:
+    """``pace_topic`` (the node's parameter, or ``chair-perception play --pace-topic``): the
+    second cloud is held until the first is answered (a PoseArray of its stamp), the
+    odometry before it still flows and ``/clock`` stands meanwhile; answered cloud by cloud,
+    every cloud is played, in order, and the player ends after the last answer. At rate 4
+    the 2 s recording would take half a second unheld."""
     from geometry_msgs.msg import PoseArray
 
     answers = listener.node.create_publisher(PoseArray, "/answers_test", 10)
@@ -258,9 +260,16 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(sample_bag: Pa
 
     listener.node.create_subscription(PointCloud2, "/camera/points", on_cloud,
                                       qos_profile_sensor_data)
-    proc = start("bag_player", f"bag:={sample_bag}", "rate:=4.0", "wait_for_subscribers_s:=15.0",
-                 "wait_for_topics:=[/answers_test]", "pace_topic:=/answers_test",
-                 "pace_timeout_s:=60.0")
+    if via == "node":
+        proc = start("bag_player", f"bag:={sample_bag}", "rate:=4.0",
+                     "wait_for_subscribers_s:=15.0", "pace_topic:=/answers_test",
+                     "pace_timeout_s:=60.0")
+    else:  # the command line's (pace_timeout_s 5 s: the hold below is 2 s)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "chair_perception.tools.cli", "play", str(sample_bag),
+             "--rate", "4", "--wait-for-subscribers", "15", "--pace-topic", "/answers_test"],
+            cwd=REPO, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True)
     try:
         assert listener.spin_until(lambda: len(listener.clouds) == 1, 20.0)
         listener.spin_until(lambda: False, 2.0)  # four times the whole recording's length

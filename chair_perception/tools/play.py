@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="publish the recorded time here; '' for none (default /clock)")
     parser.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                         help="wait up to S seconds for subscribers before playing")
+    parser.add_argument("--pace-topic", default="", metavar="T",
+                        help="hold each cloud (/camera/points) until a geometry_msgs/PoseArray "
+                        "on T stamped at or after the cloud before has come, e.g. a running "
+                        "graph's /chairs, so that a slow graph loses none (default: off)")
     parser.add_argument("--domain-id", type=int, default=None, metavar="N",
                         help="ROS_DOMAIN_ID to play on (default: the environment's)")
 
@@ -64,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         remap=tuple(args.remap),
         clock_topic=str(args.clock_topic),
         wait_for_subscribers_s=float(args.wait_for_subscribers),
+        pace_topic=str(args.pace_topic),
         exit_on_end=True,
     )
     # The node exits 1 for a recording it cannot play; for the command line that is bad input.
