@@ -152,3 +152,8 @@ def test_voxel_frames_tell_whether_a_stamps_own_frame_may_still_come() -> None:
     assert frames.arrived(200)  # a later frame came: 200's will not
     frames.clear()
     assert not frames.arrived(100)
+    for k in (100, 200, 5_000):  # a jump back to 100: the old run's 5 000 goes, 100 and 200 stay
+        frames.add(k, np.full((1, 3), k))
+    frames.clear(keep_until_ns=600)
+    assert frames.take(100)[1] == "own" and frames.take(200)[1] == "own"
+    assert not frames.arrived(201)

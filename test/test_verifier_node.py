@@ -221,8 +221,9 @@ def test_odometry_is_taken_while_a_stamp_is_being_verified() -> None:
 def test_a_stamp_waits_for_its_own_voxels_after_its_last_table() -> None:
     """The last part table of a frame can be taken before the frame's /voxels (a larger
     message, or a busy moment): the stamp waits for its own voxels (within sync_timeout_s)
-    rather than being checked against the frame before's. Each stamp's voxels here lie at
-    x = the stamp, published a tenth of a second after its tables."""
+    rather than being checked against the frame before's; after a jump back in time, the new
+    run's first voxels, come before its first table, are kept. Each stamp's voxels here lie
+    at x = the stamp."""
     from chair_perception.nodes.common import OUTPUT_QOS
 
     given: list[tuple[float, float]] = []  # (stamp of the tables, x of the voxels)
@@ -256,6 +257,14 @@ def test_a_stamp_waits_for_its_own_voxels_after_its_last_table() -> None:
             voxel_pub.publish(make_cloud({"x": np.full(4, stamp), "y": np.zeros(4),
                                           "z": np.zeros(4)}, make_header("odom", stamp)))
             time.sleep(0.3)
+        # Time jumps back (a looping recording): the new run's first voxels come before its
+        # first table, which resets the verifier; they are its own, not the old run's.
+        voxel_pub.publish(make_cloud({"x": np.full(4, 2.0), "y": np.zeros(4),
+                                      "z": np.zeros(4)}, make_header("odom", 2.0)))
+        time.sleep(0.1)
+        for t, pub in part_pubs.items():
+            pub.publish(make_cloud(tables[t], make_header("odom", 2.0)))
+        stamps.append(2.0)
         deadline = time.monotonic() + 5.0
         while len(given) < len(stamps) and time.monotonic() < deadline:
             time.sleep(0.05)

@@ -180,7 +180,10 @@ class VoxelFrames:
             return self._held[1], "held"
         return None, "none"
 
-    def clear(self) -> None:
-        """Forget the frames (a time jump); ``seen`` stays."""
-        self._pending.clear()
+    def clear(self, keep_until_ns: int | None = None) -> None:
+        """Forget the frames (a time jump); ``seen`` stays. With ``keep_until_ns``, the
+        waiting frames stamped at or before it are kept: after a jump back they are the new
+        run's, come before its first part table."""
+        self._pending = {} if keep_until_ns is None else {
+            k: v for k, v in self._pending.items() if k <= keep_until_ns}
         self._held = None

@@ -37,7 +37,8 @@ whose voxels did not arrive then is checked against the newest earlier ones with
 with none (``no_voxels``) it verifies no chair, as the voxel checks are what keep tables and
 stools out — unless no ``/voxels`` ever arrived (a graph without the preprocessor's stream:
 the parts alone are verified). A backward time jump (a looping bag) clears the map, the
-pending tables and the odometry.
+pending tables, the odometry and the old run's voxels (the new run's, which can come before
+its first table, are kept).
 
 Odometry is taken on a thread of its own (its own callback group, ``executor_threads = 2``):
 a verification takes tens of milliseconds, and rclpy takes one message a subscription each
@@ -109,6 +110,10 @@ PART_FIELDS = ("x", "y", "z", "size_x", "size_y", "size_z", "yaw", "probability"
 #: Marker colours (r, g, b) by part type.
 PART_COLOURS = {"leg": (1.0, 0.1, 0.1), "seat": (0.1, 0.9, 0.1), "back": (0.2, 0.3, 1.0)}
 _OTHER_COLOUR = (0.7, 0.7, 0.7)
+#: After a parts stamp jumped back (by more than StampGuard's 1 s) to t, the waiting voxel
+#: frames stamped up to t + this are the new run's and kept (its first /voxels can come
+#: before its first table; the old run's waiting frames are later).
+JUMP_KEEP_NS = 500_000_000
 
 
 @dataclass(frozen=True)
@@ -255,10 +260,10 @@ class StructureVerifierNode(Node):
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _reset(self, why: str) -> None:
+    def _reset(self, why: str, keep_voxels_until_ns: int | None = None) -> None:
         self._map.reset()
         self._sync.reset()
-        self._voxels.clear()
+        self._voxels.clear(keep_voxels_until_ns)
         self._voxel_wait = []
         with self._odom_lock:
             self._odom.clear()
@@ -300,10 +305,13 @@ class StructureVerifierNode(Node):
         if check == "old":
             self._diag.count("old_stamp")
             return
-        if check == "jump":
-            self._reset(f"parts/{part_type} time jumped back")
-            self._part_guards[part_type].check(stamp_s)
         key = stamp_to_ns(msg.header.stamp)
+        if check == "jump":
+            # The new run's voxels that came before this table are kept (the old run's are
+            # all more than the jump later).
+            self._reset(f"parts/{part_type} time jumped back",
+                        keep_voxels_until_ns=key + JUMP_KEEP_NS)
+            self._part_guards[part_type].check(stamp_s)
         for event in self._sync.add(part_type, key, stamp_s, est, self._now_s()):
             self._diag.count("late_parts" if event == "late" else event)
         self._flush()
