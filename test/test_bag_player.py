@@ -11,6 +11,7 @@ import time
 from collections.abc import Iterator
 from itertools import groupby, pairwise
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -63,11 +64,23 @@ class Listener:
         self.clock: list[int] = []
         self.odom: list[int] = []
         self.clouds: list[int] = []
+        self._answers: Any = None  # the /answers_test publisher, made at the first answer
         self.node.create_subscription(Clock, "/clock", self._on_clock, 100)
         self.node.create_subscription(Odometry, "/odom", self._on_odom, qos_profile_sensor_data)
         self.node.create_subscription(
             PointCloud2, "/camera/points", self._on_cloud, qos_profile_sensor_data
         )
+
+    def answer(self, stamp_ns: int) -> None:
+        """What a graph's verifier answers a cloud with (``pace_topic``): a PoseArray of its
+        stamp, on /answers_test."""
+        from geometry_msgs.msg import PoseArray
+
+        if self._answers is None:
+            self._answers = self.node.create_publisher(PoseArray, "/answers_test", 10)
+        msg = PoseArray()
+        msg.header.stamp = Time(sec=stamp_ns // S, nanosec=stamp_ns % S)
+        self._answers.publish(msg)
 
     def _on_clock(self, m: Clock) -> None:
         self.clock.append(m.clock.sec * S + m.clock.nanosec)
@@ -244,19 +257,11 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
     odometry before it still flows and ``/clock`` stands meanwhile; answered cloud by cloud,
     every cloud is played, in order, and the player ends after the last answer. At rate 4
     the 2 s recording would take half a second unheld."""
-    from geometry_msgs.msg import PoseArray
-
-    answers = listener.node.create_publisher(PoseArray, "/answers_test", 10)
     answering = {"on": False}
-
-    def answer(stamp_ns: int) -> None:
-        msg = PoseArray()
-        msg.header.stamp = Time(sec=stamp_ns // S, nanosec=stamp_ns % S)
-        answers.publish(msg)
 
     def on_cloud(m: PointCloud2) -> None:
         if answering["on"]:
-            answer(m.header.stamp.sec * S + m.header.stamp.nanosec)
+            listener.answer(m.header.stamp.sec * S + m.header.stamp.nanosec)
 
     listener.node.create_subscription(PointCloud2, "/camera/points", on_cloud,
                                       qos_profile_sensor_data)
@@ -280,7 +285,7 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
         held = listener.clock[-20:]
         assert len(set(held)) == 1 and START_NS + S // 5 <= held[0] < START_NS + S // 4
         answering["on"] = True
-        answer(START_NS)
+        listener.answer(START_NS)
         listener.spin_while(proc, 30.0)
     finally:
         code, err = stop(proc)
@@ -442,20 +447,14 @@ def test_clouds_made_from_depth_images(tmp_path: Path, listener: Listener) -> No
 
     # Paced by the answers to the clouds made: the image before any camera_info made none,
     # so none is awaited for it (with a 30 s hold the run would not end in time).
-    from geometry_msgs.msg import PoseArray
-
-    answers = listener.node.create_publisher(PoseArray, "/answers_test", 10)
-
-    def answer(m: PointCloud2) -> None:
-        msg = PoseArray()
-        msg.header.stamp = m.header.stamp
-        answers.publish(msg)
-
     paced: list[int] = []
-    listener.node.create_subscription(
-        PointCloud2, "/depth_clouds",
-        lambda m: (paced.append(m.header.stamp.sec * S + m.header.stamp.nanosec), answer(m)),
-        qos_profile_sensor_data)
+
+    def on_cloud(m: PointCloud2) -> None:
+        paced.append(m.header.stamp.sec * S + m.header.stamp.nanosec)
+        listener.answer(paced[-1])
+
+    listener.node.create_subscription(PointCloud2, "/depth_clouds", on_cloud,
+                                      qos_profile_sensor_data)
     proc = start("bag_player", f"bag:={path}", "cloud_from_depth:=/cam/depth/image_rect_raw",
                  "cloud_from_depth_topic:=/depth_clouds", "wait_for_subscribers_s:=15.0",
                  "wait_for_every_topic:=false", "wait_for_topics:=[/depth_clouds,/answers_test]",

@@ -150,17 +150,17 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
         # recording of another robot has topics no node takes, and on a full ROS install
         # the player replays /tf and /tf_static, which no node of the graph takes either).
         topics = [CLOUD_TOPIC, ODOM_TOPIC]
+        verified = any(s.executable == "structure_verifier" for s in specs)
         if args.record:
             nodes.append("recorder")
             # ... until it records the chairs: it subscribes to a topic once it has seen
             # the topic's publisher, a poll or two after the verifier is up.
-            if any(s.executable == "structure_verifier" for s in specs):
+            if verified:
                 topics.append("/chairs")
         extra += ["-p", f"wait_for_nodes:=[{','.join(nodes)}]",
                   "-p", f"wait_for_topics:=[{','.join(topics)}]",
                   "-p", "wait_for_every_topic:=false"]
-        if not getattr(args, "realtime", False) and any(
-                s.executable == "structure_verifier" for s in specs):
+        if verified and not getattr(args, "realtime", False):
             # Each cloud waits for the graph's /chairs of the one before: a replay loses
             # no cloud on a machine slower than the recording (--realtime: as ros2 bag play).
             extra += ["-p", "pace_topic:=/chairs"]
