@@ -17,4 +17,6 @@
                                  #   cloud held until the graph has answered the one before
     pace_inputs: [/camera/points]  # the published topics held
     pace_timeout_s: 5.0          # the longest a cloud is held (a dropped one gets no answer)
+    pace_lookahead_s: 0.5        # while a cloud is held, the other topics (odometry) play on this
+                                 #   far past it: a cloud may wait for odometry recorded after the next
     exit_on_end: true            # exit with code 0 when the recording ends (loop off)

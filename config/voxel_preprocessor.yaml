@@ -37,7 +37,8 @@
     odom_buffer_s: 2.0
     max_interpolation_gap_s: 0.2
     max_extrapolation_s: 0.02
-    max_pending_clouds: 3
+    max_pending_clouds: 10                # clouds waiting for odometry (a 30 Hz camera's 1/3 s:
+                                          #   odometry slower than the camera); more: overrun
     static_base: false                    # true: no /odom, the camera stands still at the origin
     depth_images: false                   # true: depth images (camera/depth/image + camera_info)
                                           #   in place of PointCloud2 on camera/points

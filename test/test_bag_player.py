@@ -254,9 +254,10 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
         sample_bag: Path, listener: Listener, via: str) -> None:
     """``pace_topic`` (the node's parameter, or ``chair-perception play --pace-topic``): the
     second cloud is held until the first is answered (a PoseArray of its stamp), the
-    odometry before it still flows and ``/clock`` stands meanwhile; answered cloud by cloud,
-    every cloud is played, in order, and the player ends after the last answer. At rate 4
-    the 2 s recording would take half a second unheld."""
+    odometry before it still flows, and after it that of the next ``pace_lookahead_s``
+    (0.5 s; the node here 0: none), and ``/clock`` stands meanwhile; answered cloud by
+    cloud, every cloud is played, in order, and the player ends after the last answer. At
+    rate 4 the 2 s recording would take half a second unheld."""
     answering = {"on": False}
 
     def on_cloud(m: PointCloud2) -> None:
@@ -268,7 +269,7 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
     if via == "node":
         proc = start("bag_player", f"bag:={sample_bag}", "rate:=4.0",
                      "wait_for_subscribers_s:=15.0", "pace_topic:=/answers_test",
-                     "pace_timeout_s:=60.0")
+                     "pace_timeout_s:=60.0", "pace_lookahead_s:=0.0")
     else:  # the command line's (pace_timeout_s 5 s: the hold below is 2 s)
         proc = subprocess.Popen(
             [sys.executable, "-m", "chair_perception.tools.cli", "play", str(sample_bag),
@@ -280,8 +281,10 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
         listener.spin_until(lambda: False, 2.0)  # four times the whole recording's length
         assert listener.clouds == [START_NS] and proc.poll() is None
         # The odometry up to the second cloud's log time (the 5th message at 20 Hz comes
-        # before it in the recording), not after.
-        assert listener.odom == [START_NS + i * S // 20 for i in range(5)]
+        # before it in the recording), and with the command line's 0.5 s look-ahead that
+        # recorded up to 0.7 s, not after.
+        ahead = 0 if via == "node" else 10
+        assert listener.odom == [START_NS + i * S // 20 for i in range(5 + ahead)]
         held = listener.clock[-20:]
         assert len(set(held)) == 1 and START_NS + S // 5 <= held[0] < START_NS + S // 4
         answering["on"] = True
@@ -294,6 +297,38 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
     assert len(listener.odom) == 41 and listener.odom == sorted(listener.odom)
     clock = np.array(listener.clock)
     assert np.all(np.diff(clock) >= 0) and clock.max() == START_NS + 2 * S
+
+
+def test_a_cloud_a_node_says_it_dropped_is_not_waited_for(
+        sample_bag: Path, listener: Listener) -> None:
+    """A node of the graph says on /diagnostics that it dropped a cloud (the preprocessor's
+    ``dropped_cloud_stamp_ns``: no odometry covers it): the player does not wait the
+    ``pace_timeout_s`` (a minute here) for that cloud's answer, which will not come."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from chair_perception.nodes.common import DROPPED_STAMP_KEY
+
+    diagnostics = listener.node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+    def on_cloud(m: PointCloud2) -> None:  # the third cloud is dropped, the rest answered
+        stamp = m.header.stamp.sec * S + m.header.stamp.nanosec
+        if stamp != START_NS + 2 * S // 5:
+            listener.answer(stamp)
+            return
+        status = DiagnosticStatus(name="/voxel_preprocessor", values=[
+            KeyValue(key="stale", value="1"), KeyValue(key=DROPPED_STAMP_KEY, value=str(stamp))])
+        diagnostics.publish(DiagnosticArray(status=[status]))
+
+    listener.node.create_subscription(PointCloud2, "/camera/points", on_cloud,
+                                      qos_profile_sensor_data)
+    proc = start("bag_player", f"bag:={sample_bag}", "rate:=4.0", "wait_for_subscribers_s:=15.0",
+                 "pace_topic:=/answers_test", "pace_timeout_s:=60.0")
+    t0 = time.monotonic()
+    listener.spin_while(proc, 40.0)
+    code, err = stop(proc)
+    assert code == 0, err
+    assert listener.clouds == [START_NS + i * S // 5 for i in range(11)]
+    assert time.monotonic() - t0 < 40.0 and "no answer on" not in err, err
 
 
 def test_a_graph_that_never_answers_is_not_waited_for_cloud_by_cloud(

@@ -42,8 +42,9 @@ def fake_models(tmp: Path) -> Path:
     return params
 
 
-def tiny_recording(path: Path, frames: int = 6) -> None:
-    """A robot creeping towards a wall: organised clouds at 10 Hz, odometry at 20 Hz."""
+def tiny_recording(path: Path, frames: int = 6, odom_every: int = 1) -> None:
+    """A robot creeping towards a wall: organised clouds at 10 Hz, odometry at 20 Hz (every
+    ``odom_every``-th sample of it)."""
     from chair_perception.io.bags import BagWriter
     from chair_perception.io.messages import make_header, pose_to_odometry
     from chair_perception.io.pointcloud import make_cloud
@@ -55,7 +56,8 @@ def tiny_recording(path: Path, frames: int = 6) -> None:
             t = 1.0 + 0.05 * j
             ns = round(t * 1e9)
             odom = pose_to_odometry(t, [0.1 * t, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
-            bag.write("/odom", odom, ns)
+            if j % odom_every == 0:
+                bag.write("/odom", odom, ns)
             if j % 2 == 1 and j // 2 < frames:
                 ts = t - 0.05
                 z = np.full((h, w), 3.0 - 0.1 * ts, dtype=np.float32)
@@ -88,6 +90,25 @@ def test_detect_writes_one_line_a_cloud(tmp_path: Path) -> None:
     res = run_detect(str(bag), "-o", str(out), "--params", str(fake_models(tmp_path)),
                      "--max-frames", "2", "--quiet")
     assert res.returncode == 0 and len(out.read_text().splitlines()) == 2
+
+
+def test_odometry_slower_than_the_gap_limit_is_named(tmp_path: Path) -> None:
+    """Odometry samples 0.3 s apart, over the 0.2 s ``max_interpolation_gap_s``: the clouds
+    between them are dropped, and detect says why and what to raise; raised, every cloud
+    is processed (three of them waiting for one sample together)."""
+    bag = tmp_path / "rec"
+    tiny_recording(bag, odom_every=6)
+    out = tmp_path / "det.jsonl"
+    models = str(fake_models(tmp_path))
+    res = run_detect(str(bag), "--output", str(out), "--params", models)
+    assert res.returncode == 0, res.stderr
+    assert "gaps of the odometry up to 0.300 s long, longer than max_interpolation_gap_s " \
+        "(0.2 s" in res.stderr, res.stderr
+    gap = tmp_path / "gap.yaml"
+    gap.write_text("/**:\n  ros__parameters:\n    max_interpolation_gap_s: 0.35\n")
+    res = run_detect(str(bag), "--output", str(out), "--params", models, "--params", str(gap))
+    assert res.returncode == 0, res.stderr
+    assert len(out.read_text().splitlines()) == 6 and "dropped: none" in res.stderr
 
 
 @pytest.mark.parametrize("kind", ["missing", "garbage"])

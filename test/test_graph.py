@@ -91,11 +91,32 @@ def test_launch_replays_a_recording_of_other_topics(tmp_path, ros_domain):
     assert counts["/depth/points"] == 0, dict(counts)
 
 
-def test_a_replay_through_the_graph_gives_detects_chairs(tmp_path, ros_domain):
+def _slow_odometry_copy(sample: Path, out: Path) -> Path:
+    """``sample`` (a 3 Hz camera, 6 Hz odometry) with a quarter of its odometry: samples
+    0.67 s apart, the one that covers a cloud recorded after the next cloud."""
+    from chair_perception.io.bags import BagWriter
+
+    n = 0
+    with BagReader(sample) as reader, BagWriter(out) as writer:
+        for m in reader.messages():
+            if m.topic == "/odom":
+                n += 1
+                if n % 4 != 2:
+                    continue
+            writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+    return out
+
+
+@pytest.mark.parametrize("odometry", ["recorded", "slower than the camera"])
+def test_a_replay_through_the_graph_gives_detects_chairs(tmp_path, ros_domain, odometry):
     """`launch --bag` at 50 times the recording's rate (its 34 clouds in a quarter second,
     far faster than the graph): each cloud waits for the graph's /chairs of the one before,
     so every cloud reaches /chairs, and the chairs are those `detect` writes for the same
-    recording, cloud by cloud."""
+    recording, cloud by cloud. With odometry at half the camera's rate (the gap limit
+    raised for it), every cloud but the first waits for odometry recorded after the next
+    cloud: the player plays the odometry on while it holds a cloud, and the preprocessor
+    takes every cloud the odometry covers, two at a time; the first, before any odometry,
+    is dropped, said on /diagnostics and not waited for."""
     import json
 
     import numpy as np
@@ -103,26 +124,38 @@ def test_a_replay_through_the_graph_gives_detects_chairs(tmp_path, ros_domain):
     from chair_perception.tools.evaluate import read_detections
 
     sample = Path(__file__).resolve().parents[1] / "bags" / "cafeteria_short"
+    params: list[str] = []
+    clouds = 34
+    if odometry != "recorded":
+        sample = _slow_odometry_copy(sample, tmp_path / "slow_odometry")
+        slow = tmp_path / "slow.yaml"
+        slow.write_text("/**:\n  ros__parameters:\n    max_interpolation_gap_s: 0.7\n"
+                        "    odom_timeout_s: 1.0\n")
+        params = ["--params", str(slow)]
+        clouds = 32  # the first before any odometry, the last after the last
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "chair_perception.tools.cli", "launch", "--bag", str(sample),
-           "--rate", "50", "--domain-id", str(ros_domain), "--record", str(out)]
+           "--rate", "50", "--domain-id", str(ros_domain), "--record", str(out), *params]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-3000:]
     lines = tmp_path / "detect.jsonl"
     done = subprocess.run([sys.executable, "-m", "chair_perception.tools.cli", "detect",
-                           str(sample), "-o", str(lines), "--quiet"],
+                           str(sample), "-o", str(lines), "--quiet", *params],
                           capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]
     offline = [json.loads(x) for x in lines.read_text().splitlines()]
     graph = read_detections(out)
-    assert len(offline) == 34
+    assert len(offline) == clouds
     assert [d["stamp"] for d in graph] == pytest.approx([d["stamp"] for d in offline])
     assert sum(bool(d["chairs"]) for d in offline) > 5  # chairs to compare
     for got, want in zip(graph, offline, strict=True):
         a = np.array([c["position"] for c in got["chairs"]]).reshape(-1, 3)
         b = np.array([c["position"] for c in want["chairs"]]).reshape(-1, 3)
         np.testing.assert_allclose(a, b, atol=1e-4)
+    if odometry != "recorded":
+        # Only the clouds after the last odometry were waited for (pace_timeout_s each).
+        assert log.count("no answer on /chairs") <= 1, log[-3000:]
 
 
 def test_launch_live_runs_the_graph_on_a_robots_topics(tmp_path, ros_domain):

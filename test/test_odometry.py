@@ -79,6 +79,28 @@ def test_no_far_extrapolation_and_status():
     assert buf.newest_stamp_s == 1.6 and buf.age_s(2.0) == pytest.approx(0.4)
 
 
+def test_odometry_at_the_gap_limit_covers_epoch_stamps():
+    """A 5 Hz odometry with wall-clock stamps: its samples are 0.2 s apart in nanoseconds,
+    but as float seconds near 1.8e9 only to within 0.24 µs, either way. Every stamp between
+    them is covered, under the 0.2 s gap limit; one in a longer gap is not, and the gap is
+    told."""
+    buf = OdometryBuffer(max_age_s=10.0, max_interpolation_gap_s=0.2)
+    t0 = 1_798_000_000_123_456_789
+    for k in range(20):
+        buf.add((t0 + k * 200_000_000) * 1e-9, [0.1 * k, 0.0, 0.0], yaw_to_quat(0.0))
+    gaps = np.diff([(t0 + k * 200_000_000) * 1e-9 for k in range(20)])
+    assert np.any(gaps > 0.2)  # float rounding: some gaps are over the limit as floats
+    for k in range(19):
+        t = (t0 + k * 200_000_000 + 66_666_667) * 1e-9
+        assert buf.status(t) == "ok", k
+        assert buf.pose_at(t)[0, 3] == pytest.approx(0.1 * k + 0.0333333, abs=1e-4)
+        assert buf.gap_s(t) == pytest.approx(0.2, abs=1e-6)
+    buf.add((t0 + 19 * 200_000_000 + 300_000_000) * 1e-9, [2.2, 0.0, 0.0], yaw_to_quat(0.0))
+    late = (t0 + 19 * 200_000_000 + 100_000_000) * 1e-9
+    assert buf.status(late) == "stale" and buf.gap_s(late) == pytest.approx(0.3, abs=1e-6)
+    assert buf.gap_s(t0 * 1e-9 - 1.0) is None
+
+
 def test_out_of_order_inserted_or_dropped():
     buf = OdometryBuffer(max_age_s=1.0, max_interpolation_gap_s=0.15)
     buf.add(0.0, [0.0, 0.0, 0.0], yaw_to_quat(0.0))

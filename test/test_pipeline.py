@@ -197,6 +197,31 @@ def test_threads_do_not_change_the_result() -> None:
         np.testing.assert_array_equal(x, y)
 
 
+def test_registrar_releases_every_cloud_slower_odometry_covers() -> None:
+    """Odometry at a third of the camera's rate: each sample covers the clouds waiting since
+    the one before, and every one of them is released, in stamp order, each with its own
+    interpolated pose (none dropped as overrun); a cloud in a gap longer than the limit is
+    dropped and the gap is kept for the message."""
+    cfg = PreprocessorConfig(odom_timeout_s=0.5, max_interpolation_gap_s=0.2)
+    reg = CloudRegistrar(cfg)
+    q = yaw_to_quat(0.0)
+    pts = cloud()
+    released = []
+    reg.add_odometry(0.0, [0.0, 0, 0], q)
+    for k in range(1, 13):  # clouds at 30 Hz, odometry at 10 Hz
+        t = k / 30
+        released += reg.add_cloud(t, pts, receive_s=t)
+        if k % 3 == 0:
+            released += reg.add_odometry(t, [t, 0, 0], q, receive_s=t + 0.001)
+    assert [round(r.stamp_s * 30) for r in released] == list(range(1, 13))
+    for r in released:
+        np.testing.assert_allclose(r.T_odom_base[0, 3], r.stamp_s, atol=1e-12)
+    assert reg.dropped == {} and reg.widest_gap_s == 0.0
+    reg.add_cloud(0.5, pts, receive_s=0.5)
+    reg.add_odometry(0.7, [0.7, 0, 0], q, receive_s=0.71)  # 0.3 s after the last sample
+    assert reg.dropped == {"stale": 1} and reg.widest_gap_s == pytest.approx(0.3)
+
+
 def test_registrar_waits_for_odometry_and_interpolates() -> None:
     cfg = PreprocessorConfig(odom_timeout_s=0.5)
     reg = CloudRegistrar(cfg)

@@ -453,8 +453,9 @@ def test_time_jump_back_resets_and_second_pass_equals_first(driver: Driver) -> N
 
 
 def test_burst_waiting_for_odometry_processes_only_the_newest(driver: Driver) -> None:
-    """30 clouds arrive before the odometry that covers them: the newest is processed, the
-    queue stays bounded (max_pending_clouds) and the rest are counted as drops."""
+    """30 clouds arrive before the odometry that covers them, one sample 0.34 s after the
+    one before: the newest (at that sample) is processed, the queue stays bounded
+    (max_pending_clouds) and the rest are counted as drops (overrun, or stale: in the gap)."""
     driver.t = round(driver.t + 5.0, 6)  # a clear step forward (not a jump)
     driver.good()
     before = driver.wait_counts()
@@ -478,6 +479,38 @@ def test_burst_waiting_for_odometry_processes_only_the_newest(driver: Driver) ->
     assert dropped >= CFG.max_pending_clouds - 1
     assert after.get("processed", 0) - before.get("processed", 0) == 1
     driver.t = round(last + DT, 6)
+    driver.good()
+
+
+def test_odometry_slower_than_the_camera_loses_no_cloud(driver: Driver) -> None:
+    """Odometry at a third of the camera's rate: each sample covers three waiting clouds,
+    and all three are processed, in order, each as the reference registers it. A cloud in a
+    gap of the odometry is dropped, and its stamp is on /diagnostics at once
+    (``dropped_cloud_stamp_ns``: a paced replay does not wait for its answer)."""
+    from chair_perception.nodes.common import DROPPED_STAMP_KEY
+
+    driver.t = round(driver.t + 5.0, 6)
+    driver.good()
+    t0 = round(driver.t - DT / 2, 6)  # the last odometry sample
+    pts = wall_cloud(24, 32)
+    n_before = len(driver.voxels)
+    stamps = [round(t0 + 0.05 * k, 6) for k in range(1, 10)]
+    for k, s in enumerate(stamps):
+        driver.send(good_message(pts), s)
+        driver.probe.spin(0.05)
+        if k % 3 == 2:
+            driver.odom(s)
+    for s in stamps:
+        driver.expect(finite_points(pts), s, driver.output_for(s))
+    assert [stamp_s(m) for m in driver.voxels[n_before:]] == stamps
+    gap = round(stamps[-1] + 0.15, 6)
+    driver.send(good_message(pts), gap)
+    driver.probe.spin(0.05)
+    driver.odom(round(stamps[-1] + 0.3, 6))  # 0.3 s after the sample before: a gap
+    want = str(round(gap * 1e9))
+    assert driver.probe.wait_for(
+        lambda: driver.probe.diag_values(NODE).get(DROPPED_STAMP_KEY) == want, 4.0)
+    driver.t = round(stamps[-1] + 0.3 + DT, 6)
     driver.good()
 
 

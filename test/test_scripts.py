@@ -198,6 +198,20 @@ def test_without_odometry_keeps_every_topic_but_the_odometry(tmp_path):
     assert without_odometry.main([str(tmp_path / "missing"), str(tmp_path / "o2")]) == 2
 
 
+def test_slower_odometry_keeps_every_nth_odometry_message(tmp_path):
+    """scripts/slower_odometry.py --every 3: a third of /odom, in order; the rest as it was."""
+    slower = _load_script("slower_odometry")
+    from chair_perception.io.bags import BagReader
+
+    assert slower.main([str(BAG), str(tmp_path / "out"), "--every", "3"]) == 0
+    with BagReader(BAG) as a, BagReader(tmp_path / "out") as b:
+        odom = [m.data for m in a.messages() if m.topic == "/odom"]
+        rest = [(m.topic, m.data) for m in a.messages() if m.topic != "/odom"]
+        assert [m.data for m in b.messages() if m.topic == "/odom"] == odom[::3]
+        assert [(m.topic, m.data) for m in b.messages() if m.topic != "/odom"] == rest
+    assert slower.main([str(tmp_path / "missing"), str(tmp_path / "o2")]) == 2
+
+
 def test_head_mounted_re_expresses_the_mount_through_a_joint(tmp_path):
     """scripts/head_mounted.py: the copy's mount, chained through the head's joint on /tf,
     is the original /tf_static mount."""

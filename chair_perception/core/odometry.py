@@ -21,6 +21,10 @@ from numpy.typing import ArrayLike, NDArray
 from chair_perception.core.geometry import is_unit_quaternion, pose_to_transform, slerp
 from chair_perception.errors import OdometryError
 
+#: Slack of the gap and extrapolation limits: float seconds of an epoch stamp resolve to about
+#: 0.24 µs, so the samples of a 5 Hz odometry are 0.2 s apart only to within that.
+STAMP_SLACK_S = 1e-6
+
 #: What :meth:`OdometryBuffer.status` says about a stamp.
 OdometryStatus = Literal["ok", "wait", "stale", "missing"]
 
@@ -135,14 +139,23 @@ class OdometryBuffer:
         t = float(stamp_s)
         newest = self._stamps[-1]
         if t > newest:
-            return "ok" if t - newest <= self.max_extrapolation_s else "wait"
+            return "ok" if t - newest <= self.max_extrapolation_s + STAMP_SLACK_S else "wait"
         if t < self._stamps[0]:
             return "stale"
         idx = bisect.bisect_left(self._stamps, t)
         if self._stamps[idx] == t:
             return "ok"
         gap = self._stamps[idx] - self._stamps[idx - 1]
-        return "ok" if gap <= self.max_interpolation_gap_s else "stale"
+        return "ok" if gap <= self.max_interpolation_gap_s + STAMP_SLACK_S else "stale"
+
+    def gap_s(self, stamp_s: float) -> float | None:
+        """Spacing of the two samples around ``stamp_s`` (None outside the buffer): what a
+        ``"stale"`` stamp inside the buffer fell into."""
+        t = float(stamp_s)
+        if len(self._stamps) < 2 or not self._stamps[0] < t < self._stamps[-1]:
+            return None
+        idx = bisect.bisect_left(self._stamps, t)
+        return self._stamps[idx] - self._stamps[idx - 1]
 
     def pose_at(self, stamp_s: float) -> NDArray[np.float64] | None:
         """``T_odom_base`` (4, 4) at ``stamp_s``, or None when the stamp is not covered.
@@ -160,7 +173,7 @@ class OdometryBuffer:
             if t == newest or len(stamps) < 2:
                 return pose_to_transform(self._positions[-1], self._quats[-1])
             i0, i1 = len(stamps) - 2, len(stamps) - 1
-            if stamps[i1] - stamps[i0] > self.max_interpolation_gap_s:
+            if stamps[i1] - stamps[i0] > self.max_interpolation_gap_s + STAMP_SLACK_S:
                 return pose_to_transform(self._positions[-1], self._quats[-1])
         else:
             i1 = bisect.bisect_left(stamps, t)

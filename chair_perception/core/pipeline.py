@@ -285,14 +285,15 @@ class CloudRegistrar:
     Feed odometry samples and clouds as they were received (log time). After every message,
     as the node does: clouds that waited longer than ``odom_timeout_s`` are dropped
     (``no_odometry``); clouds whose stamp the odometry can never cover (a gap, before the
-    buffer) are dropped (``stale``); the newest cloud whose stamp is covered is released with
-    its pose, and waiting clouds older than it are dropped (``overrun``), as are the oldest
-    when more than ``max_pending_clouds`` wait. Old stamps (older than the previous message on
-    the same input) are dropped (``old_stamp``). A jump back of either input's stamps
-    (:class:`~chair_perception.core.stamps.StampGuard`: a looping run's next loop, whose
-    odometry may come before its first cloud) starts again, as the node does: the odometry
-    and the waiting clouds (``no_odometry``) are cleared, the other input's guard too, and
-    ``on_jump`` is called (the caller resets what it built from the clouds).
+    buffer) are dropped (``stale``); every cloud whose stamp is covered is released with its
+    pose, in stamp order (odometry slower than the camera covers several at once), and the
+    oldest are dropped (``overrun``) when more than ``max_pending_clouds`` wait. Old stamps
+    (older than the previous message on the same input) are dropped (``old_stamp``). A jump
+    back of either input's stamps (:class:`~chair_perception.core.stamps.StampGuard`: a
+    looping run's next loop, whose odometry may come before its first cloud) starts again,
+    as the node does: the odometry and the waiting clouds (``no_odometry``) are cleared, the
+    other input's guard too, and ``on_jump`` is called (the caller resets what it built from
+    the clouds).
     """
 
     def __init__(self, config: PreprocessorConfig,
@@ -306,6 +307,8 @@ class CloudRegistrar:
         self._odom_stamps = StampGuard()
         self._on_jump = on_jump
         self.dropped: dict[str, int] = {}
+        #: The longest odometry gap a cloud fell into (``stale``), seconds; 0 if none.
+        self.widest_gap_s = 0.0
 
     def _drop(self, reason: str, n: int = 1) -> None:
         if n:
@@ -367,29 +370,23 @@ class CloudRegistrar:
         return []
 
     def _drain(self) -> list[ReadyCloud]:
-        ready: tuple[float, float, NDArray[Any]] | None = None
+        ready: list[ReadyCloud] = []
         waiting = []
-        for p in self._pending:
+        for p in sorted(self._pending, key=lambda p: p[0]):
             status = self.odometry.status(p[0])
             if status == "stale":
                 self._drop("stale")
+                self.widest_gap_s = max(self.widest_gap_s, self.odometry.gap_s(p[0]) or 0.0)
             elif status == "ok":
-                if ready is not None:
-                    self._drop("overrun")
-                ready = p
+                pose = self.odometry.pose_at(p[0])
+                if pose is None:
+                    self._drop("no_odometry")
+                else:
+                    ready.append(ReadyCloud(p[0], p[2], pose))
             else:
                 waiting.append(p)
-        if ready is not None:
-            self._drop("overrun", sum(1 for p in waiting if p[0] < ready[0]))
-            waiting = [p for p in waiting if p[0] > ready[0]]
         self._pending = waiting
-        if ready is None:
-            return []
-        pose = self.odometry.pose_at(ready[0])
-        if pose is None:
-            self._drop("no_odometry")
-            return []
-        return [ReadyCloud(ready[0], ready[2], pose)]
+        return ready
 
 
 def check_models_exist(config: PipelineConfig) -> None:

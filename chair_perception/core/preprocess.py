@@ -137,7 +137,8 @@ class PreprocessorConfig:
         low=0.0, high=0.2,
     )
     max_pending_clouds: int = param(
-        3, "clouds waiting for odometry; more drop the oldest (overrun)", low=1, high=50
+        10, "clouds waiting for odometry; more drop the oldest (overrun): a 30 Hz camera's "
+        "third of a second, for odometry slower than the camera", low=1, high=50
     )
     static_base: bool = param(
         False, "no /odom: the robot stands still at the odom origin (a camera on a desk or a "

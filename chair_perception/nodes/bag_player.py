@@ -17,9 +17,13 @@ each cloud until the graph has answered the one before: a message on ``pace_topi
 or after that cloud's stamp (the graph's outputs copy their input's stamp). The recording's
 clock, ``/clock`` with it, stands still while a cloud is held, so a graph slower than the
 recording loses no cloud and sees them at their recorded spacing in sim time; a graph that
-keeps up is never held. A cloud the graph drops gets no answer: it is held ``pace_timeout_s``
-at most, and after ``PACE_MISSES`` such clouds in a row the player stops holding (said once)
-until an answer comes again. At the end the last cloud's answer is waited for as well.
+keeps up is never held. While a cloud is held, the other topics recorded up to
+``pace_lookahead_s`` after it play on (the cloud before may wait for odometry recorded after
+this one: odometry slower than the camera). A cloud the graph drops gets no answer: one that a
+node says on ``/diagnostics`` it dropped (``dropped_cloud_stamp_ns``: the preprocessor's
+clouds no odometry covers) is not waited for; any other is held ``pace_timeout_s`` at most,
+and after ``PACE_MISSES`` such clouds in a row the player stops holding (said once) until an
+answer comes again. At the end the last cloud's answer is waited for as well.
 
 A bad recording stops the node with one line on stderr and exit code 1; a bad parameter with
 exit code 2. With ``exit_on_end`` the process exits 0 when the bag ends (and ``loop`` is off).
@@ -33,6 +37,7 @@ import time
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
@@ -51,6 +56,7 @@ from chair_perception.io.pointcloud import make_cloud
 from chair_perception.io.tf_names import TF_TOPIC, TF_TYPE
 from chair_perception.io.tf_odometry import TfOdometry
 from chair_perception.nodes.common import (
+    DROPPED_STAMP_KEY,
     OUTPUT_QOS,
     SENSOR_QOS,
     Diagnostics,
@@ -166,6 +172,12 @@ class BagPlayerConfig:
         "answer; a reliable message the transport lost is sent again at the writer's next "
         "heartbeat, Fast DDS's 3 s by default)",
         low=0.01, high=600.0, read_only=True,
+    )
+    pace_lookahead_s: float = param(
+        0.5, "with pace_topic: while a cloud is held, the recording's other messages (the "
+        "odometry) up to this long after it are played on, so that a cloud waiting for "
+        "odometry recorded after the next cloud (odometry slower than the camera) gets it; "
+        "0 = hold everything", low=0.0, high=10.0, read_only=True,
     )
 
     def __post_init__(self) -> None:
@@ -287,6 +299,8 @@ class BagPlayer(Node):
         self._held_topics: frozenset[str] = frozenset()
         self._awaiting_ns: int | None = None
         self._answered_ns = -1
+        self._dropped_ns = -1  # the last cloud a node of the graph said it dropped
+        self._past_end_ns = 0
         self._held_since: float | None = None
         self._held_bag_ns = 0
         self._held_total_s = 0.0
@@ -299,6 +313,7 @@ class BagPlayer(Node):
             self._held_topics = frozenset(held)
             self.create_subscription(PoseArray, cfg.pace_topic.strip(), self._on_answer,
                                      OUTPUT_QOS)
+            self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
             if not held:
                 self.get_logger().warning(
                     f"pace_topic {cfg.pace_topic}: none of pace_inputs "
@@ -308,6 +323,8 @@ class BagPlayer(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._iter: Iterator[BagMessage] | None = None
         self._next: BagMessage | None = None
+        # Messages read past a held cloud and not yet played (pace_lookahead_s), in order.
+        self._ahead: list[BagMessage] = []
         self._wall_ref = 0.0  # wall (monotonic) time at which the bag was at _bag_ref_ns
         self._bag_ref_ns = self._begin_ns
         self._loops = 0
@@ -334,10 +351,13 @@ class BagPlayer(Node):
 
     def _restart(self, now: float) -> None:
         self._iter = self.reader.messages(start_ns=self._begin_ns)
+        self._ahead = []
         self._next = next(self._iter, None)
         self._wall_ref = now
         self._bag_ref_ns = self._begin_ns
         self._awaiting_ns, self._answered_ns, self._held_since = None, -1, None
+        self._dropped_ns = -1
+        self._past_end_ns = 0  # /clock after the end while the last answer is awaited
 
     def _bag_now_ns(self, now: float) -> int:
         if self._held_since is not None:  # the recording's clock stands while a cloud waits
@@ -353,10 +373,23 @@ class BagPlayer(Node):
                                    "for the graph again")
         self._misses = 0
 
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """A node's word that it dropped a cloud (the preprocessor's, for a cloud no
+        odometry covers): that cloud gets no answer, and is not waited for."""
+        for status in msg.status:
+            for kv in status.values:
+                if kv.key == DROPPED_STAMP_KEY:
+                    try:
+                        self._dropped_ns = int(kv.value)
+                    except ValueError:
+                        pass
+
     def _must_hold(self, now: float, bag_now: int) -> bool:
-        """True while the cloud before is unanswered (and within ``pace_timeout_s``); the
-        recording's clock then stands at ``bag_now``. Starts and ends holds."""
-        if self._awaiting_ns is None or self._answered_ns >= self._awaiting_ns:
+        """True while the cloud before is unanswered (and within ``pace_timeout_s``) and no
+        node said it dropped it; the recording's clock then stands at ``bag_now``. Starts
+        and ends holds."""
+        if (self._awaiting_ns is None or self._answered_ns >= self._awaiting_ns
+                or self._dropped_ns == self._awaiting_ns):
             self._resume(now)
             return False
         if self._misses >= PACE_MISSES:  # the graph answers nothing: not waited for
@@ -450,29 +483,16 @@ class BagPlayer(Node):
     def _play(self, now: float) -> None:
         bag_now = min(max(self._bag_now_ns(now), self._begin_ns), self.reader.end_ns)
         # /clock first: a subscriber's clock is at the message's time when the message arrives.
-        self._publish_clock(bag_now)
+        self._publish_clock(max(bag_now, self._past_end_ns))
         deadline = now + _MAX_TICK_WORK_S
         while self._next is not None and self._next.stamp_ns <= bag_now:
             m = self._next
             held = m.topic in self._held_topics
             if held and self._must_hold(now, bag_now):
+                self._play_ahead(now)
                 break
-            pub = self._topic_pubs.get(m.topic)
-            if pub is not None:
-                pub.publish(m.data)
-                self._published += 1
-                self.diagnostics.tick(m.topic)
-            if self._tf is not None and m.topic == TF_TOPIC:
-                self._publish_tf_odometry(m)
-            made = False
-            if self._depth is not None and m.topic in (self.config.cloud_from_depth,
-                                                       self._depth[1]):
-                made = self._publish_depth_cloud(m)
-            if held:  # a cloud went out (a depth image: once made into one), answer awaited
-                depth = self._depth is not None and m.topic == self.config.cloud_from_depth
-                if made if depth else pub is not None:
-                    self._awaiting_ns = header_stamp_ns(m.data)
-            self._next = next(self._iter, None) if self._iter is not None else None
+            self._publish(m, held)
+            self._next = self._advance()
             if time.monotonic() > deadline:
                 self.diagnostics.count("late_ticks")
                 break
@@ -484,10 +504,66 @@ class BagPlayer(Node):
         if self._held_topics:
             self.diagnostics.set("held_s", f"{self._held_total_s:.1f}")
         if self._next is None and self._held_topics and self._must_hold(now, bag_now):
-            return  # the last cloud's answer, before the end
+            # The last cloud's answer, before the end. Nothing is left to play, so the
+            # recording's time runs on past its end: a node waiting on it for the cloud (no
+            # odometry after it: dropped after odom_timeout_s) stops waiting.
+            assert self._held_since is not None
+            self._past_end_ns = self.reader.end_ns + round(
+                (now - self._held_since) * self.config.rate * 1e9)
+            self._publish_clock(self._past_end_ns)
+            return
         if self._next is None:
-            self._publish_clock(self.reader.end_ns)
+            self._publish_clock(max(self.reader.end_ns, self._past_end_ns))
             self._at_end()
+
+    def _advance(self) -> BagMessage | None:
+        """The next message to play: one read ahead of a held cloud, else the recording's."""
+        if self._ahead:
+            return self._ahead.pop(0)
+        return next(self._iter, None) if self._iter is not None else None
+
+    def _publish(self, m: BagMessage, held: bool) -> None:
+        """Play one recorded message; for a held topic's, await its answer."""
+        pub = self._topic_pubs.get(m.topic)
+        if pub is not None:
+            pub.publish(m.data)
+            self._published += 1
+            self.diagnostics.tick(m.topic)
+        if self._tf is not None and m.topic == TF_TOPIC:
+            self._publish_tf_odometry(m)
+        made = False
+        if self._depth is not None and m.topic in (self.config.cloud_from_depth,
+                                                   self._depth[1]):
+            made = self._publish_depth_cloud(m)
+        if held:  # a cloud went out (a depth image: once made into one), answer awaited
+            depth = self._depth is not None and m.topic == self.config.cloud_from_depth
+            if made if depth else pub is not None:
+                self._awaiting_ns = header_stamp_ns(m.data)
+
+    def _play_ahead(self, now: float) -> None:
+        """While a cloud is held: the other topics play on at the recording's pace, for up
+        to ``pace_lookahead_s`` past the time the hold began, in order, the held topics'
+        messages staying in place. The cloud before the held one may be waiting for
+        odometry recorded after it (odometry slower than the camera, or late): without it
+        the graph could not answer."""
+        assert self._held_since is not None
+        ahead_s = min(self.config.pace_lookahead_s, (now - self._held_since) * self.config.rate)
+        limit = self._held_bag_ns + round(ahead_s * 1e9)
+        i = 0
+        while True:
+            if i == len(self._ahead):
+                m = next(self._iter, None) if self._iter is not None else None
+                if m is None:
+                    return
+                self._ahead.append(m)
+            m = self._ahead[i]
+            if m.stamp_ns > limit:
+                return
+            if m.topic in self._held_topics:
+                i += 1
+                continue
+            self._publish(m, False)
+            del self._ahead[i]
 
     def _publish_depth_cloud(self, m: BagMessage) -> bool:
         """``cloud_from_depth``: a camera_info gives the intrinsics; a depth image is

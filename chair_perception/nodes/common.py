@@ -240,6 +240,11 @@ class RateMeter:
             self._times.popleft()
 
 
+#: Diagnostics key of the stamp (integer nanoseconds) of the last cloud a node dropped: a
+#: paced replay (``bag_player``'s ``pace_topic``) waits for no answer to it.
+DROPPED_STAMP_KEY = "dropped_cloud_stamp_ns"
+
+
 class Diagnostics:
     """Counters, rates and timings of one node, published on ``/diagnostics`` at about 1 Hz.
 
@@ -260,6 +265,7 @@ class Diagnostics:
         self._level = DiagnosticStatus.OK
         self._message = "ok"
         self._last_warning: dict[str, float] = {}
+        self._published_at = -1e9
         self._lock = threading.RLock()
         # A wall-clock timer: diagnostics keep flowing when sim time stops (paused bag).
         self._timer = node.create_timer(period_s, self.publish, clock=rclpy.clock.Clock())
@@ -329,7 +335,14 @@ class Diagnostics:
             values=values,
         )
 
+    def publish_soon(self, min_interval_s: float = 0.05) -> None:
+        """Publish now unless a status went out within ``min_interval_s`` (then the timer's
+        next one carries it): what another node waits on (a dropped cloud's stamp)."""
+        if time.monotonic() - self._published_at >= min_interval_s:
+            self.publish()
+
     def publish(self) -> None:
+        self._published_at = time.monotonic()
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
         with self._lock:

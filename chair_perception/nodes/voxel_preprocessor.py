@@ -2,9 +2,10 @@
 
 Registration, accumulation, quantisation and shape factors (DESIGN 2.1–2.3) are
 :class:`chair_perception.core.preprocess.Preprocessor`; this file is plumbing. A cloud waits at
-most ``odom_timeout_s`` (node clock) for odometry covering its stamp in a small bounded queue;
-when several clouds are ready at once the newest is processed and the older ones are dropped
-(``overrun``). The floor in the first clouds is compared with the camera mount parameters
+most ``odom_timeout_s`` (node clock) for odometry covering its stamp in a small bounded queue
+(``max_pending_clouds``: the oldest beyond it are dropped, ``overrun``); when odometry covers
+several at once (odometry slower than the camera) they are processed oldest first. The floor
+in the first clouds is compared with the camera mount parameters
 (:mod:`chair_perception.core.floor`): a mount more than 5 cm or 3 degrees off the floor's
 height and tilt is warned about, with the floor's numbers. Drops are counted by reason in
 ``/diagnostics``: ``no_odometry``, ``stale``,
@@ -51,6 +52,7 @@ from chair_perception.io.messages import (
 )
 from chair_perception.io.pointcloud import make_cloud, read_xyz
 from chair_perception.nodes.common import (
+    DROPPED_STAMP_KEY,
     ODOM_QOS,
     OUTPUT_QOS,
     SENSOR_QOS,
@@ -153,6 +155,7 @@ class VoxelPreprocessorNode(Node):
         self._odom.clear()
         self._pre.reset()
         self._pending.clear()
+        self._diag.set(DROPPED_STAMP_KEY, -1)  # stamps start again
         self._diag.count("resets")
         self._diag.warn(f"{why}: odometry and accumulated voxels cleared", key="reset")
 
@@ -175,14 +178,14 @@ class VoxelPreprocessorNode(Node):
     def _on_depth(self, msg: Image) -> None:
         self._diag.tick("camera/depth/image")
         if self._depth.intrinsics is None:
-            self._diag.count("no_camera_info")
+            self._dropped("no_camera_info", msg.header.stamp)
             self._diag.warn("depth image before any camera_info dropped",
                             key="no_camera_info")
             return
         try:
             points = self._depth.points(msg)
         except CloudFormatError as exc:
-            self._diag.count("bad_cloud")
+            self._dropped("bad_cloud", msg.header.stamp)
             self._diag.warn(f"malformed depth image dropped: {exc}", key="bad_cloud")
             return
         self._take(points, msg.header)
@@ -192,7 +195,7 @@ class VoxelPreprocessorNode(Node):
         try:
             points = read_xyz(msg)
         except CloudFormatError as exc:
-            self._diag.count("bad_cloud")
+            self._dropped("bad_cloud", msg.header.stamp)
             self._diag.warn(f"malformed cloud dropped: {exc}", key="bad_cloud")
             return
         self._take(points, msg.header)
@@ -208,12 +211,12 @@ class VoxelPreprocessorNode(Node):
         stamp_s = stamp_to_seconds(header.stamp)
         if stamp_s <= 0.0:
             # An unset stamp cannot be registered; it is not a backward time jump either.
-            self._diag.count("zero_stamp")
+            self._dropped("zero_stamp", header.stamp)
             self._diag.warn("cloud with a zero stamp dropped", key="zero_stamp")
             return
         check = self._cloud_guard.check(stamp_s)
         if check == "old":
-            self._diag.count("old_stamp")
+            self._dropped("old_stamp", header.stamp)
             return
         if check == "jump":
             self._odom_guard.reset()
@@ -223,8 +226,7 @@ class VoxelPreprocessorNode(Node):
         self._pending.append(_Pending(stamp_s, header.stamp, points, self._now_s(),
                                       header.frame_id))
         while len(self._pending) > cfg.max_pending_clouds:
-            self._pending.pop(0)
-            self._diag.count("overrun")
+            self._dropped("overrun", self._pending.pop(0).stamp)
         self._drain()
 
     def _expire(self) -> None:
@@ -233,7 +235,7 @@ class VoxelPreprocessorNode(Node):
         keep = []
         for p in self._pending:
             if now - p.arrival_s > self._config.odom_timeout_s or now < p.arrival_s:
-                self._diag.count("no_odometry")
+                self._dropped("no_odometry", p.stamp)
                 self._diag.warn(
                     f"no odometry covering cloud stamp {p.stamp_s:.3f} s within "
                     f"{self._config.odom_timeout_s} s; cloud dropped", key="no_odometry",
@@ -246,45 +248,47 @@ class VoxelPreprocessorNode(Node):
         self._diag.set("pending_clouds", len(self._pending))
 
     def _drain(self) -> None:
-        """Process the newest cloud whose stamp odometry covers; drop the older ones."""
-        ready: _Pending | None = None
+        """Process every cloud whose stamp odometry covers, oldest first (odometry slower
+        than the camera covers several at once); drop those it never will."""
+        ready: list[_Pending] = []
         waiting = []
-        for p in self._pending:
+        for p in sorted(self._pending, key=lambda p: p.stamp_s):
             status = self._odom.status(p.stamp_s)
             if status == "stale":
-                self._diag.count("stale")
-                self._diag.warn(
-                    f"odometry does not cover cloud stamp {p.stamp_s:.3f} s (gap or too old)",
-                    key="stale",
-                )
+                self._dropped("stale", p.stamp)
+                gap = self._odom.gap_s(p.stamp_s)
+                why = ("before the oldest odometry kept" if gap is None else
+                       f"in a {gap:.3f} s gap of the odometry, longer than "
+                       f"max_interpolation_gap_s {self._config.max_interpolation_gap_s:g} s")
+                self._diag.warn(f"odometry does not cover cloud stamp {p.stamp_s:.3f} s: "
+                                f"{why}; cloud dropped", key="stale")
             elif status == "ok":
-                if ready is not None:
-                    self._diag.count("overrun")
-                ready = p
+                ready.append(p)
             else:
                 waiting.append(p)
-        if ready is not None:
-            # Older waiting clouds can no longer be accumulated in order.
-            older = [p for p in waiting if p.stamp_s < ready.stamp_s]
-            if older:
-                self._diag.count("overrun", len(older))
-            waiting = [p for p in waiting if p.stamp_s > ready.stamp_s]
         self._pending = waiting
-        if ready is not None:
-            self._process(ready)
+        for p in ready:
+            self._process(p)
+
+    def _dropped(self, reason: str, stamp: TimeMsg) -> None:
+        """Count a dropped cloud and say at once which (``dropped_cloud_stamp_ns``): a
+        replay holding the next cloud for this one's answer learns it will get none."""
+        self._diag.count(reason)
+        self._diag.set(DROPPED_STAMP_KEY, stamp.sec * 1_000_000_000 + stamp.nanosec)
+        self._diag.publish_soon()
 
     # ------------------------------------------------------------------ processing
 
     def _process(self, item: _Pending) -> None:
         pose = self._odom.pose_at(item.stamp_s)
         if pose is None:  # not reachable after status() == "ok"; never a made-up pose
-            self._diag.count("no_odometry")
+            self._dropped("no_odometry", item.stamp)
             return
         t0 = time.perf_counter()
         try:
             frame = self._pre.process(item.points, pose, item.stamp_s, item.frame_id)
         except (CloudFormatError, ValueError) as exc:
-            self._diag.count("bad_cloud")
+            self._dropped("bad_cloud", item.stamp)
             self._diag.warn(f"cloud could not be processed: {exc}", key="bad_cloud")
             return
         self._report_axes()

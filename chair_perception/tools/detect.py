@@ -264,11 +264,12 @@ def detect(
     progress: TextIO | None = None,
     cloud_topic: str = "/camera/points",
     odom_topic: str = "/odom",
-) -> tuple[int, list[str], dict[str, int]]:
+) -> tuple[int, list[str], dict[str, int], float]:
     """Run the pipeline over ``bag``, writing JSON lines to ``out``.
 
-    Returns (clouds processed, problems reading the bag, drops by reason). Raises
-    ``BagError`` when the recording cannot be opened or lacks the needed topics.
+    Returns (clouds processed, problems reading the bag, drops by reason, the longest
+    odometry gap a dropped cloud fell into in seconds). Raises ``BagError`` when the
+    recording cannot be opened or lacks the needed topics.
     """
     from chair_perception.tools.frames import FrameRunner
 
@@ -284,7 +285,7 @@ def detect(
             progress.write(f"detect: {processed} clouds, {len(result.chairs)} chairs "
                            f"known ({rate:.1f} clouds/s)\n")
             progress.flush()
-    return processed, runner.problems, runner.drops
+    return processed, runner.problems, runner.drops, runner.widest_gap_s
 
 
 def run(args: argparse.Namespace) -> int:
@@ -319,7 +320,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         args.output.parent.mkdir(parents=True, exist_ok=True)
         with args.output.open("w", encoding="utf-8") as out:
-            processed, problems, drops = detect(
+            processed, problems, drops, widest_gap_s = detect(
                 args.bag, out, config, max_frames=args.max_frames, progress=progress,
                 cloud_topic=cloud_topic, odom_topic=odom_topic,
             )
@@ -338,6 +339,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"detect: {processed} clouds in {elapsed:.1f} s "
               f"({processed / max(elapsed, 1e-9):.1f} clouds/s); dropped: {dropped}; "
               f"-> {args.output}", file=sys.stderr)
+    gap_limit = config.preprocessor.max_interpolation_gap_s
+    if drops.get("stale", 0) and widest_gap_s > gap_limit:
+        print(f"detect: {drops['stale']} clouds fell into gaps of the odometry up to "
+              f"{widest_gap_s:.3f} s long, longer than max_interpolation_gap_s "
+              f"({gap_limit:g} s; slower odometry needs it raised with --params)",
+              file=sys.stderr)
     if problems:
         print(f"detect: {args.bag} is damaged: {'; '.join(problems)}; "
               f"{processed} clouds could be read", file=sys.stderr)

@@ -77,6 +77,8 @@ class FrameRunner:
             self.pipeline = pipeline if pipeline is not None else Pipeline(config)
         self.max_frames = int(max_frames)
         self.drops: dict[str, int] = {}
+        #: The longest odometry gap a dropped (``stale``) cloud fell into, seconds.
+        self.widest_gap_s = 0.0
         self.problems: list[str] = []
 
     def _drop(self, reason: str) -> None:
@@ -182,6 +184,7 @@ class FrameRunner:
                                "frame transform to take the odometry from")
         for k, v in registrar.dropped.items():
             self.drops[k] = self.drops.get(k, 0) + v
+        self.widest_gap_s = registrar.widest_gap_s
 
 
 def max_vote(pipeline: Pipeline, result: FrameResult) -> float:
