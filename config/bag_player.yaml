@@ -19,4 +19,6 @@
     pace_timeout_s: 5.0          # the longest a cloud is held (a dropped one gets no answer)
     pace_lookahead_s: 0.5        # while a cloud is held, the other topics (odometry) play on this
                                  #   far past it: a cloud may wait for odometry recorded after the next
+    pace_extrapolation_s: 0.02   # the preprocessor's max_extrapolation_s (launch --bag passes it): a cloud
+                                 #   further past every odometry played is not waited for
     exit_on_end: true            # exit with code 0 when the recording ends (loop off)

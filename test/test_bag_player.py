@@ -331,6 +331,35 @@ def test_a_cloud_a_node_says_it_dropped_is_not_waited_for(
     assert time.monotonic() - t0 < 40.0 and "no answer on" not in err, err
 
 
+def test_clouds_after_the_recordings_last_odometry_are_not_waited_for(
+        sample_bag: Path, listener: Listener, tmp_path: Path) -> None:
+    """The recording's odometry ends at 1 s, its clouds at 2 s: a graph answers no cloud
+    after its last odometry (none can be registered). Once nothing but such clouds is left,
+    the player plays them without waiting for answers that will not come (a minute's
+    ``pace_timeout_s`` here), and ends."""
+    bag = tmp_path / "odometry_ends_early"
+    with BagReader(sample_bag) as reader, BagWriter(bag) as writer:
+        for m in reader.messages():
+            if m.topic != "/odom" or m.stamp_ns <= START_NS + S:
+                writer.write_raw(m.topic, m.type_name, m.data, m.stamp_ns)
+
+    def on_cloud(m: PointCloud2) -> None:
+        stamp = m.header.stamp.sec * S + m.header.stamp.nanosec
+        if stamp <= START_NS + S:
+            listener.answer(stamp)
+
+    listener.node.create_subscription(PointCloud2, "/camera/points", on_cloud,
+                                      qos_profile_sensor_data)
+    proc = start("bag_player", f"bag:={bag}", "rate:=4.0", "wait_for_subscribers_s:=15.0",
+                 "pace_topic:=/answers_test", "pace_timeout_s:=60.0")
+    t0 = time.monotonic()
+    listener.spin_while(proc, 40.0)
+    code, err = stop(proc)
+    assert code == 0, err
+    assert listener.clouds == [START_NS + i * S // 5 for i in range(11)]
+    assert time.monotonic() - t0 < 40.0 and "no answer on" not in err, err
+
+
 def test_a_graph_that_never_answers_is_not_waited_for_cloud_by_cloud(
         sample_bag: Path, listener: Listener) -> None:
     """No answer ever on ``pace_topic`` (a graph that drops every cloud): three clouds are

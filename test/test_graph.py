@@ -116,7 +116,8 @@ def test_a_replay_through_the_graph_gives_detects_chairs(tmp_path, ros_domain, o
     raised for it), every cloud but the first waits for odometry recorded after the next
     cloud: the player plays the odometry on while it holds a cloud, and the preprocessor
     takes every cloud the odometry covers, two at a time; the first, before any odometry,
-    is dropped, said on /diagnostics and not waited for."""
+    is dropped, said on /diagnostics and not waited for, and so is the last, stamped after
+    the recording's last odometry."""
     import json
 
     import numpy as np
@@ -153,9 +154,9 @@ def test_a_replay_through_the_graph_gives_detects_chairs(tmp_path, ros_domain, o
         a = np.array([c["position"] for c in got["chairs"]]).reshape(-1, 3)
         b = np.array([c["position"] for c in want["chairs"]]).reshape(-1, 3)
         np.testing.assert_allclose(a, b, atol=1e-4)
-    if odometry != "recorded":
-        # Only the clouds after the last odometry were waited for (pace_timeout_s each).
-        assert log.count("no answer on /chairs") <= 1, log[-3000:]
+    # No cloud was waited for to pace_timeout_s: not the first (dropped before any
+    # odometry, which the preprocessor says), nor the last (after the last odometry).
+    assert "no answer on /chairs" not in log, log[-3000:]
 
 
 def test_launch_live_runs_the_graph_on_a_robots_topics(tmp_path, ros_domain):

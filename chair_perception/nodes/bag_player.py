@@ -80,6 +80,9 @@ _LINGER_S = 0.5
 #: holding (a graph that answers no cloud, e.g. one without odometry, is not waited for
 #: cloud by cloud).
 PACE_MISSES = 3
+#: Slack on ``pace_extrapolation_s`` (float stamps).
+_EXTRAPOLATION_SLACK_NS = 1_000_000
+_ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
 
 
 def header_stamp_ns(data: bytes | memoryview) -> int | None:
@@ -178,6 +181,14 @@ class BagPlayerConfig:
         "odometry) up to this long after it are played on, so that a cloud waiting for "
         "odometry recorded after the next cloud (odometry slower than the camera) gets it; "
         "0 = hold everything", low=0.0, high=10.0, read_only=True,
+    )
+
+    pace_extrapolation_s: float = param(
+        0.02, "with pace_topic: how far past its newest odometry the graph's preprocessor "
+        "registers a cloud (its max_extrapolation_s; launch --bag passes it): once a hold's "
+        "look-ahead is done, a cloud stamped further past every odometry played gets no "
+        "answer and is not waited for (odometry that ends or stops before the clouds)",
+        low=0.0, high=10.0, read_only=True,
     )
 
     def __post_init__(self) -> None:
@@ -300,6 +311,8 @@ class BagPlayer(Node):
         self._awaiting_ns: int | None = None
         self._answered_ns = -1
         self._dropped_ns = -1  # the last cloud a node of the graph said it dropped
+        self._odometry_ns = -1  # the newest odometry stamp played
+        self._read_all = False  # the recording has been read to its end
         self._past_end_ns = 0
         self._held_since: float | None = None
         self._held_bag_ns = 0
@@ -356,7 +369,8 @@ class BagPlayer(Node):
         self._wall_ref = now
         self._bag_ref_ns = self._begin_ns
         self._awaiting_ns, self._answered_ns, self._held_since = None, -1, None
-        self._dropped_ns = -1
+        self._dropped_ns = self._odometry_ns = -1
+        self._read_all = False
         self._past_end_ns = 0  # /clock after the end while the last answer is awaited
 
     def _bag_now_ns(self, now: float) -> int:
@@ -389,7 +403,7 @@ class BagPlayer(Node):
         node said it dropped it; the recording's clock then stands at ``bag_now``. Starts
         and ends holds."""
         if (self._awaiting_ns is None or self._answered_ns >= self._awaiting_ns
-                or self._dropped_ns == self._awaiting_ns):
+                or self._dropped_ns == self._awaiting_ns or self._beyond_odometry(now)):
             self._resume(now)
             return False
         if self._misses >= PACE_MISSES:  # the graph answers nothing: not waited for
@@ -520,7 +534,26 @@ class BagPlayer(Node):
         """The next message to play: one read ahead of a held cloud, else the recording's."""
         if self._ahead:
             return self._ahead.pop(0)
-        return next(self._iter, None) if self._iter is not None else None
+        return self._read()
+
+    def _read(self) -> BagMessage | None:
+        m = next(self._iter, None) if self._iter is not None else None
+        self._read_all = m is None
+        return m
+
+    def _beyond_odometry(self, now: float) -> bool:
+        """True when the cloud awaited will get no answer for want of odometry: the hold's
+        look-ahead has played what the recording has up to ``pace_lookahead_s`` past it
+        (or the whole recording), and no odometry played is stamped within
+        ``pace_extrapolation_s`` before it (the preprocessor's reach; it drops the cloud
+        once its node clock passes ``odom_timeout_s``, as ``detect`` does). A recording
+        whose odometry ends, or stops for a while, before its clouds."""
+        if self._awaiting_ns is None or self._held_since is None or self._odometry_ns < 0:
+            return False
+        looked = (self._read_all or (now - self._held_since) * self.config.rate
+                  >= self.config.pace_lookahead_s)
+        reach = round(self.config.pace_extrapolation_s * 1e9) + _EXTRAPOLATION_SLACK_NS
+        return looked and self._awaiting_ns > self._odometry_ns + reach
 
     def _publish(self, m: BagMessage, held: bool) -> None:
         """Play one recorded message; for a held topic's, await its answer."""
@@ -529,6 +562,8 @@ class BagPlayer(Node):
             pub.publish(m.data)
             self._published += 1
             self.diagnostics.tick(m.topic)
+            if m.type_name == _ODOMETRY_TYPE:
+                self._odometry_ns = max(self._odometry_ns, header_stamp_ns(m.data) or -1)
         if self._tf is not None and m.topic == TF_TOPIC:
             self._publish_tf_odometry(m)
         made = False
@@ -552,7 +587,7 @@ class BagPlayer(Node):
         i = 0
         while True:
             if i == len(self._ahead):
-                m = next(self._iter, None) if self._iter is not None else None
+                m = self._read()
                 if m is None:
                     return
                 self._ahead.append(m)
@@ -614,6 +649,7 @@ class BagPlayer(Node):
                 self.diagnostics.count("bad_tf_odometry")
                 continue
             self._odom_pub.publish(odom)
+            self._odometry_ns = max(self._odometry_ns, round(stamp_s * 1e9))
             self._published += 1
             self.diagnostics.tick(self.config.odom_from_tf)
 

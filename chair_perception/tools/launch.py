@@ -164,6 +164,11 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
             # Each cloud waits for the graph's /chairs of the one before: a replay loses
             # no cloud on a machine slower than the recording (--realtime: as ros2 bag play).
             extra += ["-p", "pace_topic:=/chairs"]
+            pre = next((s for s in specs if s.executable == "voxel_preprocessor"), None)
+            reach = None if pre is None else _parameter(pre, "max_extrapolation_s", None)
+            if isinstance(reach, int | float) and 0.0 <= reach <= 10.0:
+                # ... but not for a cloud past the preprocessor's reach of the odometry.
+                extra += ["-p", f"pace_extrapolation_s:={float(reach)}"]
         specs.insert(0, NodeSpec("bag_player", "bag_player", player_params, {}, True, extra))
     elif getattr(args, "live", False):
         for flag, given in (("--loop", args.loop), ("--rate", args.rate != 1.0),
