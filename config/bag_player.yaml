@@ -12,6 +12,8 @@
     wait_for_subscribers_s: 0.0  # wait up to this long for subscribers before playing
     wait_for_every_topic: true   # ... on every played topic (launch --bag: only the graph's
                                  #   inputs and nodes, so unused recorded topics do not count)
+    wait_for_inputs_of: []       # ... and until these nodes say (/diagnostics unmatched_inputs) that
+                                 #   every published input matched them (launch --bag: the graph's)
     wait_settle_s: 1.0           # then this much longer, while the graph's nodes match
     pace_topic: ""               # "" = the recording's clock; launch --bag: /chairs, each
                                  #   cloud held until the graph has answered the one before

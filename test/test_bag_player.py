@@ -360,6 +360,86 @@ def test_clouds_after_the_recordings_last_odometry_are_not_waited_for(
     assert time.monotonic() - t0 < 40.0 and "no answer on" not in err, err
 
 
+def test_play_starts_once_the_graphs_inputs_are_matched(
+        sample_bag: Path, listener: Listener) -> None:
+    """``wait_for_inputs_of``: the player starts only once the node says on /diagnostics
+    that no input someone publishes is unmatched (``unmatched_inputs``): not while it names
+    /camera/points, which the player publishes; at once when it names only a topic nobody
+    publishes."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from chair_perception.nodes.common import UNMATCHED_KEY
+
+    diagnostics = listener.node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+    def say(unmatched: str) -> None:
+        status = DiagnosticStatus(name="/fake_graph_node",
+                                  values=[KeyValue(key=UNMATCHED_KEY, value=unmatched)])
+        diagnostics.publish(DiagnosticArray(status=[status]))
+
+    proc = start("bag_player", f"bag:={sample_bag}", "rate:=4.0", "wait_for_subscribers_s:=30.0",
+                 "wait_for_inputs_of:=[fake_graph_node]", "wait_for_every_topic:=false")
+    try:
+        deadline = time.monotonic() + 6.0
+        while time.monotonic() < deadline:
+            say("/camera/points,/odom")
+            listener.spin_until(lambda: False, 0.2)
+        assert listener.clouds == [] and proc.poll() is None
+        say("/camera/points_of_nobody")
+        assert listener.spin_until(lambda: len(listener.clouds) == 11, 20.0)
+    finally:
+        code, err = stop(proc)
+    assert code == 0, err
+
+
+WATCHING_NODE = """
+import sys
+from std_msgs.msg import String
+from chair_perception.nodes.common import Diagnostics, run_node
+from rclpy.node import Node
+
+class Watching(Node):
+    def __init__(self):
+        super().__init__("watching")
+        self.create_subscription(String, "/watched_input", lambda m: None, 10)
+        Diagnostics(self).watch_inputs()
+
+sys.exit(run_node(Watching, [], name="watching"))
+"""
+
+
+def test_a_node_says_which_inputs_no_publisher_has_matched(listener: Listener) -> None:
+    """``Diagnostics.watch_inputs``: ``unmatched_inputs`` names a subscription without a
+    matched publisher, and is empty soon after one matches (said at once, not at the next
+    second's status)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import String
+
+    from chair_perception.nodes.common import UNMATCHED_KEY
+
+    said: list[str] = []
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name.endswith("watching"):
+                said.extend(kv.value for kv in st.values if kv.key == UNMATCHED_KEY)
+
+    listener.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    proc = subprocess.Popen([sys.executable, "-c", WATCHING_NODE], cwd=REPO,
+                            env=dict(os.environ), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert listener.spin_until(lambda: "/watched_input" in said, 20.0)
+        publisher = listener.node.create_publisher(String, "/watched_input", 10)
+        t0 = time.monotonic()
+        assert listener.spin_until(lambda: said[-1] == "", 10.0)
+        assert time.monotonic() - t0 < 3.0
+        listener.node.destroy_publisher(publisher)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        stop(proc)
+
+
 def test_a_graph_that_never_answers_is_not_waited_for_cloud_by_cloud(
         sample_bag: Path, listener: Listener) -> None:
     """No answer ever on ``pace_topic`` (a graph that drops every cloud): three clouds are

@@ -59,6 +59,7 @@ from chair_perception.nodes.common import (
     DROPPED_STAMP_KEY,
     OUTPUT_QOS,
     SENSOR_QOS,
+    UNMATCHED_KEY,
     Diagnostics,
     declare_config,
     run_node,
@@ -127,6 +128,12 @@ class BagPlayerConfig:
         (), "with wait_for_subscribers_s: also wait until each of these nodes (names, as "
         "'voxel_preprocessor' or '/ns/name') subscribes to a topic besides /clock (nodes "
         "subscribe once warmed up); empty = none", read_only=True,
+    )
+    wait_for_inputs_of: tuple[str, ...] = param(
+        (), "with wait_for_subscribers_s: also wait until each of these nodes says on "
+        "/diagnostics (unmatched_inputs) that every input topic someone publishes has matched "
+        "its subscription (launch --bag: the graph's nodes; a message published before a "
+        "subscription matched is lost to it); empty = none", read_only=True,
     )
     wait_for_topics: tuple[str, ...] = param(
         (), "with wait_for_subscribers_s: also wait until each of these topics (the graph's "
@@ -326,11 +333,14 @@ class BagPlayer(Node):
             self._held_topics = frozenset(held)
             self.create_subscription(PoseArray, cfg.pace_topic.strip(), self._on_answer,
                                      OUTPUT_QOS)
-            self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
             if not held:
                 self.get_logger().warning(
                     f"pace_topic {cfg.pace_topic}: none of pace_inputs "
                     f"{list(cfg.pace_inputs)} is played; playing on the recording's clock")
+        # The graph's nodes' unmatched inputs (wait_for_inputs_of), dropped clouds (pacing).
+        self._unmatched: dict[str, list[str]] = {}
+        if cfg.pace_topic.strip() or cfg.wait_for_inputs_of:
+            self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
 
         self.diagnostics = Diagnostics(self)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -389,9 +399,13 @@ class BagPlayer(Node):
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         """A node's word that it dropped a cloud (the preprocessor's, for a cloud no
-        odometry covers): that cloud gets no answer, and is not waited for."""
+        odometry covers): that cloud gets no answer, and is not waited for; and which of
+        its inputs no publisher has matched yet (``wait_for_inputs_of``)."""
         for status in msg.status:
             for kv in status.values:
+                if kv.key == UNMATCHED_KEY:
+                    node = status.name.rpartition("/")[2]
+                    self._unmatched[node] = [t for t in kv.value.split(",") if t]
                 if kv.key == DROPPED_STAMP_KEY:
                     try:
                         self._dropped_ns = int(kv.value)
@@ -456,6 +470,11 @@ class BagPlayer(Node):
             return False
         if not all(self.count_subscribers(t) > 0 for t in self.config.wait_for_topics):
             return False
+        for name in self.config.wait_for_inputs_of:
+            unmatched = self._unmatched.get(name.rpartition("/")[2])
+            # Not heard from yet, or an input that a publisher of the graph has not matched.
+            if unmatched is None or any(self.count_publishers(t) > 0 for t in unmatched):
+                return False
         return all(self._node_subscribes(n) for n in self.config.wait_for_nodes)
 
     def _node_subscribes(self, name: str) -> bool:

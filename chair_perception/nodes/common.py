@@ -243,6 +243,11 @@ class RateMeter:
 #: Diagnostics key of the stamp (integer nanoseconds) of the last cloud a node dropped: a
 #: paced replay (``bag_player``'s ``pace_topic``) waits for no answer to it.
 DROPPED_STAMP_KEY = "dropped_cloud_stamp_ns"
+#: Diagnostics key of a node's input topics whose subscription has no matched publisher yet
+#: (comma-separated): a replay waits until it names only topics nobody publishes.
+UNMATCHED_KEY = "unmatched_inputs"
+#: Subscriptions rclpy makes for a node itself (sim time, parameters).
+OWN_TOPICS = frozenset({"/clock", "/parameter_events"})
 
 
 class Diagnostics:
@@ -269,6 +274,24 @@ class Diagnostics:
         self._lock = threading.RLock()
         # A wall-clock timer: diagnostics keep flowing when sim time stops (paused bag).
         self._timer = node.create_timer(period_s, self.publish, clock=rclpy.clock.Clock())
+        self._unmatched: str | None = None
+
+    def watch_inputs(self) -> None:
+        """Report the node's input topics that no publisher has matched yet
+        (``unmatched_inputs``), at once whenever that changes: a replay starts once every
+        publisher of the graph has matched its subscriber (a message published before
+        that is lost)."""
+        self._check_inputs()
+        self._node.create_timer(0.05, self._check_inputs, clock=rclpy.clock.Clock())
+
+    def _check_inputs(self) -> None:
+        topics = sorted({s.topic_name for s in self._node.subscriptions
+                         if s.topic_name not in OWN_TOPICS and s.get_publisher_count() == 0})
+        now = ",".join(topics)
+        if now != self._unmatched:
+            self._unmatched = now
+            self.set(UNMATCHED_KEY, now)
+            self.publish()
 
     def count(self, key: str, n: int = 1) -> None:
         with self._lock:

@@ -136,6 +136,7 @@ class PartFilterNode(Node):
                                                 OUTPUT_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, f"parts/{t}/markers", OUTPUT_QOS)
         self.create_subscription(PointCloud2, "voxels", self._on_voxels, VOXELS_QOS)
+        self._diag.watch_inputs()
         watch_config(self, lambda: self._config, self._set_config)
         self.get_logger().info(
             f"part_filter '{t}' ready: N={cfg.num_particles}, M={cfg.max_parts}, model "

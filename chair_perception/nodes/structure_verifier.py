@@ -228,6 +228,7 @@ class StructureVerifierNode(Node):
         self._voxel_wait: list[SyncedStamp] = []  # complete stamps waiting for their voxels
         # /voxels: the verifier's voxel checks and the map's occlusion test.
         self.create_subscription(PointCloud2, "voxels", self._on_voxels, OUTPUT_QOS)
+        self._diag.watch_inputs()
         self.create_timer(0.05, self._flush)
         watch_config(self, lambda: self._vcfg, self._set_verifier_config)
         watch_config(self, lambda: self._mcfg, self._set_map_config)

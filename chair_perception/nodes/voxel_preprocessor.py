@@ -119,6 +119,7 @@ class VoxelPreprocessorNode(Node):
         else:
             self.create_subscription(PointCloud2, "camera/points", self._on_cloud, SENSOR_QOS)
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self._diag.watch_inputs()
         self.create_timer(0.05, self._expire)
         watch_config(self, lambda: self._config, self._set_config)
         self.get_logger().info(

@@ -157,8 +157,13 @@ def plan(args: argparse.Namespace) -> list[NodeSpec]:
             # the topic's publisher, a poll or two after the verifier is up.
             if verified:
                 topics.append("/chairs")
+        # ... and until every node of the graph has its inputs matched by their
+        # publishers: a first part table published before the verifier's subscription
+        # matched was lost to it, and the first cloud's answer with it.
+        graph_nodes = [s.name for s in specs if s.executable in MATCHED_NODES]
         extra += ["-p", f"wait_for_nodes:=[{','.join(nodes)}]",
                   "-p", f"wait_for_topics:=[{','.join(topics)}]",
+                  "-p", f"wait_for_inputs_of:=[{','.join(graph_nodes)}]",
                   "-p", "wait_for_every_topic:=false"]
         if verified and not getattr(args, "realtime", False):
             # Each cloud waits for the graph's /chairs of the one before: a replay loses
@@ -399,6 +404,8 @@ def _check_override_names(overrides: list[Path], specs: list[NodeSpec]) -> None:
 
 #: Nodes that use the camera mount (they must agree; the recorder writes it as /tf_static).
 MOUNT_NODES = ("voxel_preprocessor", "structure_verifier", "recorder")
+#: The nodes that say on /diagnostics which inputs no publisher has matched yet.
+MATCHED_NODES = ("voxel_preprocessor", "part_filter", "structure_verifier")
 #: The nodes that take odometry, and stand the robot still with ``--static-base``.
 STATIC_BASE_NODES = ("voxel_preprocessor", "structure_verifier")
 
