@@ -299,6 +299,22 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
     assert np.all(np.diff(clock) >= 0) and clock.max() == START_NS + 2 * S
 
 
+def play_without_waits(listener: Listener, bag: Path, on_cloud: Any) -> None:
+    """Play ``bag`` at rate 4, each cloud held for the answer to the one before on
+    /answers_test (``on_cloud`` sees each cloud the listener receives), with a minute's
+    ``pace_timeout_s``: every cloud must be played, in order, and no cloud waited for."""
+    listener.node.create_subscription(PointCloud2, "/camera/points", on_cloud,
+                                      qos_profile_sensor_data)
+    proc = start("bag_player", f"bag:={bag}", "rate:=4.0", "wait_for_subscribers_s:=15.0",
+                 "pace_topic:=/answers_test", "pace_timeout_s:=60.0")
+    t0 = time.monotonic()
+    listener.spin_while(proc, 40.0)
+    code, err = stop(proc)
+    assert code == 0, err
+    assert listener.clouds == [START_NS + i * S // 5 for i in range(11)]
+    assert time.monotonic() - t0 < 40.0 and "no answer on" not in err, err
+
+
 def test_a_cloud_a_node_says_it_dropped_is_not_waited_for(
         sample_bag: Path, listener: Listener) -> None:
     """A node of the graph says on /diagnostics that it dropped a cloud (the preprocessor's
@@ -319,16 +335,7 @@ def test_a_cloud_a_node_says_it_dropped_is_not_waited_for(
             KeyValue(key="stale", value="1"), KeyValue(key=DROPPED_STAMP_KEY, value=str(stamp))])
         diagnostics.publish(DiagnosticArray(status=[status]))
 
-    listener.node.create_subscription(PointCloud2, "/camera/points", on_cloud,
-                                      qos_profile_sensor_data)
-    proc = start("bag_player", f"bag:={sample_bag}", "rate:=4.0", "wait_for_subscribers_s:=15.0",
-                 "pace_topic:=/answers_test", "pace_timeout_s:=60.0")
-    t0 = time.monotonic()
-    listener.spin_while(proc, 40.0)
-    code, err = stop(proc)
-    assert code == 0, err
-    assert listener.clouds == [START_NS + i * S // 5 for i in range(11)]
-    assert time.monotonic() - t0 < 40.0 and "no answer on" not in err, err
+    play_without_waits(listener, sample_bag, on_cloud)
 
 
 def test_clouds_after_the_recordings_last_odometry_are_not_waited_for(
@@ -348,16 +355,7 @@ def test_clouds_after_the_recordings_last_odometry_are_not_waited_for(
         if stamp <= START_NS + S:
             listener.answer(stamp)
 
-    listener.node.create_subscription(PointCloud2, "/camera/points", on_cloud,
-                                      qos_profile_sensor_data)
-    proc = start("bag_player", f"bag:={bag}", "rate:=4.0", "wait_for_subscribers_s:=15.0",
-                 "pace_topic:=/answers_test", "pace_timeout_s:=60.0")
-    t0 = time.monotonic()
-    listener.spin_while(proc, 40.0)
-    code, err = stop(proc)
-    assert code == 0, err
-    assert listener.clouds == [START_NS + i * S // 5 for i in range(11)]
-    assert time.monotonic() - t0 < 40.0 and "no answer on" not in err, err
+    play_without_waits(listener, bag, on_cloud)
 
 
 def test_play_starts_once_the_graphs_inputs_are_matched(
