@@ -21,9 +21,13 @@ keeps up is never held. While a cloud is held, the other topics recorded up to
 ``pace_lookahead_s`` after it play on (the cloud before may wait for odometry recorded after
 this one: odometry slower than the camera). A cloud the graph drops gets no answer: one that a
 node says on ``/diagnostics`` it dropped (``dropped_cloud_stamp_ns``: the preprocessor's
-clouds no odometry covers) is not waited for; any other is held ``pace_timeout_s`` at most,
-and after ``PACE_MISSES`` such clouds in a row the player stops holding (said once) until an
-answer comes again. At the end the last cloud's answer is waited for as well.
+clouds no odometry covers) is not waited for, nor one stamped further past every odometry
+played than ``pace_extrapolation_s`` once the look-ahead is done (a recording whose odometry
+ends first); any other is held ``pace_timeout_s`` at most, and after ``PACE_MISSES`` such
+clouds in a row the player stops holding (said once) until an answer comes again. At the end
+the last cloud's answer is waited for as well. With ``wait_for_inputs_of`` (``launch --bag``)
+the player starts once those nodes say on ``/diagnostics`` that every input someone publishes
+has matched their subscription (``unmatched_inputs``).
 
 A bad recording stops the node with one line on stderr and exit code 1; a bad parameter with
 exit code 2. With ``exit_on_end`` the process exits 0 when the bag ends (and ``loop`` is off).
@@ -189,7 +193,6 @@ class BagPlayerConfig:
         "odometry recorded after the next cloud (odometry slower than the camera) gets it; "
         "0 = hold everything", low=0.0, high=10.0, read_only=True,
     )
-
     pace_extrapolation_s: float = param(
         0.02, "with pace_topic: how far past its newest odometry the graph's preprocessor "
         "registers a cloud (its max_extrapolation_s; launch --bag passes it): once a hold's "
