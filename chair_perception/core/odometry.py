@@ -25,6 +25,13 @@ from chair_perception.errors import OdometryError
 #: 0.24 µs, so the samples of a 5 Hz odometry are 0.2 s apart only to within that.
 STAMP_SLACK_S = 1e-6
 
+
+
+def _within(value_s: float, limit_s: float) -> bool:
+    """``value_s <= limit_s``, with the slack of float stamps."""
+    return value_s <= limit_s + STAMP_SLACK_S
+
+
 #: What :meth:`OdometryBuffer.status` says about a stamp.
 OdometryStatus = Literal["ok", "wait", "stale", "missing"]
 
@@ -139,14 +146,14 @@ class OdometryBuffer:
         t = float(stamp_s)
         newest = self._stamps[-1]
         if t > newest:
-            return "ok" if t - newest <= self.max_extrapolation_s + STAMP_SLACK_S else "wait"
+            return "ok" if _within(t - newest, self.max_extrapolation_s) else "wait"
         if t < self._stamps[0]:
             return "stale"
         idx = bisect.bisect_left(self._stamps, t)
         if self._stamps[idx] == t:
             return "ok"
         gap = self._stamps[idx] - self._stamps[idx - 1]
-        return "ok" if gap <= self.max_interpolation_gap_s + STAMP_SLACK_S else "stale"
+        return "ok" if _within(gap, self.max_interpolation_gap_s) else "stale"
 
     def gap_s(self, stamp_s: float) -> float | None:
         """Spacing of the two samples around ``stamp_s`` (None outside the buffer): what a
@@ -173,7 +180,7 @@ class OdometryBuffer:
             if t == newest or len(stamps) < 2:
                 return pose_to_transform(self._positions[-1], self._quats[-1])
             i0, i1 = len(stamps) - 2, len(stamps) - 1
-            if stamps[i1] - stamps[i0] > self.max_interpolation_gap_s + STAMP_SLACK_S:
+            if not _within(stamps[i1] - stamps[i0], self.max_interpolation_gap_s):
                 return pose_to_transform(self._positions[-1], self._quats[-1])
         else:
             i1 = bisect.bisect_left(stamps, t)

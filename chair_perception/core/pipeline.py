@@ -372,7 +372,7 @@ class CloudRegistrar:
     def _drain(self) -> list[ReadyCloud]:
         ready: list[ReadyCloud] = []
         waiting = []
-        for p in sorted(self._pending, key=lambda p: p[0]):
+        for p in self._pending:  # in stamp order: older stamps are refused
             status = self.odometry.status(p[0])
             if status == "stale":
                 self._drop("stale")

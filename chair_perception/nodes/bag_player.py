@@ -39,7 +39,7 @@ import dataclasses
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from typing import Any
+from typing import Any, Literal
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
@@ -53,7 +53,7 @@ from sensor_msgs.msg import PointCloud2
 
 from chair_perception.core.config import param, validate
 from chair_perception.errors import BagError, CloudFormatError, ConfigError
-from chair_perception.io.bags import BagMessage, BagReader, QosDict, message_class
+from chair_perception.io.bags import ODOM_TYPE, BagMessage, BagReader, QosDict, message_class
 from chair_perception.io.depth_image import DepthClouds, depth_source
 from chair_perception.io.messages import pose_to_odometry
 from chair_perception.io.pointcloud import make_cloud
@@ -62,6 +62,7 @@ from chair_perception.io.tf_odometry import TfOdometry
 from chair_perception.nodes.common import (
     DROPPED_STAMP_KEY,
     OUTPUT_QOS,
+    OWN_TOPICS,
     SENSOR_QOS,
     UNMATCHED_KEY,
     Diagnostics,
@@ -77,8 +78,6 @@ SENSOR_TYPES = frozenset({"sensor_msgs/msg/PointCloud2", "nav_msgs/msg/Odometry"
 
 #: Longest a single tick may spend publishing before it lets the executor run.
 _MAX_TICK_WORK_S = 0.05
-#: Subscriptions rclpy makes for a node itself (sim time, parameters).
-_NOT_THE_NODES_OWN = frozenset({"/clock", "/parameter_events"})
 #: Time given to reliable subscribers to receive the last messages before the process exits.
 _LINGER_S = 0.5
 #: Clouds in a row held to ``pace_timeout_s`` without an answer before the player stops
@@ -87,17 +86,16 @@ _LINGER_S = 0.5
 PACE_MISSES = 3
 #: Slack on ``pace_extrapolation_s`` (float stamps).
 _EXTRAPOLATION_SLACK_NS = 1_000_000
-_ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
 
 
 def header_stamp_ns(data: bytes | memoryview) -> int | None:
     """The header stamp (ns) of a serialised message whose first field is a
-    ``std_msgs/Header`` (PointCloud2, Image): CDR's 4-byte encapsulation, then the stamp's
-    int32 seconds and uint32 nanoseconds. None when ``data`` is too short or not CDR."""
+    ``std_msgs/Header`` (PointCloud2, Image, Odometry): CDR's 4-byte encapsulation, then the
+    stamp's int32 seconds and uint32 nanoseconds. None when ``data`` is too short or not CDR."""
     raw = bytes(data[:12])
     if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
         return None
-    order = "little" if raw[1] == 1 else "big"
+    order: Literal["little", "big"] = "little" if raw[1] == 1 else "big"
     sec = int.from_bytes(raw[4:8], order, signed=True)
     nanosec = int.from_bytes(raw[8:12], order)
     if nanosec >= 1_000_000_000:
@@ -315,16 +313,10 @@ class BagPlayer(Node):
             else None
         )
 
-        # Pacing by the graph's answers (pace_topic): which recorded topics are held, the
-        # stamp of the last held message published and not yet answered, the newest answer.
+        # Pacing by the graph's answers (pace_topic): which recorded topics are held, and what
+        # a pass learns of the answers (_reset_pacing).
         self._held_topics: frozenset[str] = frozenset()
-        self._awaiting_ns: int | None = None
-        self._answered_ns = -1
-        self._dropped_ns = -1  # the last cloud a node of the graph said it dropped
-        self._odometry_ns = -1  # the newest odometry stamp played
-        self._read_all = False  # the recording has been read to its end
-        self._past_end_ns = 0
-        self._held_since: float | None = None
+        self._reset_pacing()
         self._held_bag_ns = 0
         self._held_total_s = 0.0
         self._misses = 0
@@ -381,9 +373,16 @@ class BagPlayer(Node):
         self._next = next(self._iter, None)
         self._wall_ref = now
         self._bag_ref_ns = self._begin_ns
-        self._awaiting_ns, self._answered_ns, self._held_since = None, -1, None
-        self._dropped_ns = self._odometry_ns = -1
-        self._read_all = False
+        self._reset_pacing()
+
+    def _reset_pacing(self) -> None:
+        """What a pass of the recording learns about the graph's answers, forgotten."""
+        self._awaiting_ns: int | None = None  # the last held message out, not yet answered
+        self._answered_ns = -1  # the newest answer
+        self._dropped_ns = -1  # the last cloud a node of the graph said it dropped
+        self._odometry_ns = -1  # the newest odometry stamp played
+        self._read_all = False  # the recording has been read to its end
+        self._held_since: float | None = None
         self._past_end_ns = 0  # /clock after the end while the last answer is awaited
 
     def _bag_now_ns(self, now: float) -> int:
@@ -489,7 +488,7 @@ class BagPlayer(Node):
             topics = self.get_subscriber_names_and_types_by_node(base, ns or "/")
         except NodeNameNonExistentError:  # not discovered yet
             return False
-        return any(topic not in _NOT_THE_NODES_OWN for topic, _ in topics)
+        return any(topic not in OWN_TOPICS for topic, _ in topics)
 
     def _tick(self) -> None:
         now = time.monotonic()
@@ -565,11 +564,11 @@ class BagPlayer(Node):
 
     def _beyond_odometry(self, now: float) -> bool:
         """True when the cloud awaited will get no answer for want of odometry: the hold's
-        look-ahead has played what the recording has up to ``pace_lookahead_s`` past it
-        (or the whole recording), and no odometry played is stamped within
+        look-ahead has played what the recording has up to ``pace_lookahead_s`` past it, or
+        the whole recording, and no odometry played is stamped within
         ``pace_extrapolation_s`` before it (the preprocessor's reach; it drops the cloud
-        once its node clock passes ``odom_timeout_s``, as ``detect`` does). A recording
-        whose odometry ends, or stops for a while, before its clouds."""
+        once its node clock passes ``odom_timeout_s``, as ``detect`` does).
+        A recording whose odometry ends, or stops for a while, before its clouds."""
         if self._awaiting_ns is None or self._held_since is None or self._odometry_ns < 0:
             return False
         looked = (self._read_all or (now - self._held_since) * self.config.rate
@@ -584,7 +583,7 @@ class BagPlayer(Node):
             pub.publish(m.data)
             self._published += 1
             self.diagnostics.tick(m.topic)
-            if m.type_name == _ODOMETRY_TYPE:
+            if m.type_name == ODOM_TYPE:
                 self._odometry_ns = max(self._odometry_ns, header_stamp_ns(m.data) or -1)
         if self._tf is not None and m.topic == TF_TOPIC:
             self._publish_tf_odometry(m)
@@ -594,7 +593,8 @@ class BagPlayer(Node):
             made = self._publish_depth_cloud(m)
         if held:  # a cloud went out (a depth image: once made into one), answer awaited
             depth = self._depth is not None and m.topic == self.config.cloud_from_depth
-            if made if depth else pub is not None:
+            sent = made if depth else pub is not None
+            if sent:
                 self._awaiting_ns = header_stamp_ns(m.data)
 
     def _play_ahead(self, now: float) -> None:

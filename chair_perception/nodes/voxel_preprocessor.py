@@ -253,7 +253,7 @@ class VoxelPreprocessorNode(Node):
         than the camera covers several at once); drop those it never will."""
         ready: list[_Pending] = []
         waiting = []
-        for p in sorted(self._pending, key=lambda p: p.stamp_s):
+        for p in self._pending:  # in stamp order: older stamps are refused
             status = self._odom.status(p.stamp_s)
             if status == "stale":
                 self._dropped("stale", p.stamp)
