@@ -383,6 +383,7 @@ class BagPlayer(Node):
         self._odometry_ns = -1  # the newest odometry stamp played
         self._read_all = False  # the recording has been read to its end
         self._held_since: float | None = None
+        self._ahead_to_ns = -1  # how far the hold's look-ahead has played the recording
         self._past_end_ns = 0  # /clock after the end while the last answer is awaited
 
     def _bag_now_ns(self, now: float) -> int:
@@ -419,14 +420,14 @@ class BagPlayer(Node):
         node said it dropped it; the recording's clock then stands at ``bag_now``. Starts
         and ends holds."""
         if (self._awaiting_ns is None or self._answered_ns >= self._awaiting_ns
-                or self._dropped_ns == self._awaiting_ns or self._beyond_odometry(now)):
+                or self._dropped_ns == self._awaiting_ns or self._beyond_odometry()):
             self._resume(now)
             return False
         if self._misses >= PACE_MISSES:  # the graph answers nothing: not waited for
             self._awaiting_ns = None
             return False
         if self._held_since is None:
-            self._held_since, self._held_bag_ns = now, bag_now
+            self._held_since, self._held_bag_ns, self._ahead_to_ns = now, bag_now, -1
             return True
         if now - self._held_since < self.config.pace_timeout_s:
             return True
@@ -562,17 +563,17 @@ class BagPlayer(Node):
         self._read_all = m is None
         return m
 
-    def _beyond_odometry(self, now: float) -> bool:
+    def _beyond_odometry(self) -> bool:
         """True when the cloud awaited will get no answer for want of odometry: the hold's
-        look-ahead has played what the recording has up to ``pace_lookahead_s`` past it, or
-        the whole recording, and no odometry played is stamped within
-        ``pace_extrapolation_s`` before it (the preprocessor's reach; it drops the cloud
-        once its node clock passes ``odom_timeout_s``, as ``detect`` does).
+        look-ahead has played (on an earlier tick) what the recording has up to
+        ``pace_lookahead_s`` past it, or the whole recording, and no odometry played is
+        stamped within ``pace_extrapolation_s`` before it (the preprocessor's reach; it
+        drops the cloud once its node clock passes ``odom_timeout_s``, as ``detect`` does).
         A recording whose odometry ends, or stops for a while, before its clouds."""
         if self._awaiting_ns is None or self._held_since is None or self._odometry_ns < 0:
             return False
-        looked = (self._read_all or (now - self._held_since) * self.config.rate
-                  >= self.config.pace_lookahead_s)
+        looked = self._read_all or (self._next is not None and self._ahead_to_ns >= (
+            self._next.stamp_ns + round(self.config.pace_lookahead_s * 1e9)))
         reach = round(self.config.pace_extrapolation_s * 1e9) + _EXTRAPOLATION_SLACK_NS
         return looked and self._awaiting_ns > self._odometry_ns + reach
 
@@ -598,14 +599,17 @@ class BagPlayer(Node):
                 self._awaiting_ns = header_stamp_ns(m.data)
 
     def _play_ahead(self, now: float) -> None:
-        """While a cloud is held: the other topics play on at the recording's pace, for up
-        to ``pace_lookahead_s`` past the time the hold began, in order, the held topics'
+        """While a cloud (``_next``) is held: the other topics play on at the recording's
+        pace, for up to ``pace_lookahead_s`` past its log time, in order, the held topics'
         messages staying in place. The cloud before the held one may be waiting for
         odometry recorded after it (odometry slower than the camera, or late): without it
         the graph could not answer."""
-        assert self._held_since is not None
+        assert self._held_since is not None and self._next is not None
         ahead_s = min(self.config.pace_lookahead_s, (now - self._held_since) * self.config.rate)
-        limit = self._held_bag_ns + round(ahead_s * 1e9)
+        # From the held cloud's own log time: a late tick's clock may be well past it, and
+        # odometry played that far ahead would age the cloud's own out of the graph's buffers.
+        limit = self._next.stamp_ns + round(ahead_s * 1e9)
+        self._ahead_to_ns = limit  # played up to it when this returns
         i = 0
         while True:
             if i == len(self._ahead):
