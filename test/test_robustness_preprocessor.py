@@ -455,7 +455,11 @@ def test_time_jump_back_resets_and_second_pass_equals_first(driver: Driver) -> N
 def test_burst_waiting_for_odometry_processes_only_the_newest(driver: Driver) -> None:
     """30 clouds arrive before the odometry that covers them, one sample 0.34 s after the
     one before: the newest (at that sample) is processed, the queue stays bounded
-    (max_pending_clouds) and the rest are counted as drops (overrun, or stale: in the gap)."""
+    (max_pending_clouds) and the rest are counted as drops (overrun, or stale: in the gap).
+
+    The clouds are sent 20 ms apart: the transport is best effort with a queue of five, and
+    30 sent back to back can lose most of them before the node reads one (a loaded machine),
+    leaving too few to fill its queue."""
     driver.t = round(driver.t + 5.0, 6)  # a clear step forward (not a jump)
     driver.good()
     before = driver.wait_counts()
@@ -465,6 +469,7 @@ def test_burst_waiting_for_odometry_processes_only_the_newest(driver: Driver) ->
     n_before = len(driver.voxels)
     for s in stamps:
         driver.send(good_message(pts), s)
+        driver.probe.spin(0.02)
     driver.probe.spin(0.1)
     last = stamps[-1]
     driver.odom(last)  # the only sample since t0 - DT/2: older pending clouds are in a gap
