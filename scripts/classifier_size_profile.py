@@ -9,8 +9,14 @@ parts whose best-scored box has each width scale, within 3 m of the robot and at
 A classifier that locates the part peaks at scale 1; one that prefers a piece of it peaks
 below.
 
+``--by-design`` prints instead, for each chair design and range band, the mean score of the
+part's own box (scale 1) and the share of the parts whose score clears the filter's bar: a
+part survives the filter's likelihood where its score a is over (1 - b c) / 2
+(``likelihood_b``, ``likelihood_c``; 0.65 for the shipped backs).
+
     .venv/bin/python scripts/classifier_size_profile.py back data/tune/*/
     .venv/bin/python scripts/classifier_size_profile.py back data/tune/*/ --model other/back.json
+    .venv/bin/python scripts/classifier_size_profile.py back data/suite/*/ --by-design --every 3
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import numpy as np
 
 from chair_perception.core.classifier import PartClassifier
 from chair_perception.core.features import VoxelIndex, box_features
+from chair_perception.core.ground_truth import load_ground_truth
 from chair_perception.core.pipeline import resolve_model_path
 from chair_perception.tools.detect import load_pipeline_config
 from chair_perception.tools.evaluate_parts import load_recording
@@ -41,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--params", action="append", default=[], metavar="FILE")
     parser.add_argument("--every", type=int, default=5, help="every n-th frame")
     parser.add_argument("--scales", default="0.3,0.45,0.6,0.8,1.0,1.2")
+    parser.add_argument("--by-design", action="store_true",
+                        help="the part's own box's score by chair design and range band")
     args = parser.parse_args(argv)
     cfg = load_pipeline_config(args.params)
     filters = {f.part_type: f for f in cfg.part_filters}
@@ -50,8 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     path = args.model or resolve_model_path(fc.model_path, cfg.config_dir)
     clf = PartClassifier.load(path, part_type=args.part_type)
     scales = np.array([float(s) for s in args.scales.split(",")])
+    if args.by_design:
+        scales = np.array([1.0])
     grids: dict[str, list[np.ndarray]] = {b: [] for b, _, _ in BANDS}
+    own: dict[tuple[str, str], list[float]] = {}
     for bag in args.recordings:
+        designs = {o.object_id: o.design for o in load_ground_truth(bag).objects}
         frames = load_recording(bag, cfg.preprocessor, [args.part_type])
         for k, fr in enumerate(frames):
             if k % max(1, args.every):
@@ -74,6 +87,16 @@ def main(argv: list[str] | None = None) -> int:
                                          fc.size_min_m[2])
                 a = clf.predict_proba(box_features(index, boxes, clf.feature_spec))
                 grids[band].append(a.reshape(len(scales), len(scales)))
+                if args.by_design:
+                    own.setdefault((designs.get(p.key[0], "?"), band), []).append(float(a[0]))
+    if args.by_design:
+        bar = 0.5 * (1.0 - fc.likelihood_b * fc.likelihood_c)
+        print(f"the {args.part_type} filter's bar: a score over {bar:.3f}")
+        print(f"{'design':32s} {'band':6s} {'parts':>6s} {'mean':>6s} {'over bar':>9s}")
+        for (design, band), v in sorted(own.items()):
+            x = np.array(v)
+            print(f"{design:32s} {band:6s} {len(x):6d} {x.mean():6.2f} {np.mean(x > bar):9.2f}")
+        return 0
     for band, g in grids.items():
         if not g:
             print(f"{band}: no parts")

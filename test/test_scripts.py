@@ -94,6 +94,30 @@ def test_the_size_profile_scores_scaled_boxes_at_true_parts(capsys):
         mod.main(["wheel", str(BAG)])
 
 
+def test_the_size_profile_by_design_scores_each_part_at_its_own_box(tmp_path, capsys):
+    """The by-design mean is the profile's mean at scale 1 (one design here), and the share
+    over the bar follows the filter's likelihood_b and likelihood_c."""
+    mod = _load_script("classifier_size_profile")
+    assert mod.main(["back", str(BAG), "--every", "3", "--scales", "1.0"]) == 0
+    grid = capsys.readouterr().out.splitlines()
+    near = grid.index(next(line for line in grid if line.startswith("0-3 m:")))
+    profile_mean = float(grid[near + 2].split()[1])
+    assert mod.main(["back", str(BAG), "--every", "3", "--by-design"]) == 0
+    out = capsys.readouterr().out
+    assert "a score over 0.650" in out
+    row = next(line.split() for line in out.splitlines() if "0-3" in line)
+    assert row[0] == "chair/four_leg_solid"
+    assert float(row[4]) == pytest.approx(profile_mean, abs=0.006)
+    high = tmp_path / "high.yaml"
+    high.write_text("part_filter_back:\n  ros__parameters:\n    likelihood_c: -1.8\n")
+    assert mod.main(["back", str(BAG), "--every", "3", "--by-design",
+                     "--params", str(high)]) == 0
+    out = capsys.readouterr().out
+    assert "a score over 0.950" in out
+    strict = next(line.split() for line in out.splitlines() if "0-3" in line)
+    assert strict[3:5] == row[3:5] and float(strict[5]) < float(row[5])
+
+
 def test_verified_parts_lists_every_verification_by_its_parts(tmp_path, capsys):
     mod = _load_script("verified_parts")
     rows = tmp_path / "rows.jsonl"
