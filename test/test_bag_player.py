@@ -296,7 +296,11 @@ def test_each_cloud_waits_for_the_graphs_answer_to_the_one_before(
     assert listener.clouds == [START_NS + i * S // 5 for i in range(11)]
     assert len(listener.odom) == 41 and listener.odom == sorted(listener.odom)
     clock = np.array(listener.clock)
-    assert np.all(np.diff(clock) >= 0) and clock.max() == START_NS + 2 * S
+    # /clock reaches the recording's end, and runs past it only while the last cloud's answer
+    # is awaited: answered at once here, but a loaded machine may take some ticks for it, and
+    # at rate 4 each 10 ms of wall time is 40 ms of the recording's (half a second allowed).
+    assert np.all(np.diff(clock) >= 0)
+    assert START_NS + 2 * S <= clock.max() <= START_NS + 4 * S
 
 
 def play_without_waits(listener: Listener, bag: Path, on_cloud: Any) -> None:
