@@ -26,7 +26,6 @@ from chair_perception.errors import OdometryError
 STAMP_SLACK_S = 1e-6
 
 
-
 def _within(value_s: float, limit_s: float) -> bool:
     """``value_s <= limit_s``, with the slack of float stamps."""
     return value_s <= limit_s + STAMP_SLACK_S
