@@ -274,3 +274,67 @@ def test_a_node_that_refuses_to_start_exits_without_the_middleware_teardown():
     assert out.returncode == 2, out.stderr
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert lines == ["[FATAL] refusing: parameter 'max_parts' is 0; allowed: >= 1"], lines
+
+
+HELD_UP = textwrap.dedent("""
+    import sys, threading, time
+    import rclpy
+    from rclpy.node import Node
+    from chair_perception.nodes import common
+
+    common.STOP_DEADLINE_S = 2.0
+    if sys.argv[1] == "teardown":  # a teardown that never ends, as the middleware's once did
+        common.rclpy.try_shutdown = lambda *a, **k: threading.Event().wait()
+
+    class HeldUp(Node):
+        def __init__(self):
+            super().__init__("held_up")
+            self.create_timer(0.01, self.tick)
+            self.ticks = 0
+
+        def tick(self):
+            self.ticks += 1
+            if self.ticks == 1:
+                print("running", flush=True)
+            if sys.argv[1] == "callback":  # a callback that never returns, signal or not
+                while True:
+                    time.sleep(0.05)
+
+        def close(self):
+            print("closed", flush=True)
+
+    sys.exit(common.run_node(HeldUp, [], name="held_up"))
+""")
+
+
+@pytest.mark.parametrize("where", ["teardown", "callback"])
+def test_a_stop_held_up_in_the_runtime_ends_after_the_deadline_with_the_node_closed(where):
+    """Whether the middleware's teardown never returns or a callback never does (so the spin
+    loop never reads the stop flag), a SIGINT still ends the process: after the stop
+    deadline it says where each thread is, runs close() once and exits with 0."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", HELD_UP, where], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    assert proc.stdout.readline().strip() == "running"
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    waited = time.monotonic() - t0
+    assert proc.returncode == 0, err
+    assert out.split() == ["closed"], out
+    assert "[WARN] held_up: did not stop within 2 s" in err, err
+    assert "most recent call first" in err, err  # faulthandler's dump of the threads
+    assert waited >= 2.0
+
+
+def test_a_clean_stop_says_nothing_of_the_deadline():
+    import signal
+
+    proc = _start_slow(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "did not stop" not in err and "most recent call first" not in err, err

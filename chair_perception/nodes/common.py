@@ -8,7 +8,9 @@ runs a node the Jazzy way (``rclpy.init(args=args)``, spin, clean shutdown).
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import os
+import select
 import signal
 import sys
 import threading
@@ -84,7 +86,11 @@ OUTPUT_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 #: How long a stopping node waits for the callbacks running on its executor's threads.
-CALLBACK_DRAIN_S = 10.0
+CALLBACK_DRAIN_S = 5.0
+#: How long a stop may take, from the signal (or the node's end) to the process's end, before
+#: :class:`_StopWatch` ends it; the drain, the node's ``close()`` and the middleware's
+#: teardown fit well inside. The launcher waits longer than this before it sends SIGTERM.
+STOP_DEADLINE_S = 8.0
 
 
 def stamp_to_seconds(stamp: TimeMsg) -> float:
@@ -547,10 +553,89 @@ class ThreadedExecutor(Executor):
         return finished
 
 
-def _refuse_to_start(code: int) -> None:
+class _StopWatch:
+    """Ends a stopping process that its runtime holds up, once the node's work is saved.
+
+    A stop (Ctrl-C, SIGTERM, the node's end) takes well under a second: the spin loop ends,
+    the executor drains, the node's ``close()`` saves what it holds, the middleware is torn
+    down. In the test suite's runs a part filter was once still there 10 s after SIGINT. A
+    Python signal handler runs only when the main thread is back in Python, so a thread held
+    in the middleware never sees it; the signal's byte on the wakeup fd
+    (``signal.set_wakeup_fd``), written by the interpreter's C handler, reaches this thread
+    whatever the main thread does. From the signal, or from :meth:`stopping`, it waits
+    :data:`STOP_DEADLINE_S`; if the process is still there it prints where each thread is
+    (``faulthandler``), runs the node's ``close()`` if that has not run (waits for it if it
+    runs), and ends the process with the stop's code (``os._exit``), as
+    :func:`_end_process` does.
+    """
+
+    def __init__(self, prefix: str, deadline_s: float | None = None) -> None:
+        self._prefix = prefix
+        self._deadline_s = STOP_DEADLINE_S if deadline_s is None else deadline_s
+        self._stopping = threading.Event()
+        self._done = threading.Event()
+        self._close_lock = threading.Lock()
+        self._closed = False
+        self.node: Node | None = None
+        self.code = 0
+        self._read_fd, self._write_fd = os.pipe()
+        os.set_blocking(self._write_fd, False)
+        self._previous_fd = signal.set_wakeup_fd(self._write_fd, warn_on_full_buffer=False)
+        self._thread = threading.Thread(target=self._watch, name="stop-watch", daemon=True)
+        self._thread.start()
+
+    def stopping(self, code: int) -> None:
+        """The main thread has begun to stop, with this exit code."""
+        self.code = code
+        self._stopping.set()
+
+    def close_node(self) -> None:
+        """The node's ``close()``, once, from whichever thread comes first."""
+        with self._close_lock:
+            if self._closed or self.node is None:
+                return
+            self._closed = True
+            close = getattr(self.node, "close", None)
+            if callable(close):
+                close()
+
+    def finish(self) -> None:
+        """The process ends on its own: nothing more to watch."""
+        self._done.set()
+        signal.set_wakeup_fd(self._previous_fd)
+        for fd in (self._write_fd, self._read_fd):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def _watch(self) -> None:
+        while not self._stopping.is_set():
+            try:
+                ready, _, _ = select.select([self._read_fd], [], [], 0.5)
+                if ready and any(b in (signal.SIGINT, signal.SIGTERM)
+                                 for b in os.read(self._read_fd, 64)):
+                    break  # a stop: the Python handler sets the stop flag when it can
+            except (OSError, ValueError):  # the fds closed by finish()
+                return
+            if self._done.is_set():
+                return
+        if self._done.wait(self._deadline_s):
+            return
+        print(f"{self._prefix}did not stop within {self._deadline_s:g} s; where each thread "
+              "is:", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        try:
+            self.close_node()
+        except Exception as exc:  # its work cannot be saved; say so and end anyway
+            print(f"{self._prefix}close() failed: {exc!r}", file=sys.stderr, flush=True)
+        _end_process(self.code)
+
+
+def _end_process(code: int) -> None:
     """End the process now with ``code``: what it printed is flushed, nothing else runs (no
     ``finally`` blocks, no atexit handlers, no middleware teardown). Only for a process whose
-    node was never built (see :func:`run_node`)."""
+    node was never built or has saved its work (see :func:`run_node`, :class:`_StopWatch`)."""
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
@@ -581,10 +666,11 @@ def run_node(
 
     A node that refuses to start (its constructor raised one of those errors) has sent
     nothing and holds nothing to save: on the process's main thread the process then ends
-    at once with its code (:func:`_refuse_to_start`), without rclpy's shutdown and the
+    at once with its code (:func:`_end_process`), without rclpy's shutdown and the
     middleware's teardown, which has been seen to block when many processes of a domain start
     and stop together (twice in the test suite's runs: the FATAL line printed, the process
-    still there 90 s later).
+    still there 90 s later). A node that started and is stopping is held to
+    :data:`STOP_DEADLINE_S` by :class:`_StopWatch`, which saves its work first.
     """
     prefix = f"[FATAL] {name}: " if name else "[FATAL] "
     # SIGINT / SIGTERM set a flag that the spin loop reads between callbacks, so a stop never
@@ -608,11 +694,14 @@ def run_node(
         return 2
     previous = ({s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
                 if own_signals else {})
+    watch = _StopWatch(f"[WARN] {name}: " if name else "[WARN] ") if own_signals else None
     node: Node | None = None
     executor: Executor | None = None
     code = 0
     try:
         node = factory()
+        if watch is not None:
+            watch.node = node
         for line in undeclared_parameters(node):
             node.get_logger().warning(line)
         executor = node_executor(node)
@@ -649,18 +738,25 @@ def run_node(
         code = 2
     finally:
         if node is None and code != 0 and own_signals:  # the node refused to start
-            _refuse_to_start(code)
+            _end_process(code)
+        if watch is not None:
+            watch.stopping(code)
         if executor is not None:  # first, so no callback runs on as the node is destroyed
             try:
                 executor.shutdown(timeout_sec=CALLBACK_DRAIN_S)
             except KeyboardInterrupt:  # a second Ctrl-C: stop at once
                 pass
         if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
+            if watch is not None:
+                watch.close_node()
+            else:
+                close = getattr(node, "close", None)
+                if callable(close):
+                    close()
             node.destroy_node()
         rclpy.try_shutdown()
+        if watch is not None:
+            watch.finish()
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code

@@ -42,7 +42,9 @@ from chair_perception.errors import ChairPerceptionError, ConfigError
 from chair_perception.io.tf_names import TF_TOPIC, TF_TYPE
 
 PACKAGE_CONFIG = Path(__file__).resolve().parents[2] / "config"
-_STOP_GRACE_S = 10.0
+#: How long the nodes have to stop on SIGINT before SIGTERM: longer than a node's own stop
+#: deadline (``nodes.common.STOP_DEADLINE_S``), after which it ends itself.
+_STOP_GRACE_S = 15.0
 #: With --bag: the longest the player waits for the nodes to subscribe before it plays.
 BAG_WAIT_S = 120.0
 _DRAIN_S = 3.0
