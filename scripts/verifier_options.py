@@ -13,6 +13,13 @@ verifier and the chair map for the shipped files and every option: the same figu
         --option looser=looser.yaml --seed-sets 0 --jobs 2
 
 An option that changes any other node's parameters is refused (use ``compare_options.py``).
+
+``--oracle TYPE[,TYPE...]`` is a diagnostic, not an option: every option then runs with the
+named part types' estimates replaced, frame by frame, by the ground truth's boxes of that
+type (on any furniture: a table's legs too) that the frame's occupied voxels show (at least
+``--oracle-min-voxels`` inside the box grown by 2 cm), each with probability 1 and a 3 cm
+position spread. What a perfect part filter of those types would give the verifier: the
+recall it leaves to the other filters and the checks.
 The cache is made again when a recording is newer than its file, and when the
 preprocessor's or the part filters' parameters or models are not those it was made with
 (their fingerprint is kept in the file).
@@ -142,10 +149,49 @@ def record(job: tuple[str, int, str, str]) -> str:
     return out
 
 
-def replay(job: tuple[str, list[str], int, str, str, str | None]) -> tuple[str, int, Any]:
+def oracle_parts(truth: Any, stamp_s: float, part_type: str, occupied: Any,
+                 max_parts: int, min_voxels: int) -> Any:
+    """The ground truth's boxes of ``part_type`` at the frame nearest ``stamp_s``, in odom,
+    that hold at least ``min_voxels`` of ``occupied`` (V, 3) (the box grown by 2 cm a side),
+    as the ``PartEstimates`` a perfect filter would publish (see the module's text)."""
+    from chair_perception.core.parts import PartEstimates
+
+    frame = truth.frame_at(stamp_s)
+    T = frame.T_odom_world
+    turn = float(np.arctan2(T[1, 0], T[0, 0]))
+    rows = []
+    for obj in truth.objects:
+        for p in obj.parts:
+            if p.part_type != part_type:
+                continue
+            c = T[:3, :3] @ p.center_m + T[:3, 3]
+            yaw = p.yaw_rad + turn
+            d = occupied - c[None, :]
+            u = np.cos(yaw) * d[:, 0] + np.sin(yaw) * d[:, 1]
+            v = -np.sin(yaw) * d[:, 0] + np.cos(yaw) * d[:, 1]
+            half = 0.5 * np.asarray(p.size_m) + 0.02
+            inside = (np.abs(u) <= half[0]) & (np.abs(v) <= half[1]) & (
+                np.abs(d[:, 2]) <= half[2])
+            if int(np.count_nonzero(inside)) >= min_voxels:
+                rows.append((c, np.asarray(p.size_m, dtype=np.float64), yaw))
+    n = len(rows)
+    counts = np.zeros(max_parts + 1)
+    counts[min(n, max_parts)] = 1.0
+    return PartEstimates(
+        part_type, float(stamp_s),
+        np.array([r[0] for r in rows]).reshape(n, 3),
+        np.array([r[1] for r in rows]).reshape(n, 3),
+        np.array([r[2] for r in rows], dtype=np.float64),
+        np.ones(n), np.full((n, 3), 0.03), counts)
+
+
+def replay(job: tuple[str, list[str], int, str, str, str | None, tuple[str, ...], int]
+           ) -> tuple[str, int, Any]:
     """(option, seed set, the recording's SceneScore): the verifier and the chair map of the
     option's files over the cached frames of one recording; its detect lines are written to
-    ``DIR/<option>/<seed set>/<folder>+<recording>.jsonl`` when a DIR is given."""
+    ``DIR/<option>/<seed set>/<folder>+<recording>.jsonl`` when a DIR is given. The part
+    types of ``job[6]`` come from the ground truth (:func:`oracle_parts`, ``job[7]`` the
+    voxels a box needs)."""
     from chair_perception.core.chair_map import ChairMap, verify_stamp
     from chair_perception.core.ground_truth import load_ground_truth
     from chair_perception.core.parts import PartEstimates
@@ -154,8 +200,9 @@ def replay(job: tuple[str, list[str], int, str, str, str | None]) -> tuple[str, 
     from chair_perception.tools.detect import frame_to_json
     from chair_perception.tools.evaluate import evaluate_scene
 
-    name, files, seed_set, bag, cached, out_dir = job
+    name, files, seed_set, bag, cached, out_dir, oracle, oracle_min_voxels = job
     cfg = configure(files, seed_set)
+    truth = load_ground_truth(bag)
     verifier = StructureVerifier(cfg.verifier, load_shape_model(cfg.verifier))
     chair_map = ChairMap(cfg.chair_map)
     with np.load(cached) as npz:
@@ -173,6 +220,9 @@ def replay(job: tuple[str, list[str], int, str, str, str | None]) -> tuple[str, 
                                      z[f"{t}/count_probabilities"][k])
         a, b = (occ_end[k - 1] if k else 0), occ_end[k]
         occupied = z["occupied"][a:b].astype(np.float64)
+        for t in oracle:
+            m = len(z[f"{t}/count_probabilities"][k]) - 1
+            parts[t] = oracle_parts(truth, float(stamp), t, occupied, m, oracle_min_voxels)
         pose = None if np.isnan(z["poses"][k]).any() else z["poses"][k]
         if z["resets"][k]:
             chair_map.reset()
@@ -183,7 +233,7 @@ def replay(job: tuple[str, list[str], int, str, str, str | None]) -> tuple[str, 
                                                {})))
     if out_dir is not None:
         write_detections(out_dir, name, seed_set, bag, lines)
-    return name, seed_set, evaluate_scene(Path(bag).name, lines, load_ground_truth(bag))
+    return name, seed_set, evaluate_scene(Path(bag).name, lines, truth)
 
 
 def check_verifier_only(files: list[str]) -> None:
@@ -204,7 +254,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--detections", type=Path, default=None, metavar="DIR",
                     help="keep each run's detect lines in DIR/<option>/<seed set>/")
+    ap.add_argument("--oracle", default="", metavar="TYPE[,TYPE]",
+                    help="diagnostic: these part types' estimates from the ground truth")
+    ap.add_argument("--oracle-min-voxels", type=int, default=3,
+                    help="occupied voxels a true box needs to be given (default 3)")
     args = ap.parse_args(argv)
+    oracle = tuple(t for t in args.oracle.split(",") if t)
     try:
         for _, files in args.option:
             check_verifier_only(files)
@@ -225,8 +280,8 @@ def main(argv: list[str] | None = None) -> int:
                 todo.append((b, s, str(out), fingerprint))
     runs = [(SHIPPED, []), *args.option]
     out_dir = None if args.detections is None else str(args.detections)
-    tasks = [(n, f, s, b, str(cache_path(args.cache, s, b)), out_dir)
-             for n, f in runs for s in args.seed_sets for b in bags]
+    tasks = [(n, f, s, b, str(cache_path(args.cache, s, b)), out_dir, oracle,
+              args.oracle_min_voxels) for n, f in runs for s in args.seed_sets for b in bags]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         list(pool.map(record, todo))
         results = list(pool.map(replay, tasks))

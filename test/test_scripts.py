@@ -259,3 +259,28 @@ def test_head_mounted_re_expresses_the_mount_through_a_joint(tmp_path):
     assert before.source == "tf_static" and after.source == "tf"
     assert after.xyz == before.xyz and after.rpy == before.rpy
     assert head_mounted.main([str(BAG), str(tmp_path / "h2")]) == 2  # no mount to move
+
+
+def test_the_oracle_gives_the_true_boxes_the_voxels_show():
+    """verifier_options --oracle: a true part is given (in odom, probability 1) exactly when
+    enough of the frame's voxels lie in its box."""
+    import numpy as np
+
+    from chair_perception.core.ground_truth import load_ground_truth
+
+    mod = _load_script("verifier_options")
+    truth = load_ground_truth(BAG)
+    frame = truth.frames[10]
+    T = frame.T_odom_world
+    legs = [p for o in truth.objects for p in o.parts if p.part_type == "leg"]
+    assert len(legs) >= 4
+    centres = np.array([T[:3, :3] @ p.center_m + T[:3, 3] for p in legs])
+    # Three voxels in the first two legs' boxes, two in the third's, none in the others'.
+    occupied = np.concatenate([np.repeat(centres[:2], 3, axis=0), np.repeat(centres[2:3], 2,
+                                                                           axis=0)])
+    est = mod.oracle_parts(truth, frame.stamp_s, "leg", occupied, 5, 3)
+    assert len(est) == 2
+    assert np.allclose(np.sort(est.centers_m, axis=0), np.sort(centres[:2], axis=0))
+    assert np.all(est.probabilities == 1.0) and est.count_probabilities[2] == 1.0
+    assert len(mod.oracle_parts(truth, frame.stamp_s, "leg", occupied, 5, 2)) == 3
+    assert len(mod.oracle_parts(truth, frame.stamp_s, "leg", np.zeros((0, 3)), 5, 3)) == 0
