@@ -165,3 +165,27 @@ def test_a_tilted_back_is_labelled_as_a_box_of_its_width_not_of_its_depth():
     leg = as_filter_box(np.array([[1.0, 0.0, 0.2, 0.05, 0.03, 0.4, 0.3]]),
                         load_filter_config("leg", _config_dir()))[0]
     np.testing.assert_allclose(leg[3:], [0.05, 0.03, 0.4, 0.0])
+
+
+def test_far_parts_give_more_positive_boxes_only_beyond_the_range():
+    """`train --far-positives N`: a seen part farther than the range gives N times the
+    positive boxes; nearer parts as many as before."""
+    from chair_perception.core.features import FeatureSpec
+    from chair_perception.tools.train import FarPositives, RunSpec, frame_samples, run_frames
+
+    frames = run_frames(RunSpec("single_chair", 0, "train"), 1, 2.0)
+    assert frames
+    frame, objects, xy = frames[0]
+    cfg = load_filter_config("leg", _config_dir())
+    spec = FeatureSpec()
+
+    def positives(far):
+        _, y = frame_samples(frame, objects, cfg, spec, np.random.default_rng(0),
+                             camera_xy=xy, far=far)
+        return int(y.sum())
+
+    alike = positives(None)
+    assert alike > 0
+    assert positives(FarPositives(3, range_m=100.0)) == alike  # no part that far
+    assert positives(FarPositives(1, range_m=0.0)) == alike
+    assert positives(FarPositives(3, range_m=0.0)) >= 2.5 * alike

@@ -244,8 +244,13 @@ class _ConstantScore:
 def frame_samples(frame: VoxelFrame, objects: Any, cfg: PartFilterConfig, spec: FeatureSpec,
                   rng: np.random.Generator, *, n_jitter: int = 8, n_near: int | None = None,
                   n_proposal: int = 48, n_random: int = 24, n_empty: int = 6,
-                  min_part_voxels: int = 3) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Features (B, F) and labels (B,) in {0, 1} of labelled boxes of one frame."""
+                  min_part_voxels: int = 3, camera_xy: NDArray[np.float64] | None = None,
+                  far: FarPositives | None = None,
+                  ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Features (B, F) and labels (B,) in {0, 1} of labelled boxes of one frame. With
+    ``camera_xy`` (the camera's horizontal position, the frame's coordinates) and ``far``, a
+    seen part farther than ``far.range_m`` gives ``far.factor`` times ``n_jitter`` positive
+    boxes."""
     rule = RULES.get(cfg.part_type, RULES["leg"])
     if n_near is None:
         n_near = rule.near_misses
@@ -256,7 +261,13 @@ def frame_samples(frame: VoxelFrame, objects: Any, cfg: PartFilterConfig, spec: 
     pos_parts = as_filter_box(chair, cfg)
     ign_parts = as_filter_box(other, cfg) if len(other) else other
     seen = pos_parts[visible]
-    boxes = [_jitter(seen, n_jitter, rule, cfg, rng),
+    positives = _jitter(seen, n_jitter, rule, cfg, rng)
+    if far is not None and far.factor > 1 and camera_xy is not None and len(seen):
+        distant = seen[np.hypot(*(seen[:, 0:2] - np.asarray(camera_xy)[None, 0:2]).T)
+                       > far.range_m]
+        positives = np.concatenate(
+            [positives, _jitter(distant, (far.factor - 1) * n_jitter, rule, cfg, rng)])
+    boxes = [positives,
              _jitter(seen, n_near, rule, cfg, rng,
                      shift_xy=(rule.neg_xy_m, 2.5 * rule.neg_xy_m))]
     if cfg.has_yaw and rule.yaw_neg_rad is not None and len(seen):
@@ -294,6 +305,15 @@ def frame_samples(frame: VoxelFrame, objects: Any, cfg: PartFilterConfig, spec: 
 
 
 # --------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True)
+class FarPositives:
+    """More positive boxes at far parts (``train --far-positives``): a seen part farther than
+    ``range_m`` from the camera gives ``factor`` times the positives of a near one."""
+
+    factor: int = 1
+    range_m: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -383,8 +403,10 @@ def run_preprocessor(run: RunSpec, preprocessor: PreprocessorConfig | None
 
 
 def run_frames(run: RunSpec, windows: int, duration_s: float,
-               preprocessor: PreprocessorConfig | None = None) -> list[tuple[VoxelFrame, Any]]:
-    """Voxel frames (world frame, true poses) of ``windows`` windows spread over one run."""
+               preprocessor: PreprocessorConfig | None = None
+               ) -> list[tuple[VoxelFrame, Any, NDArray[np.float64]]]:
+    """Voxel frames (world frame, true poses) of ``windows`` windows spread over one run,
+    each with the run's objects and the robot's horizontal position at its last cloud."""
     from chair_perception.core.preprocess import Preprocessor
     from chair_perception.core.simulation import SimConfig, Simulator
 
@@ -399,20 +421,23 @@ def run_frames(run: RunSpec, windows: int, duration_s: float,
     for s in starts:
         pre.reset()
         frame = None
+        xy = np.zeros(2)
         for j in range(s, min(s + k, n)):
             f = sim.frame(int(j))
             frame = pre.process(f.points_optical, f.true_T_world_base, f.stamp_s)
+            xy = np.asarray(f.true_T_world_base, dtype=np.float64)[0:2, 3].copy()
         if frame is not None and len(frame):
-            out.append((frame, sim.objects))
+            out.append((frame, sim.objects, xy))
     return out
 
 
 def collect(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
             specs: dict[str, FeatureSpec], windows: int, duration_s: float, seed: int, log: Any,
-            preprocessor: PreprocessorConfig | None = None,
+            preprocessor: PreprocessorConfig | None = None, far: FarPositives | None = None,
             ) -> dict[str, list[tuple[NDArray[np.float64], NDArray[np.int64]]]]:
     """Per part type, per run: (features, labels); voxels made by ``preprocessor`` (default:
-    the defaults) at each run's mount."""
+    the defaults) at each run's mount; ``far``: more positives at far parts
+    (:func:`frame_samples`)."""
     data: dict[str, list[tuple[NDArray[np.float64], NDArray[np.int64]]]] = {t: [] for t in cfgs}
     for r, run in enumerate(runs):
         t0 = time.perf_counter()
@@ -420,8 +445,8 @@ def collect(runs: list[RunSpec], cfgs: dict[str, PartFilterConfig],
         rng = np.random.default_rng([seed, run.seed])
         for t, cfg in cfgs.items():
             xs, ys = [], []
-            for frame, objects in frames:
-                x, y = frame_samples(frame, objects, cfg, specs[t], rng)
+            for frame, objects, xy in frames:
+                x, y = frame_samples(frame, objects, cfg, specs[t], rng, camera_xy=xy, far=far)
                 xs.append(x)
                 ys.append(y)
             nf = len(feature_names(specs[t]))
@@ -746,6 +771,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="shrinkage of each tree")
     parser.add_argument("--windows", type=int, default=None,
                         help="voxel frames a run (default 12, quick 5)")
+    parser.add_argument("--far-positives", type=int, default=1, metavar="N",
+                        help="a seen part farther than --far-range from the camera gives N "
+                             "times the positive boxes of a near one (default 1: alike)")
+    parser.add_argument("--far-range", type=float, default=3.0, metavar="M",
+                        help="the range of --far-positives, metres (default 3)")
     parser.add_argument("--mine-rounds", type=int, default=1,
                         help="rounds of hard-negative mining (run the filters on training "
                              "runs, add the false parts they hold as negatives, retrain)")
@@ -816,6 +846,10 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"train: {exc}", file=sys.stderr)
         return 2
+    if args.far_positives < 1 or not (math.isfinite(args.far_range) and args.far_range > 0):
+        print(f"train: --far-positives must be >= 1 and --far-range > 0, got "
+              f"{args.far_positives} and {args.far_range}", file=sys.stderr)
+        return 2
     windows = args.windows or (5 if args.quick else 12)
     duration = 12.0 if args.quick else 20.0
     train_runs, eval_runs = plan_runs(args.quick)
@@ -838,7 +872,7 @@ def run(args: argparse.Namespace) -> int:
         log(f"train: {len(train_runs)} training runs (train designs), {len(eval_runs)} "
             "evaluation runs (held-out designs)")
         train_data = collect(train_runs, cfgs, specs, windows, duration, args.seed, log,
-                             preprocessor)
+                             preprocessor, FarPositives(args.far_positives, args.far_range))
         eval_data = collect(eval_runs, cfgs, specs, windows, duration, args.seed + 1, log,
                             preprocessor)
         if cache is not None:
@@ -856,6 +890,7 @@ def run(args: argparse.Namespace) -> int:
         "train_runs": [r.__dict__ for r in train_runs],
         "eval_runs": [r.__dict__ for r in eval_runs],
         "feature_specs": {t: specs[t].to_mapping() for t in types}, "seed": args.seed,
+        "far_positives": args.far_positives, "far_range_m": args.far_range,
         "quick": bool(args.quick),
     }
     models: dict[str, PartClassifier] = {}
