@@ -120,7 +120,8 @@ def test_train_makes_its_voxels_with_the_parameter_files_and_params(tmp_path, mo
 
     seen: dict[str, object] = {}
 
-    def fake_collect(runs, cfgs, specs, windows, duration_s, seed, log, preprocessor=None):
+    def fake_collect(runs, cfgs, specs, windows, duration_s, seed, log, preprocessor=None,
+                     far=None):
         seen.setdefault("collect", []).append(preprocessor)
         seen["cfgs"] = cfgs
         raise SystemExit(0)  # stop before fitting

@@ -872,7 +872,7 @@ def run(args: argparse.Namespace) -> int:
         log(f"train: {len(train_runs)} training runs (train designs), {len(eval_runs)} "
             "evaluation runs (held-out designs)")
         train_data = collect(train_runs, cfgs, specs, windows, duration, args.seed, log,
-                             preprocessor, FarPositives(args.far_positives, args.far_range))
+                             preprocessor, far=FarPositives(args.far_positives, args.far_range))
         eval_data = collect(eval_runs, cfgs, specs, windows, duration, args.seed + 1, log,
                             preprocessor)
         if cache is not None:
