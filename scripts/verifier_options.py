@@ -13,16 +13,17 @@ verifier and the chair map for the shipped files and every option: the same figu
         --option looser=looser.yaml --seed-sets 0 --jobs 2
 
 An option that changes any other node's parameters is refused (use ``compare_options.py``).
+The cache is made again when a recording is newer than its file, and when the
+preprocessor's or the part filters' parameters or models are not those it was made with
+(their fingerprint is kept in the file).
 
 ``--oracle TYPE[,TYPE...]`` is a diagnostic, not an option: every option then runs with the
 named part types' estimates replaced, frame by frame, by the ground truth's boxes of that
 type (on any furniture: a table's legs too) that the frame's occupied voxels show (at least
 ``--oracle-min-voxels`` inside the box grown by 2 cm), each with probability 1 and a 3 cm
 position spread. What a perfect part filter of those types would give the verifier: the
-recall it leaves to the other filters and the checks.
-The cache is made again when a recording is newer than its file, and when the
-preprocessor's or the part filters' parameters or models are not those it was made with
-(their fingerprint is kept in the file).
+recall it leaves to the other filters and the checks. It needs part boxes in the ground
+truth (the simulator's own scenes; not the furniture models' rooms).
 """
 
 from __future__ import annotations
@@ -259,7 +260,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--oracle-min-voxels", type=int, default=3,
                     help="occupied voxels a true box needs to be given (default 3)")
     args = ap.parse_args(argv)
-    oracle = tuple(t for t in args.oracle.split(",") if t)
+    oracle = tuple(t.strip() for t in args.oracle.split(",") if t.strip())
+    known = configure([], 0).part_types
+    if any(t not in known for t in oracle) or args.oracle_min_voxels < 1:
+        print(f"verifier_options: --oracle takes part types of {', '.join(known)} and "
+              f"--oracle-min-voxels >= 1; got {args.oracle!r} and {args.oracle_min_voxels}",
+              file=sys.stderr)
+        return 2
     try:
         for _, files in args.option:
             check_verifier_only(files)

@@ -284,3 +284,5 @@ def test_the_oracle_gives_the_true_boxes_the_voxels_show():
     assert np.all(est.probabilities == 1.0) and est.count_probabilities[2] == 1.0
     assert len(mod.oracle_parts(truth, frame.stamp_s, "leg", occupied, 5, 2)) == 3
     assert len(mod.oracle_parts(truth, frame.stamp_s, "leg", np.zeros((0, 3)), 5, 3)) == 0
+    # An unknown type is refused before anything runs.
+    assert mod.main([str(BAG), "--cache", "unused", "--oracle", "bak"]) == 2
