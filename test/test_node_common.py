@@ -307,27 +307,35 @@ HELD_UP = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("where", ["teardown", "callback"])
-def test_a_stop_held_up_in_the_runtime_ends_after_the_deadline_with_the_node_closed(where):
-    """Whether the middleware's teardown never returns or a callback never does (so the spin
-    loop never reads the stop flag), a SIGINT still ends the process: after the stop
-    deadline it says where each thread is, runs close() once and exits with 0."""
+def _stop_held_up(where: str) -> tuple[int, str, str]:
     import signal
-    import time
 
     proc = subprocess.Popen([sys.executable, "-c", HELD_UP, where], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     assert proc.stdout.readline().strip() == "running"
-    t0 = time.monotonic()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    waited = time.monotonic() - t0
-    assert proc.returncode == 0, err
+    return proc.returncode, out, err
+
+
+def test_a_callback_that_never_returns_ends_after_the_deadline_with_the_node_closed():
+    """A callback that never returns, so the spin loop never reads the stop flag: after the
+    stop deadline the process says where each thread is, runs close() once and exits 0."""
+    code, out, err = _stop_held_up("callback")
+    assert code == 0, err
     assert out.split() == ["closed"], out
     assert "[WARN] held_up: did not stop within 2 s" in err, err
     assert "most recent call first" in err, err  # faulthandler's dump of the threads
-    assert waited >= 2.0
+
+
+def test_a_node_process_ends_without_the_middleware_teardown():
+    """The teardown (here never returning, as the middleware's once did) is not run by a
+    node process: it closes its node and ends at once, with nothing held to the deadline."""
+    code, out, err = _stop_held_up("teardown")
+    assert code == 0, err
+    assert out.split() == ["closed"], out
+    assert "did not stop" not in err and "most recent call first" not in err, err
 
 
 def test_a_clean_stop_says_nothing_of_the_deadline():

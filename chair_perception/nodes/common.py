@@ -557,30 +557,33 @@ class _StopWatch:
     """Ends a stopping process that its runtime holds up, once the node's work is saved.
 
     A stop (Ctrl-C, SIGTERM, the node's end) takes well under a second: the spin loop ends,
-    the executor drains, the node's ``close()`` saves what it holds, the middleware is torn
-    down. In the test suite's runs a part filter was once still there 10 s after SIGINT. A
-    Python signal handler runs only when the main thread is back in Python, so a thread held
-    in the middleware never sees it; the signal's byte on the wakeup fd
-    (``signal.set_wakeup_fd``), written by the interpreter's C handler, reaches this thread
-    whatever the main thread does. From the signal, or from :meth:`stopping`, it waits
-    :data:`STOP_DEADLINE_S`; if the process is still there it prints where each thread is
-    (``faulthandler``), runs the node's ``close()`` if that has not run (waits for it if it
-    runs), and ends the process with the stop's code (``os._exit``), as
-    :func:`_end_process` does.
+    the executor drains, the node's ``close()`` saves what it holds, and the process ends
+    (:func:`run_node`). In the test suite's runs a part filter was still there 10 s and more
+    after SIGINT, three times in the orderly teardown this replaced, printing nothing: a
+    thread held in the middleware with the GIL (the events executor unsetting its event
+    callbacks while a Fast DDS thread reports lost samples takes the same two locks the other
+    way round, a known lock-order inversion of rmw_fastrtps). A Python signal handler runs
+    only when the main thread is back in Python, so a thread held in the middleware never
+    sees it; the signal's byte on the wakeup fd (``signal.set_wakeup_fd``), written by the
+    interpreter's C handler, reaches this thread whatever the main thread does (as long as
+    the GIL is free: held, only faulthandler's C watchdog runs, see :func:`run_node`). From
+    the signal, or from :meth:`stopping`, it waits :data:`STOP_DEADLINE_S`; if the process
+    is still there it prints where each thread is (``faulthandler``), runs the node's
+    ``close()`` if that has not run (waits for it if it runs), and ends the process with the
+    stop's code (``os._exit``), as :func:`_end_process` does.
     """
 
     def __init__(self, prefix: str, deadline_s: float | None = None) -> None:
         self._prefix = prefix
         self._deadline_s = STOP_DEADLINE_S if deadline_s is None else deadline_s
         self._stopping = threading.Event()
-        self._done = threading.Event()
         self._close_lock = threading.Lock()
         self._closed = False
         self.node: Node | None = None
         self.code = 0
         self._read_fd, self._write_fd = os.pipe()
         os.set_blocking(self._write_fd, False)
-        self._previous_fd = signal.set_wakeup_fd(self._write_fd, warn_on_full_buffer=False)
+        signal.set_wakeup_fd(self._write_fd, warn_on_full_buffer=False)
         self._thread = threading.Thread(target=self._watch, name="stop-watch", daemon=True)
         self._thread.start()
 
@@ -599,29 +602,14 @@ class _StopWatch:
             if callable(close):
                 close()
 
-    def finish(self) -> None:
-        """The process ends on its own: nothing more to watch."""
-        self._done.set()
-        signal.set_wakeup_fd(self._previous_fd)
-        for fd in (self._write_fd, self._read_fd):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
     def _watch(self) -> None:
         while not self._stopping.is_set():
-            try:
-                ready, _, _ = select.select([self._read_fd], [], [], 0.5)
-                if ready and any(b in (signal.SIGINT, signal.SIGTERM)
-                                 for b in os.read(self._read_fd, 64)):
-                    break  # a stop: the Python handler sets the stop flag when it can
-            except (OSError, ValueError):  # the fds closed by finish()
-                return
-            if self._done.is_set():
-                return
-        if self._done.wait(self._deadline_s):
-            return
+            ready, _, _ = select.select([self._read_fd], [], [], 0.5)
+            if ready and any(b in (signal.SIGINT, signal.SIGTERM)
+                             for b in os.read(self._read_fd, 64)):
+                break  # a stop: the Python handler sets the stop flag when it can
+        # The process ends before this (run_node) unless something holds it up.
+        time.sleep(self._deadline_s)
         print(f"{self._prefix}did not stop within {self._deadline_s:g} s; where each thread "
               "is:", file=sys.stderr, flush=True)
         faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
@@ -669,8 +657,12 @@ def run_node(
     at once with its code (:func:`_end_process`), without rclpy's shutdown and the
     middleware's teardown, which has been seen to block when many processes of a domain start
     and stop together (twice in the test suite's runs: the FATAL line printed, the process
-    still there 90 s later). A node that started and is stopping is held to
-    :data:`STOP_DEADLINE_S` by :class:`_StopWatch`, which saves its work first.
+    still there 90 s later). A node process that started ends the same way once its node
+    has closed: its executor drained (two threads) and ``close()`` run, without the
+    middleware's teardown, which has deadlocked (see :class:`_StopWatch`); a stop is held to
+    :data:`STOP_DEADLINE_S` by :class:`_StopWatch`, which saves the node's work first, and
+    the drain by faulthandler's watchdog (a dump of every thread, exit code 1). A node run on
+    another thread (tests) is torn down in order: executor, ``close()``, node, context.
     """
     prefix = f"[FATAL] {name}: " if name else "[FATAL] "
     # SIGINT / SIGTERM set a flag that the spin loop reads between callbacks, so a stop never
@@ -737,15 +729,25 @@ def run_node(
         print(f"{prefix}{text}", file=sys.stderr, flush=True)
         code = 2
     finally:
+        failing = sys.exc_info()[0] is not None  # an error not handled above propagates
         if node is None and code != 0 and own_signals:  # the node refused to start
             _end_process(code)
         if watch is not None:
             watch.stopping(code)
-        if executor is not None:  # first, so no callback runs on as the node is destroyed
+            # A thread that waits inside rclpy or the middleware while holding the GIL stops
+            # every Python thread, _StopWatch's too; faulthandler's watchdog is a C thread.
+            faulthandler.dump_traceback_later(STOP_DEADLINE_S, exit=True)
+        # First, so no callback runs on as the node closes. A node process on one thread has
+        # none running once its spin loop has ended, and its executor is not shut down: the
+        # events executor's shutdown unsets the middleware's event callbacks, and that path
+        # can deadlock with a middleware thread reporting lost samples (see _StopWatch).
+        if executor is not None and (watch is None or isinstance(executor, ThreadedExecutor)):
             try:
                 executor.shutdown(timeout_sec=CALLBACK_DRAIN_S)
             except KeyboardInterrupt:  # a second Ctrl-C: stop at once
                 pass
+        if watch is not None:
+            faulthandler.cancel_dump_traceback_later()  # close() may take long: never cut
         if node is not None:
             if watch is not None:
                 watch.close_node()
@@ -753,10 +755,14 @@ def run_node(
                 close = getattr(node, "close", None)
                 if callable(close):
                     close()
+        if watch is not None and not failing:
+            # A node process ends here, its work saved, without the middleware's teardown
+            # (the operating system releases what the process holds; the other participants
+            # see it leave). A fault on its way out keeps the teardown and its traceback.
+            _end_process(code)
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        if watch is not None:
-            watch.finish()
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code
