@@ -559,10 +559,11 @@ class _StopWatch:
     A stop (Ctrl-C, SIGTERM, the node's end) takes well under a second: the spin loop ends,
     the executor drains, the node's ``close()`` saves what it holds, and the process ends
     (:func:`run_node`). In the test suite's runs a part filter was still there 10 s and more
-    after SIGINT, three times in the orderly teardown this replaced, printing nothing: a
-    thread held in the middleware with the GIL (the events executor unsetting its event
-    callbacks while a Fast DDS thread reports lost samples takes the same two locks the other
-    way round, a known lock-order inversion of rmw_fastrtps). A Python signal handler runs
+    after SIGINT, twice, printing nothing, the second time with this watchdog running and
+    never heard from: a thread held in the middleware with the GIL. A known lock-order
+    inversion of rmw_fastrtps fits it (the events executor unsetting its event callbacks
+    while a Fast DDS thread reports lost samples takes the same two locks the other way
+    round), so a node process no longer tears the middleware down. A Python signal handler runs
     only when the main thread is back in Python, so a thread held in the middleware never
     sees it; the signal's byte on the wakeup fd (``signal.set_wakeup_fd``), written by the
     interpreter's C handler, reaches this thread whatever the main thread does (as long as
