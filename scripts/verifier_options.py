@@ -155,26 +155,15 @@ def oracle_parts(truth: Any, stamp_s: float, part_type: str, occupied: Any,
     """The ground truth's boxes of ``part_type`` at the frame nearest ``stamp_s``, in odom,
     that hold at least ``min_voxels`` of ``occupied`` (V, 3) (the box grown by 2 cm a side),
     as the ``PartEstimates`` a perfect filter would publish (see the module's text)."""
+    from chair_perception.core.boxes import points_in_box
     from chair_perception.core.parts import PartEstimates
 
-    frame = truth.frame_at(stamp_s)
-    T = frame.T_odom_world
-    turn = float(np.arctan2(T[1, 0], T[0, 0]))
     rows = []
-    for obj in truth.objects:
-        for p in obj.parts:
-            if p.part_type != part_type:
-                continue
-            c = T[:3, :3] @ p.center_m + T[:3, 3]
-            yaw = p.yaw_rad + turn
-            d = occupied - c[None, :]
-            u = np.cos(yaw) * d[:, 0] + np.sin(yaw) * d[:, 1]
-            v = -np.sin(yaw) * d[:, 0] + np.cos(yaw) * d[:, 1]
-            half = 0.5 * np.asarray(p.size_m) + 0.02
-            inside = (np.abs(u) <= half[0]) & (np.abs(v) <= half[1]) & (
-                np.abs(d[:, 2]) <= half[2])
-            if int(np.count_nonzero(inside)) >= min_voxels:
-                rows.append((c, np.asarray(p.size_m, dtype=np.float64), yaw))
+    for obj in truth.objects_in_odom(truth.frame_at(stamp_s)):
+        for p in obj.parts_of(part_type):
+            grown = np.concatenate([p.center_m, p.size_m + 0.04, [p.yaw_rad]])
+            if int(np.count_nonzero(points_in_box(occupied, grown))) >= min_voxels:
+                rows.append((p.center_m, p.size_m, p.yaw_rad))
     n = len(rows)
     counts = np.zeros(max_parts + 1)
     counts[min(n, max_parts)] = 1.0

@@ -88,8 +88,8 @@ OUTPUT_QOS = QoSProfile(
 #: How long a stopping node waits for the callbacks running on its executor's threads.
 CALLBACK_DRAIN_S = 5.0
 #: How long a stop may take, from the signal (or the node's end) to the process's end, before
-#: :class:`_StopWatch` ends it; the drain, the node's ``close()`` and the middleware's
-#: teardown fit well inside. The launcher waits longer than this before it sends SIGTERM.
+#: :class:`_StopWatch` ends it; the drain and the node's ``close()`` fit well inside. The
+#: launcher waits longer than this before it sends SIGTERM.
 STOP_DEADLINE_S = 8.0
 
 
@@ -574,9 +574,9 @@ class _StopWatch:
     stop's code (``os._exit``), as :func:`_end_process` does.
     """
 
-    def __init__(self, prefix: str, deadline_s: float | None = None) -> None:
+    def __init__(self, prefix: str) -> None:
         self._prefix = prefix
-        self._deadline_s = STOP_DEADLINE_S if deadline_s is None else deadline_s
+        self._deadline_s = STOP_DEADLINE_S
         self._stopping = threading.Event()
         self._close_lock = threading.Lock()
         self._closed = False
@@ -585,8 +585,7 @@ class _StopWatch:
         self._read_fd, self._write_fd = os.pipe()
         os.set_blocking(self._write_fd, False)
         signal.set_wakeup_fd(self._write_fd, warn_on_full_buffer=False)
-        self._thread = threading.Thread(target=self._watch, name="stop-watch", daemon=True)
-        self._thread.start()
+        threading.Thread(target=self._watch, name="stop-watch", daemon=True).start()
 
     def stopping(self, code: int) -> None:
         """The main thread has begun to stop, with this exit code."""
@@ -599,9 +598,7 @@ class _StopWatch:
             if self._closed or self.node is None:
                 return
             self._closed = True
-            close = getattr(self.node, "close", None)
-            if callable(close):
-                close()
+            _close(self.node)
 
     def _watch(self) -> None:
         while not self._stopping.is_set():
@@ -619,6 +616,13 @@ class _StopWatch:
         except Exception as exc:  # its work cannot be saved; say so and end anyway
             print(f"{self._prefix}close() failed: {exc!r}", file=sys.stderr, flush=True)
         _end_process(self.code)
+
+
+def _close(node: Node) -> None:
+    """The node's ``close()``, if it has one."""
+    close = getattr(node, "close", None)
+    if callable(close):
+        close()
 
 
 def _end_process(code: int) -> None:
@@ -735,27 +739,27 @@ def run_node(
             _end_process(code)
         if watch is not None:
             watch.stopping(code)
-            # A thread that waits inside rclpy or the middleware while holding the GIL stops
-            # every Python thread, _StopWatch's too; faulthandler's watchdog is a C thread.
-            faulthandler.dump_traceback_later(STOP_DEADLINE_S, exit=True)
         # First, so no callback runs on as the node closes. A node process on one thread has
         # none running once its spin loop has ended, and its executor is not shut down: the
         # events executor's shutdown unsets the middleware's event callbacks, and that path
         # can deadlock with a middleware thread reporting lost samples (see _StopWatch).
         if executor is not None and (watch is None or isinstance(executor, ThreadedExecutor)):
+            if watch is not None:
+                # A thread that waits inside rclpy while holding the GIL stops every Python
+                # thread, _StopWatch's too; faulthandler's watchdog is a C thread.
+                faulthandler.dump_traceback_later(STOP_DEADLINE_S, exit=True)
             try:
                 executor.shutdown(timeout_sec=CALLBACK_DRAIN_S)
             except KeyboardInterrupt:  # a second Ctrl-C: stop at once
                 pass
-        if watch is not None:
-            faulthandler.cancel_dump_traceback_later()  # close() may take long: never cut
+            finally:
+                if watch is not None:
+                    faulthandler.cancel_dump_traceback_later()  # close() is never cut
         if node is not None:
             if watch is not None:
                 watch.close_node()
             else:
-                close = getattr(node, "close", None)
-                if callable(close):
-                    close()
+                _close(node)
         if watch is not None and not failing:
             # A node process ends here, its work saved, without the middleware's teardown
             # (the operating system releases what the process holds; the other participants

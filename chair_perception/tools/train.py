@@ -421,12 +421,11 @@ def run_frames(run: RunSpec, windows: int, duration_s: float,
     for s in starts:
         pre.reset()
         frame = None
-        xy = np.zeros(2)
         for j in range(s, min(s + k, n)):
             f = sim.frame(int(j))
             frame = pre.process(f.points_optical, f.true_T_world_base, f.stamp_s)
-            xy = np.asarray(f.true_T_world_base, dtype=np.float64)[0:2, 3].copy()
         if frame is not None and len(frame):
+            xy = np.asarray(f.true_T_world_base, dtype=np.float64)[0:2, 3].copy()
             out.append((frame, sim.objects, xy))
     return out
 
