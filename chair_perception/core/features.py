@@ -40,10 +40,13 @@ row only the span of columns that can fall in the turned box, tests each column 
 the oriented footprint, and walks the few voxels of that column. Where the index holds a
 64-bit word of occupied layers a column (:attr:`VoxelIndex.layer_masks`), a ring column's
 count and a footprint column's counts above and below the box are the set bits of its word
-in those layers, and a footprint column is walked only when it holds a voxel in the box's
-layers (the ring is most of a thin box's columns). A part filter indexes only the
-voxels its boxes can count (its type's height band, see
-:func:`chair_perception.core.particle_filter.feature_band_m`): same features, shorter walks.
+in those layers, and a footprint column is read only when it holds a voxel in the box's
+layers (the ring is most of a thin box's columns). With the voxels in grid order (k rising
+within a column, as the preprocessor gives them) each set bit is one voxel, in layer order,
+so a column's voxels in the box are one run, located from the word and added without
+a test a voxel. A part filter indexes only the voxels its boxes can count (its type's
+height band, see :func:`chair_perception.core.particle_filter.feature_band_m`): same
+features, shorter walks.
 Empty cells are counted analytically (columns inside × cells per column), so the cost of a box
 grows with its footprint columns and the voxels it holds, not with its empty volume. The same
 kernel serves axis-aligned boxes (legs) and boxes turned about z (seats, backs). Large boxes
@@ -406,6 +409,31 @@ def _walk_column(out: NDArray[np.float64], b: int, col_start: NDArray[np.int32],
 
 
 @numba.njit(cache=True, inline="always")
+def _add_run(out: NDArray[np.float64], b: int, k_sorted: NDArray[np.int32],
+             bins: NDArray[np.int32], n_bins: int, m0: int, m1: int, u: float, v: float,
+             dz: float, cz: float, sums: _Sums) -> _Sums:
+    """Adds voxels ``m0`` … ``m1`` − 1 of a footprint column at (u, v), all of them in box
+    ``b``'s layers (found from the column's layer word): what :func:`_walk_column` adds
+    for them, in the same order, without a test a voxel."""
+    su, sv, sw, suu, svv, sww, suv, slin, spla = sums
+    for n in range(m0, m1):
+        out[b, bins[n, 0]] += 1.0
+        out[b, n_bins + bins[n, 1]] += 1.0
+        out[b, 2 * n_bins + bins[n, 2]] += 1.0
+        slin += bins[n, 0] + 0.5
+        spla += bins[n, 1] + 0.5
+        w = (k_sorted[n] + 0.5) * dz - cz
+        su += u
+        sv += v
+        sw += w
+        suu += u * u
+        svv += v * v
+        sww += w * w
+        suv += u * v
+    return (su, sv, sw, suu, svv, sww, suv, slin, spla)
+
+
+@numba.njit(cache=True, inline="always")
 def _write_features(out: NDArray[np.float64], b: int, n_bins: int,
                     counts: tuple[int, int, int, int], sums: _Sums, ncol_in: int,
                     ncol_hit: int, ncol_shell: int, nk: int, nka: int, nkb: int,
@@ -516,6 +544,7 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
         box_bits = _layer_bits(k0, k1, k_base)
         above_bits = _layer_bits(ka0, ka1, k_base)
         below_bits = _layer_bits(kb0, kb1, k_base)
+        lower_bits = _layer_bits(k_base, k0 - 1, k_base)
         nk = max(0, k1 - k0 + 1)
         nka = max(0, ka1 - ka0 + 1)
         nkb = max(0, kb1 - kb0 + 1)
@@ -557,7 +586,19 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                         continue
                     counts = (occ, side, above + _popcount(word & above_bits),
                               below + _popcount(word & below_bits))
-                    if (word & box_bits) == 0:
+                    in_box = word & box_bits
+                    if in_box == 0:
+                        continue
+                    if k_ascending:
+                        # One voxel a set bit, in layer order: those of the box's layers
+                        # follow the ones under them.
+                        m0 = col_start[col] + _popcount(word & lower_bits)
+                        run = _popcount(in_box)
+                        sums = _add_run(out, b, k_sorted, bins, n_bins, m0, m0 + run, u, v,
+                                        dz, cz, sums)
+                        occ, side, above, below = counts
+                        counts = (occ + run, side, above, below)
+                        ncol_hit += 1
                         continue
                     hit, counts, sums = _walk_column(
                         out, b, col_start, k_sorted, bins, n_bins, col, True, u, v,
@@ -597,6 +638,7 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
         box_bits = _layer_bits(k0, k1, k_base)
         above_bits = _layer_bits(ka0, ka1, k_base)
         below_bits = _layer_bits(kb0, kb1, k_base)
+        lower_bits = _layer_bits(k_base, k0 - 1, k_base)
         nk = max(0, k1 - k0 + 1)
         nka = max(0, ka1 - ka0 + 1)
         nkb = max(0, kb1 - kb0 + 1)
@@ -638,7 +680,17 @@ def _box_features_sampled_kernel(boxes: NDArray[np.float64], voxel_size: NDArray
                             continue
                         counts = (occ, side, above + _popcount(word & above_bits),
                                   below + _popcount(word & below_bits))
-                        if (word & box_bits) == 0:
+                        in_box = word & box_bits
+                        if in_box == 0:
+                            continue
+                        if k_ascending:
+                            m0 = col_start[col] + _popcount(word & lower_bits)
+                            run = _popcount(in_box)
+                            sums = _add_run(out, b, k_sorted, bins, n_bins, m0, m0 + run, u,
+                                            v, dz, cz, sums)
+                            occ, side, above, below = counts
+                            counts = (occ + run, side, above, below)
+                            ncol_hit += 1
                             continue
                         hit, counts, sums = _walk_column(
                             out, b, col_start, k_sorted, bins, n_bins, col, True, u, v,

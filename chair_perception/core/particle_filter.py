@@ -598,14 +598,18 @@ def _centre_on_voxels(boxes: NDArray[np.float64], points: NDArray[np.float64], r
                 row = (i - i0) * nj - j0
                 for v in range(col_start[row + ja], col_start[row + jb + 1]):
                     dx_v, dy_v = points[v, 0] - x, points[v, 1] - y
-                    if dx_v * dx_v + dy_v * dy_v <= r2 and abs(points[v, 2] - z) <= half_height:
-                        sx += dx_v
-                        sy += dy_v
-                        sz += points[v, 2] - z
-                        sxx += dx_v * dx_v
-                        syy += dy_v * dy_v
-                        sxy += dx_v * dy_v
-                        n += 1
+                    dz_v = points[v, 2] - z
+                    # Without a branch (a point out of reach adds zeros: the same sums).
+                    near = (dx_v * dx_v + dy_v * dy_v <= r2) & (abs(dz_v) <= half_height)
+                    m = 1.0 if near else 0.0
+                    mx_v, my_v = m * dx_v, m * dy_v
+                    sx += mx_v
+                    sy += my_v
+                    sz += m * dz_v
+                    sxx += mx_v * dx_v
+                    syy += my_v * dy_v
+                    sxy += mx_v * dy_v
+                    n += int(m)
             if n == 0:
                 break
             mx, my = sx / n, sy / n
