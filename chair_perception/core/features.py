@@ -160,47 +160,78 @@ def n_features(spec: FeatureSpec | None = None) -> int:
 # --------------------------------------------------------------------------- frame index
 
 
+@numba.njit(cache=True, inline="always")
+def _in_band(k: int, dz: float, z_lo: float, z_hi: float) -> bool:
+    """Whether voxel layer ``k``'s centre z lies in [z_lo, z_hi] (as numpy computes it)."""
+    z = (k + 0.5) * dz
+    return z_lo <= z <= z_hi
+
+
 @numba.njit(cache=True)
-def _build_columns(ijk: NDArray[np.int32], bins_in: NDArray[np.int32], imin: int, jmin: int,
-                   ni: int, nj: int) -> tuple[NDArray[np.int32], NDArray[np.int32],
-                                              NDArray[np.int32], bool]:
-    v = ijk.shape[0]
+def _band_bounds(ijk: NDArray[np.int32], dz: float, z_lo: float, z_hi: float
+                 ) -> tuple[int, int, int, int, int, int, int]:
+    """(voxels, i min, i max, j min, j max, k min, k max) of the voxels in the band."""
+    count = 0
+    i_lo = j_lo = k_lo = 2**31 - 1
+    i_hi = j_hi = k_hi = -(2**31)
+    for n in range(ijk.shape[0]):
+        if not _in_band(ijk[n, 2], dz, z_lo, z_hi):
+            continue
+        count += 1
+        i_lo, i_hi = min(i_lo, ijk[n, 0]), max(i_hi, ijk[n, 0])
+        j_lo, j_hi = min(j_lo, ijk[n, 1]), max(j_hi, ijk[n, 1])
+        k_lo, k_hi = min(k_lo, ijk[n, 2]), max(k_hi, ijk[n, 2])
+    return count, i_lo, i_hi, j_lo, j_hi, k_lo, k_hi
+
+
+@numba.njit(cache=True, inline="always")
+def _bin_of(x: float, n_bins: int) -> int:
+    """The histogram bin of a shape factor: ``clip(int(x·n_bins), 0, n_bins − 1)``, NaN in
+    bin 0 (numpy's ``nan_to_num`` then the cast, as it was computed before)."""
+    if not x > 0.0:
+        return 0
+    y = x * n_bins
+    if y >= n_bins - 1:
+        return n_bins - 1
+    return int(y)
+
+
+@numba.njit(cache=True)
+def _build_columns(ijk: NDArray[np.int32],
+                   shape_factors: NDArray[np.float32] | NDArray[np.float64], n_bins: int,
+                   dz: float, z_lo: float, z_hi: float, count: int, imin: int, jmin: int,
+                   ni: int, nj: int, k_base: int, with_masks: bool,
+                   ) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int32], bool,
+                              NDArray[np.uint64]]:
+    """The column table of the ``count`` voxels in the band (in their order within each
+    column), their shape-factor bins, whether k rises within every column, and (with
+    ``with_masks``) each column's word of occupied layers."""
     start = np.zeros(ni * nj + 1, dtype=np.int32)
-    for n in range(v):
-        col = (ijk[n, 0] - imin) * nj + (ijk[n, 1] - jmin)
-        start[col + 1] += 1
+    for n in range(ijk.shape[0]):
+        if _in_band(ijk[n, 2], dz, z_lo, z_hi):
+            start[(ijk[n, 0] - imin) * nj + (ijk[n, 1] - jmin) + 1] += 1
     for c in range(ni * nj):
         start[c + 1] += start[c]
     fill = start[:-1].copy()
-    k_sorted = np.empty(v, dtype=np.int32)
-    bins = np.empty((v, 3), dtype=np.int32)
+    k_sorted = np.empty(count, dtype=np.int32)
+    bins = np.empty((count, 3), dtype=np.int32)
+    masks = np.zeros(ni * nj if with_masks else 0, dtype=np.uint64)
     ascending = True
-    for n in range(v):
+    for n in range(ijk.shape[0]):
+        k = ijk[n, 2]
+        if not _in_band(k, dz, z_lo, z_hi):
+            continue
         col = (ijk[n, 0] - imin) * nj + (ijk[n, 1] - jmin)
         dst = fill[col]
         fill[col] += 1
-        if dst > start[col] and ijk[n, 2] < k_sorted[dst - 1]:
+        if dst > start[col] and k < k_sorted[dst - 1]:
             ascending = False
-        k_sorted[dst] = ijk[n, 2]
-        bins[dst, 0] = bins_in[n, 0]
-        bins[dst, 1] = bins_in[n, 1]
-        bins[dst, 2] = bins_in[n, 2]
-    return start, k_sorted, bins, ascending
-
-
-@numba.njit(cache=True)
-def _layer_masks(col_start: NDArray[np.int32], k_sorted: NDArray[np.int32],
-                 k_base: int) -> NDArray[np.uint64]:
-    """Bit k − ``k_base`` of column c's word set when the column holds a voxel of layer k
-    (every layer within 64 of ``k_base``)."""
-    n_col = col_start.shape[0] - 1
-    masks = np.zeros(n_col, dtype=np.uint64)
-    for c in range(n_col):
-        m = np.uint64(0)
-        for n in range(col_start[c], col_start[c + 1]):
-            m |= np.uint64(1) << np.uint64(k_sorted[n] - k_base)
-        masks[c] = m
-    return masks
+        k_sorted[dst] = k
+        for f in range(3):
+            bins[dst, f] = _bin_of(np.float64(shape_factors[n, f]), n_bins)
+        if with_masks:
+            masks[col] |= np.uint64(1) << np.uint64(k - k_base)
+    return start, k_sorted, bins, ascending, masks
 
 
 #: Layers a column's word of :attr:`VoxelIndex.layer_masks` holds.
@@ -242,36 +273,16 @@ class VoxelIndex:
               n_bins: int) -> VoxelIndex:
         """Index voxels ``ijk`` (V, 3) int with ``shape_factors`` (V, 3) in [0, 1]."""
         ijk_a = np.ascontiguousarray(np.asarray(ijk), dtype=np.int32).reshape(-1, 3)
-        sf = np.asarray(shape_factors, dtype=np.float64).reshape(-1, 3)
+        given = np.asarray(shape_factors)
+        # float32 as a frame holds them; any other type binned in float64, as given.
+        sf: NDArray[np.float32] | NDArray[np.float64] = (
+            np.ascontiguousarray(given, dtype=np.float32) if given.dtype == np.float32
+            else np.ascontiguousarray(given, dtype=np.float64)).reshape(-1, 3)
         if sf.shape[0] != ijk_a.shape[0]:
             raise ValueError(
                 f"ijk has {ijk_a.shape[0]} rows but shape_factors has {sf.shape[0]}"
             )
-        size = np.asarray(voxel_size_m, dtype=np.float64).reshape(3)
-        if not np.all(np.isfinite(size) & (size > 0)):
-            raise ValueError(f"voxel_size_m must be positive, got {size}")
-        sf = np.nan_to_num(sf, nan=0.0)
-        bins_in = np.clip((sf * n_bins).astype(np.int64), 0, n_bins - 1).astype(np.int32)
-        if ijk_a.shape[0] == 0:
-            i0 = j0 = 0
-            ni = nj = 1
-        else:
-            i0, j0 = int(ijk_a[:, 0].min()), int(ijk_a[:, 1].min())
-            ni = int(ijk_a[:, 0].max()) - i0 + 1
-            nj = int(ijk_a[:, 1].max()) - j0 + 1
-        if ni * nj > 50_000_000:
-            raise ValueError(
-                f"voxel set spans {ni}×{nj} columns; too large to index (outliers?)"
-            )
-        start, k_sorted, bins, ascending = _build_columns(
-            ijk_a, np.ascontiguousarray(bins_in), i0, j0, ni, nj)
-        k_base = int(ijk_a[:, 2].min()) if len(ijk_a) else 0
-        masks = np.zeros(0, dtype=np.uint64)
-        if (len(ijk_a) and int(ijk_a[:, 2].max()) - k_base < _MASK_LAYERS
-                and ni * nj <= _MAX_MASK_COLUMNS):
-            masks = _layer_masks(start, k_sorted, k_base)
-        return VoxelIndex(size, i0, j0, ni, nj, start, k_sorted, bins, n_bins, bool(ascending),
-                          masks, k_base)
+        return VoxelIndex._of_band(ijk_a, sf, voxel_size_m, n_bins, (-math.inf, math.inf))
 
     @staticmethod
     def from_frame(frame: VoxelFrame, spec: FeatureSpec | None = None,
@@ -281,13 +292,38 @@ class VoxelIndex:
         of the whole frame, to the bit (the voxels left out are those it never counts; the
         others are visited in the same order), from a smaller index walked faster."""
         spec = spec or FeatureSpec()
-        if z_band_m is None:
-            return VoxelIndex.build(frame.ijk, frame.shape_factors, frame.voxel_size_m,
-                                    spec.n_bins)
-        z = (frame.ijk[:, 2] + 0.5) * frame.voxel_size_m[2]
-        keep = np.flatnonzero((z >= z_band_m[0]) & (z <= z_band_m[1]))
-        return VoxelIndex.build(frame.ijk[keep], frame.shape_factors[keep], frame.voxel_size_m,
-                                spec.n_bins)
+        band = (-math.inf, math.inf) if z_band_m is None else (float(z_band_m[0]),
+                                                                 float(z_band_m[1]))
+        return VoxelIndex._of_band(frame.ijk, frame.shape_factors, frame.voxel_size_m,
+                                   spec.n_bins, band)
+
+    @staticmethod
+    def _of_band(ijk: NDArray[np.int32],
+                 shape_factors: NDArray[np.float32] | NDArray[np.float64],
+                 voxel_size_m: ArrayLike, n_bins: int,
+                 band: tuple[float, float]) -> VoxelIndex:
+        """The index of the voxels whose centre z lies in ``band``, in two passes over them
+        (no copy of the band's voxels)."""
+        size = np.asarray(voxel_size_m, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(size) & (size > 0)):
+            raise ValueError(f"voxel_size_m must be positive, got {size}")
+        dz, (z_lo, z_hi) = float(size[2]), band
+        count, i_lo, i_hi, j_lo, j_hi, k_lo, k_hi = _band_bounds(ijk, dz, z_lo, z_hi)
+        if count == 0:
+            i_lo = j_lo = k_lo = k_hi = 0
+            i_hi = j_hi = 0
+        ni, nj = i_hi - i_lo + 1, j_hi - j_lo + 1
+        if ni * nj > 50_000_000:
+            raise ValueError(
+                f"voxel set spans {ni}×{nj} columns; too large to index (outliers?)"
+            )
+        with_masks = bool(count and k_hi - k_lo < _MASK_LAYERS
+                          and ni * nj <= _MAX_MASK_COLUMNS)
+        start, k_sorted, bins, ascending, masks = _build_columns(
+            ijk, shape_factors, n_bins, dz, z_lo, z_hi, count, i_lo, j_lo, ni, nj, k_lo,
+            with_masks)
+        return VoxelIndex(size, i_lo, j_lo, ni, nj, start, k_sorted, bins, n_bins,
+                          bool(ascending), masks, k_lo)
 
 
 # --------------------------------------------------------------------------- kernel
