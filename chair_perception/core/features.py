@@ -614,7 +614,8 @@ def _box_features_kernel(boxes: NDArray[np.float64], voxel_size: NDArray[np.floa
                     # The ring and the shells count their voxels from the column's word;
                     # a footprint column is walked (up to the box's top layer) only when
                     # it holds a voxel in the box's layers. (Written out here and in the
-                    # sampled kernel: an inlined helper returning the counts cost 10-15 %.)
+                    # sampled kernel: an inlined helper returning the counts cost 10-15 %,
+                    # and 20-30 % on a back's boxes with the run below in it.)
                     word = masks[col]
                     occ, side, above, below = counts
                     if not inside:
