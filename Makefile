@@ -7,6 +7,8 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.requirements-stamp
+# The numba kernels' cache: stale once a file of kernels changes (a pull, an edit).
+KERNELS := $(VENV)/.kernels-stamp
 DEMO_DURATION ?= 60
 DEMO_OUT ?= runs/demo
 
@@ -16,15 +18,19 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet -r requirements-dev.txt
 	$(PY) -m pip install --quiet --no-deps -e .
-	# Compile the numba kernels once into their cache (about 45 s): the nodes of a first
-	# run then load them in a second instead of compiling them all at once.
-	$(PY) -c "import chair_perception.tools.frames as f, chair_perception.core.camera as c; \
-		f.warmup(2); c.warmup()"
 	touch $(STAMP)
 
-venv: $(STAMP)
+# Compile the numba kernels into their cache (about 45 s) after an install and whenever a
+# file of kernels changed: the nodes then load them in a second instead of each compiling
+# them at start (which costs the first half minute of a run).
+$(KERNELS): $(STAMP) $(wildcard chair_perception/core/*.py)
+	$(PY) -c "import chair_perception.tools.frames as f, chair_perception.core.camera as c; \
+		f.warmup(2); c.warmup()"
+	touch $(KERNELS)
 
-demo: $(STAMP)
+venv: $(KERNELS)
+
+demo: $(KERNELS)
 	rm -rf $(DEMO_OUT)
 	$(VENV)/bin/chair-perception launch --scene cafeteria --duration $(DEMO_DURATION) \
 		--record $(DEMO_OUT)
@@ -35,12 +41,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy chair_perception/core
 
-test: $(STAMP)
+test: $(KERNELS)
 	$(VENV)/bin/ruff check chair_perception test
 	$(VENV)/bin/mypy chair_perception/core
 	$(PY) -m pytest -q test
 
-bench: $(STAMP)
+bench: $(KERNELS)
 	$(VENV)/bin/chair-perception bench
 
 clean:
