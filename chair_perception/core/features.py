@@ -186,8 +186,8 @@ def _band_bounds(ijk: NDArray[np.int32], dz: float, z_lo: float, z_hi: float
 
 @numba.njit(cache=True, inline="always")
 def _bin_of(x: float, n_bins: int) -> int:
-    """The histogram bin of a shape factor: ``clip(int(x·n_bins), 0, n_bins − 1)``, NaN in
-    bin 0 (numpy's ``nan_to_num`` then the cast, as it was computed before)."""
+    """The histogram bin of a shape factor: ``clip(int(x·n_bins), 0, n_bins − 1)`` for a
+    finite x (the cast truncates, as numpy's), bin 0 for NaN."""
     if not x > 0.0:
         return 0
     y = x * n_bins
