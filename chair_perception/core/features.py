@@ -310,8 +310,7 @@ class VoxelIndex:
         dz, (z_lo, z_hi) = float(size[2]), band
         count, i_lo, i_hi, j_lo, j_hi, k_lo, k_hi = _band_bounds(ijk, dz, z_lo, z_hi)
         if count == 0:
-            i_lo = j_lo = k_lo = k_hi = 0
-            i_hi = j_hi = 0
+            i_lo = i_hi = j_lo = j_hi = k_lo = k_hi = 0
         ni, nj = i_hi - i_lo + 1, j_hi - j_lo + 1
         if ni * nj > 50_000_000:
             raise ValueError(
@@ -393,64 +392,13 @@ def _stops(k1: int, ka1: int, k_ascending: bool) -> tuple[int, int]:
 
 
 @numba.njit(cache=True, inline="always")
-def _walk_column(out: NDArray[np.float64], b: int, col_start: NDArray[np.int32],
-                 k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int, col: int,
-                 inside: bool, u: float, v: float, k0: int, k1: int, ka0: int, ka1: int,
-                 kb0: int, kb1: int, dz: float, cz: float,
-                 counts: tuple[int, int, int, int], sums: _Sums, k_stop: int,
-                 ) -> tuple[bool, tuple[int, int, int, int], _Sums]:
-    """Adds the voxels of column ``col`` at (u, v) in box ``b``'s frame.
-
-    Inside the footprint: occupancy, histograms (into ``out[b]``) and moments of the voxels in
-    the box's layers, counts above and below; outside it (the ring): the side count.
-    ``counts`` is (occ, side, above, below), ``sums`` (su, sv, sw, suu, svv, sww, suv, slin,
-    spla); returns whether a voxel of the column is in the box, and both updated (scalars
-    rather than an array, so that the sums stay in registers once inlined). The walk ends at
-    a layer over ``k_stop`` (the column's k ascending: none after it counts).
-    """
-    occ, side, above, below = counts
-    su, sv, sw, suu, svv, sww, suv, slin, spla = sums
-    hit = False
-    m = col_start[col]
-    end = col_start[col + 1]
-    while m < end and k_sorted[m] <= k_stop:
-        n = m
-        m += 1
-        k = k_sorted[n]
-        if inside:
-            if k0 <= k <= k1:
-                occ += 1
-                hit = True
-                out[b, bins[n, 0]] += 1.0
-                out[b, n_bins + bins[n, 1]] += 1.0
-                out[b, 2 * n_bins + bins[n, 2]] += 1.0
-                slin += bins[n, 0] + 0.5
-                spla += bins[n, 1] + 0.5
-                w = (k + 0.5) * dz - cz
-                su += u
-                sv += v
-                sw += w
-                suu += u * u
-                svv += v * v
-                sww += w * w
-                suv += u * v
-            elif ka0 <= k <= ka1:
-                above += 1
-            elif kb0 <= k <= kb1:
-                below += 1
-        elif k0 <= k <= k1:
-            side += 1
-    return (hit, (occ, side, above, below),
-            (su, sv, sw, suu, svv, sww, suv, slin, spla))
-
-
-@numba.njit(cache=True, inline="always")
 def _add_run(out: NDArray[np.float64], b: int, k_sorted: NDArray[np.int32],
              bins: NDArray[np.int32], n_bins: int, m0: int, m1: int, u: float, v: float,
              dz: float, cz: float, sums: _Sums) -> _Sums:
     """Adds voxels ``m0`` … ``m1`` − 1 of a footprint column at (u, v), all of them in box
-    ``b``'s layers (found from the column's layer word): what :func:`_walk_column` adds
-    for them, in the same order, without a test a voxel."""
+    ``b``'s layers, to its histograms (``out[b]``) and moment sums (``sums``, see
+    :func:`_walk_column`), without a test a voxel: a run found from the column's layer word,
+    or the one voxel :func:`_walk_column` found in the layers."""
     su, sv, sw, suu, svv, sww, suv, slin, spla = sums
     for n in range(m0, m1):
         out[b, bins[n, 0]] += 1.0
@@ -467,6 +415,44 @@ def _add_run(out: NDArray[np.float64], b: int, k_sorted: NDArray[np.int32],
         sww += w * w
         suv += u * v
     return (su, sv, sw, suu, svv, sww, suv, slin, spla)
+
+
+@numba.njit(cache=True, inline="always")
+def _walk_column(out: NDArray[np.float64], b: int, col_start: NDArray[np.int32],
+                 k_sorted: NDArray[np.int32], bins: NDArray[np.int32], n_bins: int, col: int,
+                 inside: bool, u: float, v: float, k0: int, k1: int, ka0: int, ka1: int,
+                 kb0: int, kb1: int, dz: float, cz: float,
+                 counts: tuple[int, int, int, int], sums: _Sums, k_stop: int,
+                 ) -> tuple[bool, tuple[int, int, int, int], _Sums]:
+    """Adds the voxels of column ``col`` at (u, v) in box ``b``'s frame.
+
+    Inside the footprint: occupancy, histograms (into ``out[b]``) and moments of the voxels in
+    the box's layers, counts above and below; outside it (the ring): the side count.
+    ``counts`` is (occ, side, above, below), ``sums`` (su, sv, sw, suu, svv, sww, suv, slin,
+    spla); returns whether a voxel of the column is in the box, and both updated (scalars
+    rather than an array, so that the sums stay in registers once inlined). The walk ends at
+    a layer over ``k_stop`` (the column's k ascending: none after it counts).
+    """
+    occ, side, above, below = counts
+    hit = False
+    m = col_start[col]
+    end = col_start[col + 1]
+    while m < end and k_sorted[m] <= k_stop:
+        n = m
+        m += 1
+        k = k_sorted[n]
+        if inside:
+            if k0 <= k <= k1:
+                occ += 1
+                hit = True
+                sums = _add_run(out, b, k_sorted, bins, n_bins, n, n + 1, u, v, dz, cz, sums)
+            elif ka0 <= k <= ka1:
+                above += 1
+            elif kb0 <= k <= kb1:
+                below += 1
+        elif k0 <= k <= k1:
+            side += 1
+    return hit, (occ, side, above, below), sums
 
 
 @numba.njit(cache=True, inline="always")
