@@ -142,6 +142,81 @@ def test_graph_analysis_latency_and_lost_frames() -> None:
     assert bag["lost_by_stage"]["part_filter_seat (/voxels -> /parts/seat)"] == 2
 
 
+def test_graph_runs_are_summarised_by_median_min_and_max() -> None:
+    from chair_perception.tools.bench_graph import run_summary, summary_report
+
+    runs = []
+    for lose, latency_s in (({3}, 0.07), (set(), 0.05), ({1, 2, 5, 8}, 0.2)):
+        fig = analyse(_fake_listener(15.0, 60, latency_s, lose), 100.0, 104.0, 15.0)  # type: ignore[arg-type]
+        fig["node_cpu_cores"] = {"a": 0.5, "b": 1.0}
+        fig["machine_cpu_cores"] = {"busy": 1.7, "graph_nodes": 1.5, "bench": 0.1,
+                                    "other": 0.1, "steal": 0.02}
+        runs.append(fig)
+    summary = run_summary(runs)
+    assert summary["frames_lost"] == {"median": 1.0, "min": 0.0, "max": 4.0}
+    assert summary["chairs_reached"]["median"] == 59.0
+    assert summary["latency_p95_ms"]["median"] == pytest.approx(70.0, abs=1e-6)
+    assert summary["latency_p95_ms"]["max"] == pytest.approx(200.0, abs=1e-6)
+    assert summary["graph_nodes_cores"]["min"] == pytest.approx(1.5)
+    assert summary["other_cores"]["max"] == pytest.approx(0.1)
+    text = summary_report(runs, 15.0)
+    assert "0-4 frames lost -> met in 1 of 3 runs" in text
+    assert "met in 2 of 3 runs" in text  # p95 under 150 ms in the first two
+    assert len([ln for ln in text.splitlines() if ln.split()[:1] in (["1"], ["2"], ["3"])]) == 3
+
+
+def test_the_machine_share_splits_busy_time_into_the_graph_this_process_and_the_rest() -> None:
+    from chair_perception.tools.bench_graph import machine_cpu_s, machine_share
+
+    share = machine_share((10.0, (100.0, 1.0), 5.0), (20.0, (118.0, 1.5), 6.0),
+                          {"a": 0.8, "b": 0.6})
+    assert share == pytest.approx({"busy": 1.8, "graph_nodes": 1.4, "bench": 0.1,
+                                   "other": 0.3, "steal": 0.05})
+    assert machine_share((10.0, None, 5.0), (20.0, (1.0, 0.0), 6.0), {}) is None
+    if Path("/proc/stat").exists():
+        import time
+
+        a = machine_cpu_s()
+        t = time.process_time()
+        while time.process_time() - t < 0.2:
+            pass
+        b = machine_cpu_s()
+        assert a is not None and b is not None
+        assert b[0] - a[0] >= 0.1 and b[1] >= a[1]
+
+
+def test_the_listener_reads_a_serialized_messages_stamp_without_deserializing_it() -> None:
+    from geometry_msgs.msg import PoseArray
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    from chair_perception.tools.bench_graph import header_stamp_ns
+
+    cloud = PointCloud2()
+    cloud.header.stamp.sec, cloud.header.stamp.nanosec = 1234, 567_890_123
+    cloud.header.frame_id = "odom"
+    cloud.data = bytes(4000)
+    assert header_stamp_ns(serialize_message(cloud)) == 1_234_567_890_123
+    poses = PoseArray()
+    poses.header.stamp.sec, poses.header.stamp.nanosec = 7, 5
+    assert header_stamp_ns(serialize_message(poses)) == 7_000_000_005
+    # Big-endian CDR names its byte order in the encapsulation header.
+    big = b"\x00\x00\x00\x00" + (1234).to_bytes(4, "big") + (5).to_bytes(4, "big")
+    assert header_stamp_ns(big) == 1_234_000_000_005
+    with pytest.raises(ValueError, match="no header stamp"):
+        header_stamp_ns(b"\x00\x01\x00\x00\x01")
+
+
+@pytest.mark.parametrize("extra", [["--repeat", "0"], ["--repeat", "2", "--domain-id", "150"]])
+def test_graph_bench_refuses_a_bad_repeat(extra: list[str],
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    from chair_perception.tools.cli import main
+
+    assert main(["bench", "--graph", "--duration", "1", *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bench: --")
+
+
 def test_rising_camera_trajectory() -> None:
     cfg = SimConfig(duration_s=2.0, frame_rate_hz=5.0, trajectory="rise", rise_start_z_m=-0.5,
                     rise_end_z_m=0.3)

@@ -21,8 +21,8 @@ Parameters: by default the paper's (N = 1000 particles and M = 5 parts for every
 21×21×15 shape-factor window) on top of the package's files, as the targets are stated;
 ``--as-configured`` leaves the package's files as they are.
 
-Graph timing: ``bench --graph [--rate HZ] [--duration S]`` starts the live graph instead (see
-:mod:`chair_perception.tools.bench_graph`).
+Graph timing: ``bench --graph [--rate HZ] [--duration S] [--repeat N]`` starts the live
+graph instead (see :mod:`chair_perception.tools.bench_graph`).
 """
 
 from __future__ import annotations
@@ -382,6 +382,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        "(graph; its own frame rate)")
     graph.add_argument("--domain-id", type=int, default=None,
                        help="ROS_DOMAIN_ID of the graph (default: a free one at random)")
+    graph.add_argument("--repeat", type=int, default=1, metavar="N",
+                       help="run the graph N times, one process a run, and print the median, "
+                       "minimum and maximum of the runs' figures (graph)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -24,6 +24,13 @@ Drops: per stage, the stamps that reached the previous topic but never the next 
 ``/diagnostics`` at the end (overrun, no_odometry, superseded, ...). Measurement starts a
 settling time after the first ``/chairs`` message (the nodes warm their numba kernels at
 start), and lasts ``--duration`` seconds.
+
+What else ran: the machine's CPU over the same window (``/proc/stat``) is split into the
+graph's node processes, this benchmark's own listener, everything else, and the time the
+hypervisor of a virtual machine took from it (steal). On two cores a run's drops move more
+with what else ran than with the code, so a run without that figure cannot be compared with
+another. ``--repeat N`` runs the graph N times, one process a run, and prints each run's
+figures and their median, minimum and maximum.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import json
 import os
 import random
 import signal
+import struct
 import sys
 import tempfile
 import threading
@@ -50,8 +58,22 @@ START_NS = 1_000_000_000
 STARTUP_BUDGET_S = 60.0
 
 
+def header_stamp_ns(serialized: bytes) -> int:
+    """The ``header.stamp`` (ns) of a serialized message whose first field is a
+    ``std_msgs/Header`` (CDR: a 4-byte encapsulation header, then the stamp's int32 seconds
+    and uint32 nanoseconds in the byte order it names), read without deserializing the rest:
+    the listener times clouds of about a megabyte, and turning each into Python objects cost
+    it a tenth of a core taken from the graph it measures."""
+    if len(serialized) < 12:
+        raise ValueError(f"a serialized message of {len(serialized)} bytes has no header stamp")
+    order = "<" if serialized[1] & 1 else ">"
+    sec, nanosec = struct.unpack_from(order + "iI", serialized, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
 class _Listener:
-    """Subscriptions and their wall-clock arrival times (one rclpy node, own thread)."""
+    """Subscriptions and their wall-clock arrival times (one rclpy node, own thread). The
+    clouds, voxels and part tables are taken serialized (:func:`header_stamp_ns`)."""
 
     def __init__(self, part_types: tuple[str, ...]) -> None:
         import rclpy.executors
@@ -62,7 +84,7 @@ class _Listener:
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import PointCloud2
 
-        from chair_perception.nodes.common import OUTPUT_QOS, SENSOR_QOS
+        from chair_perception.nodes.common import OUTPUT_QOS, SENSOR_QOS, EventsExecutor
 
         self.node = Node("bench_graph_listener")
         self.lock = threading.Lock()
@@ -78,14 +100,19 @@ class _Listener:
         clock_qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         n = self.node
         n.create_subscription(Clock, "/clock", self._on_clock, clock_qos)
-        n.create_subscription(PointCloud2, "camera/points", self._stamp_cb("camera"), SENSOR_QOS)
-        n.create_subscription(PointCloud2, "voxels", self._stamp_cb("voxels"), OUTPUT_QOS)
+        n.create_subscription(PointCloud2, "camera/points", self._stamp_cb("camera"), SENSOR_QOS,
+                              raw=True)
+        n.create_subscription(PointCloud2, "voxels", self._stamp_cb("voxels"), OUTPUT_QOS,
+                              raw=True)
         for t in part_types:
             n.create_subscription(PointCloud2, f"parts/{t}", self._stamp_cb(f"parts/{t}"),
-                                  OUTPUT_QOS)
+                                  OUTPUT_QOS, raw=True)
         n.create_subscription(PoseArray, "chairs", self._on_chairs, OUTPUT_QOS)
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
-        self._executor = rclpy.executors.SingleThreadedExecutor()
+        # The events executor costs less a message than the wait-set one: what the listener
+        # spends, the graph it measures lacks.
+        self._executor = (EventsExecutor() if EventsExecutor is not None
+                          else rclpy.executors.SingleThreadedExecutor())
         self._executor.add_node(n)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._stop = threading.Event()
@@ -102,10 +129,11 @@ class _Listener:
             self.last_clock_ns = ns
 
     def _stamp_cb(self, key: str) -> Any:
-        def cb(msg: Any) -> None:
+        def cb(serialized: bytes) -> None:
             now = time.monotonic()
+            ns = header_stamp_ns(serialized)
             with self.lock:
-                self.arrivals[key].setdefault(self._ns(msg.header.stamp), now)
+                self.arrivals[key].setdefault(ns, now)
         return cb
 
     def _on_chairs(self, msg: Any) -> None:
@@ -161,6 +189,40 @@ def node_cpu_s(parent: int | None = None) -> dict[str, float]:
         if name:
             out[name] = (int(fields[11]) + int(fields[12])) / tick  # utime + stime
     return out
+
+
+def machine_cpu_s() -> tuple[float, float] | None:
+    """CPU seconds so far of the whole machine, all cores: (busy, stolen), from ``/proc/stat``
+    (busy: user, nice, system, irq and softirq time; stolen: the hypervisor's steal time);
+    None where there is none (not Linux)."""
+    try:
+        first = Path("/proc/stat").read_text().splitlines()[0].split()
+        tick = os.sysconf("SC_CLK_TCK")
+        v = [int(x) for x in first[1:9]]
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+    if first[0] != "cpu" or len(v) < 8:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq, steal = v[:8]
+    return (user + nice + system + irq + softirq) / tick, steal / tick
+
+
+def machine_share(before: tuple[float, tuple[float, float] | None, float],
+                  after: tuple[float, tuple[float, float] | None, float],
+                  node_cores: dict[str, float]) -> dict[str, float] | None:
+    """The machine's CPU over a window, cores: ``busy`` (every process), ``graph_nodes``
+    (``node_cores`` summed), ``bench`` (this process), ``other`` (the rest of the busy time)
+    and ``steal``. ``before`` / ``after``: (monotonic s, :func:`machine_cpu_s`, this process's
+    CPU s) at the window's ends; None without ``/proc/stat``."""
+    (t0, m0, p0), (t1, m1, p1) = before, after
+    if m0 is None or m1 is None or t1 <= t0:
+        return None
+    dt = t1 - t0
+    busy = (m1[0] - m0[0]) / dt
+    nodes = float(sum(node_cores.values()))
+    bench = (p1 - p0) / dt
+    return {"busy": busy, "graph_nodes": nodes, "bench": bench,
+            "other": max(0.0, busy - nodes - bench), "steal": (m1[1] - m0[1]) / dt}
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -286,6 +348,11 @@ def report(fig: dict[str, Any], rate_hz: float) -> str:
         rows += ["", f"CPU of each node over the measured window, cores (of {os.cpu_count()}):",
                  "  " + "  ".join(f"{n} {c:.3f}" for n, c in cores.items())
                  + f"  total {sum(cores.values()):.2f}"]
+    m = fig.get("machine_cpu_cores")
+    if m:
+        rows.append(f"  the machine: busy {m['busy']:.2f} = graph nodes {m['graph_nodes']:.2f} "
+                    f"+ this benchmark {m['bench']:.2f} + other processes {m['other']:.2f}; "
+                    f"taken by the hypervisor (steal) {m['steal']:.2f}")
     lost_total = sum(fig["lost_by_stage"].values())
     ok_rate = fig["frames_sent"] > 0 and lost_total == 0 and (
         not sim or fig["camera_rate_hz"] >= 0.95 * rate_hz)
@@ -301,6 +368,91 @@ def report(fig: dict[str, Any], rate_hz: float) -> str:
     return "\n".join(rows)
 
 
+def run_summary(figs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Median, minimum and maximum over runs of each run's figures that decide the targets:
+    frames lost, p95 and median latency, the graph nodes' CPU and what else the machine ran."""
+    def values(fig: dict[str, Any]) -> dict[str, float]:
+        m = fig.get("machine_cpu_cores") or {}
+        return {"frames_lost": float(sum(fig["lost_by_stage"].values())),
+                "chairs_reached": float(fig["frames_reaching"]["chairs"]),
+                "latency_p95_ms": float(fig["latency_ms"]["p95"]),
+                "latency_median_ms": float(fig["latency_ms"]["median"]),
+                "graph_nodes_cores": float(sum((fig.get("node_cpu_cores") or {}).values())),
+                "other_cores": float(m.get("other", float("nan"))),
+                "steal_cores": float(m.get("steal", float("nan")))}
+
+    rows = [values(f) for f in figs]
+    out: dict[str, dict[str, float]] = {}
+    for key in rows[0] if rows else ():
+        v = np.array([r[key] for r in rows])
+        out[key] = {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
+    return out
+
+
+def summary_report(figs: list[dict[str, Any]], rate_hz: float) -> str:
+    """One line a run and the median / min / max over them (:func:`run_summary`)."""
+    def line(label: str, lost: float, reached: float, p95: float, med: float, nodes: float,
+             other: float, steal: float) -> str:
+        return (f"{label:<8}{lost:>6.0f}{reached:>9.0f}{p95:>10.0f}{med:>10.0f}{nodes:>8.2f}"
+                f"{other:>8.2f}{steal:>8.2f}")
+
+    rows = [f"graph timing, {len(figs)} runs (one process each):",
+            f"{'run':<8}{'lost':>6}{'/chairs':>9}{'p95 ms':>10}{'med ms':>10}{'nodes':>8}"
+            f"{'other':>8}{'steal':>8}"]
+    summary = run_summary(figs)
+    keys = ("frames_lost", "chairs_reached", "latency_p95_ms", "latency_median_ms",
+            "graph_nodes_cores", "other_cores", "steal_cores")
+    for i, fig in enumerate(figs, start=1):
+        one = run_summary([fig])
+        rows.append(line(str(i), *(one[k]["median"] for k in keys)))
+    for stat in ("median", "min", "max"):
+        rows.append(line(stat, *(summary[k][stat] for k in keys)))
+    lost = summary["frames_lost"]
+    p95 = summary["latency_p95_ms"]
+    no_drop = sum(1 for f in figs if not sum(f["lost_by_stage"].values()))
+    rows += ["(nodes, other, steal: cores over the measured window; other: every process but "
+             "the graph's and this benchmark's)",
+             "", "targets (issue 7), over the runs:",
+             f"  keeps up with {rate_hz:g} Hz, no drops: {lost['min']:.0f}-{lost['max']:.0f} "
+             f"frames lost -> met in {no_drop} of {len(figs)} runs",
+             f"  p95 latency < {TARGET_P95_MS:.0f} ms: median of the runs {p95['median']:.1f} ms"
+             f" -> met in {sum(1 for f in figs if f['latency_ms']['p95'] < TARGET_P95_MS)} of "
+             f"{len(figs)} runs"]
+    return "\n".join(rows)
+
+
+def _repeat_graph_bench(args: argparse.Namespace) -> int:
+    """``bench --graph --repeat N``: N runs, each a ``bench --graph`` process of its own (its
+    report printed as it ends), then :func:`summary_report`."""
+    import subprocess
+
+    figs: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="bench_graph_runs_") as tmp:
+        for i in range(args.repeat):
+            out = Path(tmp) / f"run_{i}.json"
+            argv = ["bench", "--graph", "--rate", repr(float(args.rate)), "--duration",
+                    repr(float(args.duration)), "--scene", str(args.scene), "--json", str(out)]
+            if getattr(args, "bag", None):
+                argv += ["--bag", str(args.bag)]
+            for f in args.params:
+                argv += ["--params", str(f)]
+            print(f"bench: run {i + 1} of {args.repeat}", file=sys.stderr, flush=True)
+            code = subprocess.run([sys.executable, "-m", "chair_perception.tools.cli", *argv],
+                                  check=False).returncode
+            if code != 0 or not out.exists():
+                print(f"bench: run {i + 1} of {args.repeat} failed (exit code {code})",
+                      file=sys.stderr)
+                return code or 1
+            figs.append(json.loads(out.read_text()))
+            print(flush=True)
+    print(summary_report(figs, args.rate))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"runs": figs, "summary": run_summary(figs)},
+                                              indent=1, default=float) + "\n")
+    return 0
+
+
 def run_graph_bench(args: argparse.Namespace) -> int:
     """``bench --graph``: start, listen, stop, print (exit code 0, or 2 for bad input)."""
     import rclpy
@@ -311,6 +463,16 @@ def run_graph_bench(args: argparse.Namespace) -> int:
     if args.rate <= 0 or args.duration <= 0:
         print("bench: --rate and --duration must be > 0", file=sys.stderr)
         return 2
+    repeat = int(getattr(args, "repeat", 1))
+    if repeat < 1:
+        print(f"bench: --repeat must be >= 1, got {repeat}", file=sys.stderr)
+        return 2
+    if repeat > 1:
+        if args.domain_id is not None:
+            print("bench: --domain-id is for one run; --repeat gives each run a free one",
+                  file=sys.stderr)
+            return 2
+        return _repeat_graph_bench(args)
     domain = args.domain_id if args.domain_id is not None else \
         random.SystemRandom().randint(100, 230)
     os.environ["ROS_DOMAIN_ID"] = str(domain)
@@ -338,6 +500,7 @@ def run_graph_bench(args: argparse.Namespace) -> int:
     window: dict[str, float] = {}
 
     cpu: list[tuple[float, dict[str, float]]] = []  # (monotonic s, node -> CPU s)
+    machine: list[tuple[float, tuple[float, float] | None, float]] = []
 
     def watch() -> None:
         t_start = time.monotonic()
@@ -349,8 +512,10 @@ def run_graph_bench(args: argparse.Namespace) -> int:
             now = time.monotonic()
             if "from" in window and len(cpu) == 0 and now >= window["from"]:
                 cpu.append((now, node_cpu_s()))
+                machine.append((now, machine_cpu_s(), time.process_time()))
             if "to" in window and len(cpu) == 1 and now >= window["to"]:
                 cpu.append((now, node_cpu_s()))
+                machine.append((now, machine_cpu_s(), time.process_time()))
             if "to" in window and now > window["to"] + 1.0:
                 os.kill(os.getpid(), signal.SIGINT)  # run_graph stops every node on it
                 return
@@ -376,6 +541,9 @@ def run_graph_bench(args: argparse.Namespace) -> int:
     if len(cpu) == 2:
         (t0, a), (t1, b) = cpu
         fig["node_cpu_cores"] = {n: (b[n] - a[n]) / (t1 - t0) for n in sorted(b) if n in a}
+        share = machine_share(machine[0], machine[1], fig["node_cpu_cores"])
+        if share is not None:
+            fig["machine_cpu_cores"] = share
     fig["domain_id"] = domain
     fig["loadavg"] = " ".join(f"{v:.2f}" for v in os.getloadavg())
     fig["launch_exit_code"] = code
