@@ -371,22 +371,29 @@ def report(fig: dict[str, Any], rate_hz: float) -> str:
     return "\n".join(rows)
 
 
-def run_summary(figs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Median, minimum and maximum over runs of each run's figures that decide the targets:
-    frames lost, p95 and median latency, the graph nodes' CPU and what else the machine ran."""
-    def values(fig: dict[str, Any]) -> dict[str, float]:
-        m = fig.get("machine_cpu_cores") or {}
-        return {"frames_lost": float(sum(fig["lost_by_stage"].values())),
-                "chairs_reached": float(fig["frames_reaching"]["chairs"]),
-                "latency_p95_ms": float(fig["latency_ms"]["p95"]),
-                "latency_median_ms": float(fig["latency_ms"]["median"]),
-                "graph_nodes_cores": float(sum((fig.get("node_cpu_cores") or {}).values())),
-                "other_cores": float(m.get("other", float("nan"))),
-                "steal_cores": float(m.get("steal", float("nan")))}
+#: A run's figures that decide the targets, in the order of :func:`summary_report`'s columns.
+RUN_FIGURES = ("frames_lost", "chairs_reached", "latency_p95_ms", "latency_median_ms",
+               "graph_nodes_cores", "other_cores", "steal_cores")
 
-    rows = [values(f) for f in figs]
+
+def run_figures(fig: dict[str, Any]) -> dict[str, float]:
+    """One run's :data:`RUN_FIGURES`: frames lost, clouds reaching ``/chairs``, p95 and median
+    latency, the graph nodes' CPU and what else the machine ran (NaN where not measured)."""
+    m = fig.get("machine_cpu_cores") or {}
+    return {"frames_lost": float(sum(fig["lost_by_stage"].values())),
+            "chairs_reached": float(fig["frames_reaching"]["chairs"]),
+            "latency_p95_ms": float(fig["latency_ms"]["p95"]),
+            "latency_median_ms": float(fig["latency_ms"]["median"]),
+            "graph_nodes_cores": float(sum((fig.get("node_cpu_cores") or {}).values())),
+            "other_cores": float(m.get("other", float("nan"))),
+            "steal_cores": float(m.get("steal", float("nan")))}
+
+
+def run_summary(figs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Median, minimum and maximum over runs of each of :func:`run_figures`."""
+    rows = [run_figures(f) for f in figs]
     out: dict[str, dict[str, float]] = {}
-    for key in rows[0] if rows else ():
+    for key in RUN_FIGURES if rows else ():
         v = np.array([r[key] for r in rows])
         out[key] = {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
     return out
@@ -399,28 +406,25 @@ def summary_report(figs: list[dict[str, Any]], rate_hz: float) -> str:
         return (f"{label:<8}{lost:>6.0f}{reached:>9.0f}{p95:>10.0f}{med:>10.0f}{nodes:>8.2f}"
                 f"{other:>8.2f}{steal:>8.2f}")
 
+    runs = [run_figures(f) for f in figs]
+    summary = run_summary(figs)
     rows = [f"graph timing, {len(figs)} runs (one process each):",
             f"{'run':<8}{'lost':>6}{'/chairs':>9}{'p95 ms':>10}{'med ms':>10}{'nodes':>8}"
             f"{'other':>8}{'steal':>8}"]
-    summary = run_summary(figs)
-    keys = ("frames_lost", "chairs_reached", "latency_p95_ms", "latency_median_ms",
-            "graph_nodes_cores", "other_cores", "steal_cores")
-    for i, fig in enumerate(figs, start=1):
-        one = run_summary([fig])
-        rows.append(line(str(i), *(one[k]["median"] for k in keys)))
-    for stat in ("median", "min", "max"):
-        rows.append(line(stat, *(summary[k][stat] for k in keys)))
+    rows += [line(str(i), *(r[k] for k in RUN_FIGURES)) for i, r in enumerate(runs, start=1)]
+    rows += [line(stat, *(summary[k][stat] for k in RUN_FIGURES))
+             for stat in ("median", "min", "max")]
     lost = summary["frames_lost"]
     p95 = summary["latency_p95_ms"]
-    no_drop = sum(1 for f in figs if not sum(f["lost_by_stage"].values()))
+    no_drop = sum(1 for r in runs if r["frames_lost"] == 0)
+    fast = sum(1 for r in runs if r["latency_p95_ms"] < TARGET_P95_MS)
     rows += ["(nodes, other, steal: cores over the measured window; other: every process but "
              "the graph's and this benchmark's)",
              "", "targets (issue 7), over the runs:",
              f"  keeps up with {rate_hz:g} Hz, no drops: {lost['min']:.0f}-{lost['max']:.0f} "
              f"frames lost -> met in {no_drop} of {len(figs)} runs",
              f"  p95 latency < {TARGET_P95_MS:.0f} ms: median of the runs {p95['median']:.1f} ms"
-             f" -> met in {sum(1 for f in figs if f['latency_ms']['p95'] < TARGET_P95_MS)} of "
-             f"{len(figs)} runs"]
+             f" -> met in {fast} of {len(figs)} runs"]
     return "\n".join(rows)
 
 
